@@ -1,0 +1,1 @@
+"""envs package (placeholder until its issue lands)."""

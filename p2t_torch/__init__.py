@@ -1,0 +1,35 @@
+"""p2t_torch: learnable state observers that turn camera pixels into torques with linear feedback.
+
+Core library: observers, solvers and control theory on torch, numpy, scipy and cvxpy only.
+"""
+
+from p2t_torch.certify import Certificate, certify, certify_dynamics
+from p2t_torch.errors import (
+    DatasetError,
+    NonFiniteError,
+    NotFittedError,
+    OptionError,
+    P2TError,
+    ShapeError,
+    SolverError,
+)
+from p2t_torch.observers import FitReport, LinearObserver
+from p2t_torch.policy import OutputFeedbackPolicy
+
+__all__ = [
+    "Certificate",
+    "DatasetError",
+    "FitReport",
+    "LinearObserver",
+    "NonFiniteError",
+    "NotFittedError",
+    "OptionError",
+    "OutputFeedbackPolicy",
+    "P2TError",
+    "ShapeError",
+    "SolverError",
+    "certify",
+    "certify_dynamics",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,49 @@
+"""A posteriori stability certificates for a fitted observer's internal dynamics ``M = A - B K``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
+from p2t_torch.observers.linear import LinearObserver
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """What certifies ``x̂_{k+1} = M x̂_k + (bounded input)`` as stable.
+
+    Attributes:
+        spectral_radius: ``rho(M)``; stable iff ``< 1``.
+        spectral_norm: ``||M||_2``; ``< 1`` is sufficient (and unit-dependent), not necessary.
+        lyapunov_norm: ``||P^{1/2} M P^{-1/2}||_2`` for the ``P`` below, ``< 1`` when ``rho < 1``.
+        lyapunov_weight: ``P (n, n)`` solving ``M^T P M - P + I = 0``, or ``None`` when ``rho >= 1``.
+    """
+
+    spectral_radius: float
+    spectral_norm: float
+    lyapunov_norm: float | None
+    lyapunov_weight: torch.Tensor | None
+
+    @property
+    def certified(self) -> bool:
+        """Whether a weight certifies ``||P^{1/2} M P^{-1/2}||_2 < 1``."""
+        return self.lyapunov_norm is not None and self.lyapunov_norm < 1.0
+
+
+def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
+    """Certificate of ``M (n, n)``; the Lyapunov weight gives ``||P^{1/2} M P^{-1/2}||_2 = sqrt(1 - 1/λmax(P))``."""
+    m = dynamics.detach().double()
+    radius = float(spectral_radius(m))
+    weight = norm = None
+    if radius < 1.0:
+        weight = solve_discrete_lyapunov(m, torch.eye(m.shape[0], dtype=m.dtype, device=m.device))
+        norm = float(weighted_spectral_norm(m, weight))
+    return Certificate(spectral_radius=radius, spectral_norm=float(spectral_norm(m)),
+                       lyapunov_norm=norm, lyapunov_weight=weight)
+
+
+def certify(observer: LinearObserver, gain: torch.Tensor | None = None) -> Certificate:
+    """Certificate of the observer's internal dynamics ``A - B K`` (``A`` when folded)."""
+    return certify_dynamics(observer.internal_dynamics(gain))

@@ -1,0 +1,86 @@
+"""Small dense linear-algebra helpers on ``torch.linalg``: norms, projections, Lyapunov, PSD solves."""
+
+from __future__ import annotations
+
+import torch
+
+from p2t_torch.errors import SolverError
+
+
+def spectral_norm(matrix: torch.Tensor) -> torch.Tensor:
+    """Largest singular value ``||M||_2`` of ``matrix``, shape ``(..., n, n)`` → ``(...)``."""
+    return torch.linalg.matrix_norm(matrix, ord=2)
+
+
+def spectral_radius(matrix: torch.Tensor) -> torch.Tensor:
+    """Largest eigenvalue magnitude ``rho(M) = max |eig(M)|``, shape ``(..., n, n)`` → ``(...)``."""
+    return torch.linalg.eigvals(matrix).abs().amax(dim=-1)
+
+
+def project_spectral_ball(matrix: torch.Tensor, radius: float) -> torch.Tensor:
+    """Frobenius-nearest matrix with ``||M||_2 <= radius``: clip singular values at ``radius``.
+
+    Args:
+        matrix: shape ``(..., n, k)``.
+        radius: ``r >= 0``.
+    """
+    u, s, vh = torch.linalg.svd(matrix, full_matrices=False)
+    return (u * s.clamp(max=radius).unsqueeze(-2)) @ vh
+
+
+def spd_power(matrix: torch.Tensor, power: float) -> torch.Tensor:
+    """``P^power`` of a symmetric positive-definite ``P``, shape ``(n, n)``, by its eigendecomposition."""
+    eigenvalues, vectors = torch.linalg.eigh(matrix)
+    if bool((eigenvalues <= 0).any()):
+        raise SolverError(f"weight: expected a positive-definite matrix, smallest eigenvalue "
+                          f"{float(eigenvalues.min()):.3g}")
+    return (vectors * eigenvalues.pow(power)) @ vectors.mT
+
+
+def weighted_spectral_norm(matrix: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``||P^{1/2} M P^{-1/2}||_2`` for ``M (n, n)`` and positive-definite ``P (n, n)``."""
+    return spectral_norm(spd_power(weight, 0.5) @ matrix @ spd_power(weight, -0.5))
+
+
+def solve_discrete_lyapunov(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """Solve ``M^T P M - P + Q = 0`` for ``P`` (so ``P`` certifies ``x -> M x`` when ``Q > 0``).
+
+    Solved exactly by vectorisation, ``(I - M^T (x) M^T) vec(P) = vec(Q)``: meant for small ``n``.
+
+    Args:
+        matrix: ``M``, shape ``(n, n)``.
+        rhs: ``Q``, symmetric, shape ``(n, n)``.
+    """
+    n = matrix.shape[-1]
+    eye = torch.eye(n * n, dtype=matrix.dtype, device=matrix.device)
+    # Row-major vec: vec(M^T P M) = (M^T (x) M^T) vec(P).
+    system = eye - torch.kron(matrix.mT, matrix.mT)
+    solution = torch.linalg.solve(system, rhs.reshape(n * n)).reshape(n, n)
+    return 0.5 * (solution + solution.mT)
+
+
+def psd_solve(gram: torch.Tensor, rhs: torch.Tensor, ridge: float = 0.0) -> torch.Tensor:
+    """Minimum-norm solution of ``(G + ridge I) X = R`` for symmetric PSD ``G (k, k)``, ``R (k, c)``.
+
+    Cholesky when ``ridge > 0`` makes the system definite; otherwise an eigendecomposition whose
+    eigenvalues below ``k * eps * max eig`` are treated as zero (the pseudo-inverse).
+    """
+    k = gram.shape[-1]
+    eye = torch.eye(k, dtype=gram.dtype, device=gram.device)
+    if ridge > 0:
+        factor, info = torch.linalg.cholesky_ex(gram + ridge * eye)
+        if int(info) == 0:
+            return torch.cholesky_solve(rhs, factor)
+    eigenvalues, vectors = torch.linalg.eigh(gram + ridge * eye)
+    cutoff = max(float(eigenvalues.abs().max()), 1e-300) * k * torch.finfo(gram.dtype).eps
+    inverse = torch.where(eigenvalues > cutoff, 1.0 / eigenvalues, torch.zeros_like(eigenvalues))
+    return vectors @ (inverse.unsqueeze(-1) * (vectors.mT @ rhs))
+
+
+def orthonormal_range(matrix: torch.Tensor) -> torch.Tensor:
+    """Orthonormal basis ``U (N, r)`` of the column space of ``matrix (N, f)``, rank-revealing by SVD."""
+    if matrix.shape[-1] == 0:
+        return matrix
+    u, s, _ = torch.linalg.svd(matrix, full_matrices=False)
+    cutoff = float(s.max()) * max(matrix.shape) * torch.finfo(matrix.dtype).eps
+    return u[:, s > cutoff]

@@ -1,0 +1,261 @@
+"""The pixel-based Luenberger observer of the paper as an ``nn.Module``."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from torch import nn
+
+from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.linalg import (
+    project_spectral_ball,
+    spd_power,
+    spectral_norm,
+    spectral_radius,
+    weighted_spectral_norm,
+)
+from p2t_torch.observers.report import FitReport
+from p2t_torch.regression import ObserverProblem, objective
+from p2t_torch.solvers import resolve_solver, solve
+from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
+
+
+class LinearObserver(nn.Module):
+    """``x̂_{k+1} = A x̂_k + B u_k + L y_{k+1} + d``, learned directly from a teacher's estimates.
+
+    ``A = (I - LC) A_true`` and ``B = (I - LC) B_true`` in the paper's derivation; here they are free
+    parameters. With ``input_dim = 0`` (the folded form) the teacher's feedback ``u = -K x̂`` is inside
+    ``A``, which then plays ``A - B K``, and ``u`` is absent.
+
+    Parameters are registered (``A (n, n)``, ``B (n, m)``, ``L (n, p)``, ``d (n,)``) and start at zero,
+    so the observer runs (and trains by gradient descent) right after construction.
+
+    Args:
+        state_dim: ``n``.
+        obs_dim: ``p``, pixels per image (images flattened row-major).
+        input_dim: ``m``; 0 for the folded form.
+    """
+
+    def __init__(self, *, state_dim: int, obs_dim: int, input_dim: int = 0):
+        super().__init__()
+        for name, value, low in (("state_dim", state_dim, 1), ("obs_dim", obs_dim, 1), ("input_dim", input_dim, 0)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise OptionError(f"{name}: expected an int >= {low}, found {value!r}")
+        self.state_dim, self.obs_dim, self.input_dim = state_dim, obs_dim, input_dim
+        self.A = nn.Parameter(torch.zeros(state_dim, state_dim))
+        self.B = nn.Parameter(torch.zeros(state_dim, input_dim))
+        self.L = nn.Parameter(torch.zeros(state_dim, obs_dim))
+        self.d = nn.Parameter(torch.zeros(state_dim))
+        self._fit_report: FitReport | None = None
+
+    @property
+    def folded(self) -> bool:
+        """Whether the feedback is folded into ``A`` (``input_dim = 0``)."""
+        return self.input_dim == 0
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor | None, y_next: torch.Tensor) -> torch.Tensor:
+        """One observer step.
+
+        Args:
+            x: estimates ``x̂_k``, shape ``(B, n)``.
+            u: controls ``u_k``, shape ``(B, m)``, or ``None`` in the folded form.
+            y_next: images ``y_{k+1}``, flattened, shape ``(B, p)``.
+
+        Returns:
+            ``x̂_{k+1}``, shape ``(B, n)``.
+        """
+        x_next = x @ self.A.t() + y_next @ self.L.t() + self.d
+        if u is not None:
+            x_next = x_next + u @ self.B.t()
+        return x_next
+
+    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor) -> torch.Tensor:
+        """Run the observer along trajectories.
+
+        Args:
+            x0: initial estimates, shape ``(B, n)``.
+            inputs: ``u_1..u_{T-1}``, shape ``(B, T-1, m)``, or ``None`` in the folded form.
+            observations: ``y_1..y_T``, shape ``(B, T, p)``; ``y_1`` is not used.
+
+        Returns:
+            ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``.
+        """
+        batch, horizon = self._check_observations(observations, "observations")
+        check_shape(x0, (batch, self.state_dim), "x0")
+        self._check_inputs(inputs, batch, horizon)
+        estimates = [x0]
+        for k in range(horizon - 1):
+            u = inputs[:, k] if inputs is not None else None
+            estimates.append(self(estimates[-1], u, observations[:, k + 1]))
+        return torch.stack(estimates, dim=1)
+
+    def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
+            l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
+            gain: torch.Tensor | None = None, weight: torch.Tensor | None = None,
+            solver: str = "auto", **solver_options) -> LinearObserver:
+        """Regress ``x̂_{k+1}`` on ``[x̂_k, u_k, y_{k+1}, 1]`` over every step of every trajectory.
+
+        Minimises ``sum ||θ w_k - x̂_{k+1}||^2 + l1 ||L||_1 + ridge ||L||_F^2`` (a plain sum, not a
+        mean), subject to ``||P^{1/2} (A - B K) P^{-1/2}||_2 <= max_norm`` when ``max_norm`` is set
+        (``P = weight``, default ``I``; ``A`` alone in the folded form). Pixels that never change are
+        dropped inside the solve: they get ``L = 0`` and their constant value lives in ``d``. The
+        solve runs in float64 on the data's device; parameters keep the module's dtype and device.
+
+        Args:
+            states: the teacher's estimates ``x̂_1..x̂_T``, shape ``(B, T, n)``, ``T >= 2``.
+            inputs: its controls ``u_1..u_{T-1}``, shape ``(B, T-1, m)``; ``None`` iff ``input_dim = 0``.
+            observations: images ``y_1..y_T`` flattened, shape ``(B, T, p)``; ``y_1`` is not used.
+            l1: weight of the L1 penalty on ``L``.
+            ridge: weight of the squared Frobenius penalty on ``L``.
+            max_norm: radius of the spectral-norm constraint on the policy's internal dynamics.
+            gain: the teacher's ``K (m, n)`` (``u = -K x̂``); needed with ``max_norm`` when ``m > 0``.
+            weight: positive-definite ``P (n, n)`` of the Lyapunov-weighted constraint.
+            solver: ``"auto"``, ``"lstsq"``, ``"fista"``, ``"cvxpy"`` (Clarabel), ``"cvxpy-scs"``.
+            **solver_options: passed to the solver (``tol``, ``max_iter``, ``check_every``, ``verbose``).
+
+        Returns:
+            ``self``, with :attr:`fit_report` set.
+        """
+        started = time.perf_counter()
+        problem, kept = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
+                                            max_norm=max_norm, gain=gain, weight=weight)
+        resolve_solver(solver, problem)  # refuse an unknown solver before any work
+        solution, solver_name = solve(problem, solver, **solver_options)
+        full_l = solution.L.new_zeros(self.state_dim, self.obs_dim)
+        full_l[:, kept] = solution.L
+        with torch.no_grad():
+            fitted = ((self.A, solution.A), (self.B, solution.B), (self.L, full_l), (self.d, solution.d))
+            for parameter, value in fitted:
+                parameter.copy_(value.to(parameter))
+        dynamics = solution.A - solution.B @ problem.gain_or_zero()
+        self._fit_report = FitReport(
+            solver=solver_name,
+            objective=objective(problem, solution),
+            iterations=solution.iterations,
+            seconds=time.perf_counter() - started,
+            spectral_norm=float(spectral_norm(dynamics)),
+            spectral_radius=float(spectral_radius(dynamics)),
+            weighted_norm=float(weighted_spectral_norm(dynamics, problem.weight)) if weight is not None else None,
+            max_norm=max_norm,
+            gap=solution.gap,
+            converged=solution.converged,
+            num_samples=problem.num_samples,
+            kept_pixels=int(kept.sum()),
+        )
+        return self
+
+    @property
+    def fit_report(self) -> FitReport:
+        """The :class:`FitReport` of the last :meth:`fit`.
+
+        Raises:
+            NotFittedError: before any fit.
+        """
+        if self._fit_report is None:
+            raise NotFittedError("fit_report: this LinearObserver has not been fitted yet; call fit(...) first")
+        return self._fit_report
+
+    def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
+        """``A - B K`` (``A`` when folded or without a gain), shape ``(n, n)``, detached."""
+        dynamics = self.A.detach()
+        if gain is not None:
+            if self.folded:
+                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+            check_shape(gain, (self.input_dim, self.state_dim), "gain")
+            dynamics = dynamics - self.B.detach() @ gain.to(dynamics)
+        return dynamics
+
+    @torch.no_grad()
+    def project_(self, max_norm: float, gain: torch.Tensor | None = None,
+                 weight: torch.Tensor | None = None) -> LinearObserver:
+        """Project in place onto ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (for projected gradient).
+
+        Clips the singular values of ``S = P^{1/2}(A - B K)P^{-1/2}`` and sets ``A = P^{-1/2} S P^{1/2} + B K``;
+        ``B``, ``L`` and ``d`` are unchanged.
+        """
+        gain = self._check_constraint(max_norm, gain, weight)
+        gain_term = self.B @ gain.to(self.A) if gain is not None else torch.zeros_like(self.A)
+        eye = torch.eye(self.state_dim, dtype=self.A.dtype, device=self.A.device)
+        weight = weight.to(self.A) if weight is not None else eye
+        sqrt_w, inv_sqrt_w = spd_power(weight, 0.5), spd_power(weight, -0.5)
+        scaled = project_spectral_ball(sqrt_w @ (self.A - gain_term) @ inv_sqrt_w, float(max_norm))
+        self.A.copy_(inv_sqrt_w @ scaled @ sqrt_w + gain_term)
+        return self
+
+    # -- input checks ---------------------------------------------------------------------------
+
+    def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
+        check_shape(observations, (None, None, self.obs_dim), name)
+        check_floating(observations, name)
+        batch, horizon, _ = observations.shape
+        if horizon < 2:
+            raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
+        return batch, horizon
+
+    def _check_inputs(self, inputs: torch.Tensor | None, batch: int, horizon: int) -> None:
+        if self.folded:
+            if inputs is not None:
+                raise OptionError("inputs: the folded observer (input_dim=0) takes no inputs; pass None")
+            return
+        if inputs is None:
+            raise OptionError(f"inputs: required, shape ({batch}, {horizon - 1}, {self.input_dim}), "
+                              f"since input_dim={self.input_dim}")
+        check_shape(inputs, (batch, horizon - 1, self.input_dim), "inputs")
+        check_floating(inputs, "inputs")
+
+    def _check_constraint(self, max_norm, gain, weight) -> torch.Tensor | None:
+        if max_norm is None:
+            if gain is not None and self.folded:
+                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+            if weight is not None:
+                raise OptionError("weight: only used with max_norm; set max_norm as well")
+            return gain
+        if not isinstance(max_norm, int | float) or not max_norm > 0 or max_norm == float("inf"):
+            raise OptionError(f"max_norm: expected a finite number > 0, found {max_norm!r}")
+        if self.folded:
+            if gain is not None:
+                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+        elif gain is None:
+            raise OptionError(f"max_norm: constraining A - B K needs the teacher's gain K of shape "
+                              f"({self.input_dim}, {self.state_dim}); pass gain=K")
+        if gain is not None:
+            check_shape(gain, (self.input_dim, self.state_dim), "gain")
+            check_finite(gain, "gain")
+        if weight is not None:
+            check_shape(weight, (self.state_dim, self.state_dim), "weight")
+            check_finite(weight, "weight")
+            if not torch.allclose(weight, weight.mT):
+                raise OptionError("weight: expected a symmetric positive-definite matrix, found an asymmetric one")
+            if float(torch.linalg.eigvalsh(weight.double()).min()) <= 0:
+                raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
+        return gain
+
+    def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight):
+        batch, horizon = self._check_observations(observations, "observations")
+        check_shape(states, (batch, horizon, self.state_dim), "states")
+        check_floating(states, "states")
+        self._check_inputs(inputs, batch, horizon)
+        l1 = check_nonnegative(l1, "l1")
+        ridge = check_nonnegative(ridge, "ridge")
+        gain = self._check_constraint(max_norm, gain, weight)
+        check_finite(states, "states")
+        check_finite(observations, "observations")
+        if inputs is not None:
+            check_finite(inputs, "inputs")
+        work = dict(dtype=torch.float64, device=observations.device)
+        future_images = observations[:, 1:]
+        kept = future_images.amax(dim=(0, 1)) != future_images.amin(dim=(0, 1))
+        n, m = self.state_dim, self.input_dim
+        problem = ObserverProblem(
+            states=states[:, :-1].reshape(-1, n).to(**work),
+            inputs=(inputs.reshape(-1, m).to(**work) if inputs is not None
+                    else torch.zeros(batch * (horizon - 1), 0, **work)),
+            pixels=future_images[:, :, kept].reshape(batch * (horizon - 1), -1).to(**work),
+            targets=states[:, 1:].reshape(-1, n).to(**work),
+            l1=l1, ridge=ridge,
+            max_norm=float(max_norm) if max_norm is not None else None,
+            gain=gain.to(**work) if gain is not None else None,
+            weight=weight.to(**work) if weight is not None else None,
+        )
+        return problem, kept

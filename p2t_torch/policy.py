@@ -1,0 +1,78 @@
+"""The student: an output-feedback policy ``u = -K x̂`` on a learned observer's own estimate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from p2t_torch.errors import OptionError
+from p2t_torch.observers.linear import LinearObserver
+from p2t_torch.validation import check_finite, check_shape
+
+
+class OutputFeedbackPolicy(nn.Module):
+    """Pixels in, torques out: ``x̂_{k+1} = A x̂_k + B u_k + L y_{k+1} + d`` and ``u_{k+1} = -K x̂_{k+1}``.
+
+    In the folded form (``input_dim = 0``) the observer's ``A`` already holds ``A - B K`` and the
+    update is ``x̂_{k+1} = A x̂_k + L y_{k+1} + d``; ``K`` still turns the estimate into the torque.
+    A whole batch of closed loops steps at once. The matrices are copied from the observer as
+    buffers, so the policy is self-contained and scripts with :meth:`export`.
+
+    Args:
+        observer: a (fitted) :class:`LinearObserver`.
+        gain: ``K``, shape ``(m_u, n)``, with ``u = -K x̂``; ``m_u`` must equal ``input_dim`` unless folded.
+    """
+
+    def __init__(self, observer: LinearObserver, gain: torch.Tensor):
+        super().__init__()
+        if not isinstance(observer, LinearObserver):
+            raise OptionError(f"observer: expected a LinearObserver, found {type(observer).__name__}")
+        if not isinstance(gain, torch.Tensor) or gain.ndim != 2:
+            raise OptionError("gain: expected a tensor K of shape (m, n)")
+        n = observer.state_dim
+        controls = gain.shape[0] if observer.folded else observer.input_dim
+        check_shape(gain, (controls, n), "gain")
+        check_finite(gain, "gain")
+        like = observer.A.detach()
+        self.register_buffer("A", like.clone())
+        self.register_buffer("B", observer.B.detach().clone())
+        self.register_buffer("L", observer.L.detach().clone())
+        self.register_buffer("d", observer.d.detach().clone())
+        self.register_buffer("K", gain.detach().to(like).clone())
+        self.folded = bool(observer.folded)
+        self.register_buffer("estimate", like.new_zeros(0, n), persistent=False)
+        self.register_buffer("last_control", like.new_zeros(0, controls), persistent=False)
+
+    @torch.jit.export
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        """Start ``B`` closed loops at ``x̂_0``, shape ``(B, n)``; returns the first torques ``-K x̂_0 (B, m)``."""
+        if not torch.jit.is_scripting():
+            check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
+        self.estimate = initial_estimate.to(self.A)
+        self.last_control = -self.estimate @ self.K.t()
+        return self.last_control
+
+    @torch.jit.export
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        """Read the newest images ``y_{k+1}``, shape ``(B, p)`` flattened; return the torques ``u_{k+1} (B, m)``."""
+        if not torch.jit.is_scripting():
+            check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
+        estimate = self.estimate @ self.A.t() + image.to(self.A) @ self.L.t() + self.d
+        if not self.folded:
+            estimate = estimate + self.last_control @ self.B.t()
+        self.estimate = estimate
+        self.last_control = -estimate @ self.K.t()
+        return self.last_control
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """Same as :meth:`step`."""
+        return self.step(image)
+
+    def export(self, path: str | Path) -> Path:
+        """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed."""
+        path = Path(path)
+        scripted = torch.jit.script(self)
+        scripted.save(str(path))
+        return path

@@ -1,0 +1,58 @@
+"""Solvers of :class:`~p2t_torch.regression.ObserverProblem`; the choice is resolved here only.
+
+- ``"lstsq"``: exact closed form, for ``l1 = 0`` without a constraint.
+- ``"fista"``: accelerated proximal gradient with exact projection, stopped on the duality gap.
+- ``"cvxpy"``: the SDP with the paper's LMI (Clarabel by default, or ``"cvxpy-scs"``).
+- ``"auto"``: ``"lstsq"`` when it applies, else ``"fista"``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from p2t_torch.errors import OptionError
+from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.solvers.closed_form import solve_closed_form
+from p2t_torch.solvers.conic import solve_cvxpy
+from p2t_torch.solvers.fista import solve_fista
+from p2t_torch.validation import check_choice
+
+SolverName = Literal["auto", "lstsq", "fista", "cvxpy", "cvxpy-scs", "cvxpy-clarabel"]
+SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "cvxpy", "cvxpy-scs", "cvxpy-clarabel")
+
+
+def resolve_solver(solver: str, problem: ObserverProblem) -> str:
+    """The concrete solver that ``solver`` names for ``problem`` (``"auto"`` resolved)."""
+    check_choice(solver, SOLVERS, "solver")
+    if solver == "auto":
+        return "lstsq" if problem.l1 == 0 and problem.max_norm is None else "fista"
+    return "cvxpy-clarabel" if solver == "cvxpy" else solver
+
+
+def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[ObserverSolution, str]:
+    """Solve ``problem`` with ``solver``; returns the solution and the concrete solver's name.
+
+    ``options`` go to the solver: ``tol``, ``max_iter``, ``check_every`` for FISTA; ``tol``,
+    ``verbose`` for cvxpy.
+    """
+    name = resolve_solver(solver, problem)
+    if name == "lstsq":
+        raise_unknown(options, name)
+        return solve_closed_form(problem), name
+    if name == "fista":
+        allowed = {"tol", "max_iter", "check_every"}
+        raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
+        return solve_fista(problem, **options), name
+    allowed = {"tol", "verbose"}
+    raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
+    backend = "SCS" if name == "cvxpy-scs" else "CLARABEL"
+    return solve_cvxpy(problem, backend=backend, **options), name
+
+
+def raise_unknown(options: dict, name: str) -> None:
+    """Refuse solver options that ``name`` does not take."""
+    if options:
+        raise OptionError(f"solver '{name}' does not take option(s) {sorted(options)}")
+
+
+__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_closed_form", "solve_fista", "solve_cvxpy"]

@@ -1,0 +1,65 @@
+"""Checks of public inputs: they raise errors from :mod:`p2t_torch.errors`, never ``assert``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from p2t_torch.errors import NonFiniteError, OptionError, ShapeError
+
+# A dimension in an expected shape: an int that must match, or None for any size.
+Dim = int | None
+
+
+def _format_shape(shape: Sequence[Dim]) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+
+
+def check_shape(tensor: Any, shape: Sequence[Dim], name: str) -> torch.Tensor:
+    """Check that ``tensor`` is a tensor of ``shape`` (``None`` matches any size) and return it.
+
+    Raises:
+        ShapeError: naming ``name``, the expected and the found shape.
+    """
+    if not isinstance(tensor, torch.Tensor):
+        raise ShapeError(f"{name}: expected a torch.Tensor of shape {_format_shape(shape)}, "
+                         f"found {type(tensor).__name__}")
+    found = tuple(tensor.shape)
+    if len(found) != len(shape) or any(s is not None and s != f for s, f in zip(shape, found, strict=False)):
+        raise ShapeError(f"{name}: expected shape {_format_shape(shape)}, found {_format_shape(found)}")
+    return tensor
+
+
+def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
+    """Raise :class:`NonFiniteError` naming ``name`` and the first bad index if ``tensor`` has NaN/Inf."""
+    if tensor.is_floating_point() or tensor.is_complex():
+        bad = ~torch.isfinite(tensor)
+        if bool(bad.any()):
+            first = tuple(int(i) for i in torch.nonzero(bad)[0])
+            count = int(bad.sum())
+            raise NonFiniteError(f"{name}: {count} non-finite value(s) (NaN or Inf), first at index {first}")
+    return tensor
+
+
+def check_floating(tensor: torch.Tensor, name: str) -> torch.Tensor:
+    """Refuse integer or boolean tensors, so that pixel scaling is never guessed."""
+    if not tensor.is_floating_point():
+        raise ShapeError(f"{name}: expected a floating-point tensor, found dtype {tensor.dtype} "
+                         "(convert images to float in [0, 1] first)")
+    return tensor
+
+
+def check_choice(value: Any, choices: Sequence[Any], name: str) -> Any:
+    """Refuse an option that is not one of ``choices``."""
+    if value not in choices:
+        raise OptionError(f"{name}: unknown option {value!r}; expected one of {list(choices)}")
+    return value
+
+
+def check_nonnegative(value: float, name: str) -> float:
+    """Refuse a negative or non-finite weight."""
+    if not (isinstance(value, int | float) and value >= 0 and value != float("inf")):
+        raise OptionError(f"{name}: expected a finite number >= 0, found {value!r}")
+    return float(value)
