@@ -2,8 +2,10 @@
 
 - ``"lstsq"``: exact closed form, for ``l1 = 0`` without a constraint.
 - ``"fista"``: accelerated proximal gradient with exact projection, stopped on the duality gap.
+- ``"admm"``: ADMM with an exact linear solve per step, the same projection and the same gap stop;
+  robust to the near-singular pixel Grams of rendered images.
 - ``"cvxpy"``: the SDP with the paper's LMI (Clarabel by default, or ``"cvxpy-scs"``).
-- ``"auto"``: ``"lstsq"`` when it applies, else ``"fista"``.
+- ``"auto"``: ``"lstsq"`` when it applies, else ``"admm"`` (measured faster than FISTA on image data).
 """
 
 from __future__ import annotations
@@ -12,20 +14,21 @@ from typing import Literal
 
 from p2t_torch.errors import OptionError
 from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.solvers.admm import solve_admm
 from p2t_torch.solvers.closed_form import solve_closed_form
 from p2t_torch.solvers.conic import solve_cvxpy
 from p2t_torch.solvers.fista import solve_fista
 from p2t_torch.validation import check_choice
 
-SolverName = Literal["auto", "lstsq", "fista", "cvxpy", "cvxpy-scs", "cvxpy-clarabel"]
-SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "cvxpy", "cvxpy-scs", "cvxpy-clarabel")
+SolverName = Literal["auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel"]
+SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel")
 
 
 def resolve_solver(solver: str, problem: ObserverProblem) -> str:
     """The concrete solver that ``solver`` names for ``problem`` (``"auto"`` resolved)."""
     check_choice(solver, SOLVERS, "solver")
     if solver == "auto":
-        return "lstsq" if problem.l1 == 0 and problem.max_norm is None else "fista"
+        return "lstsq" if problem.l1 == 0 and problem.max_norm is None else "admm"
     return "cvxpy-clarabel" if solver == "cvxpy" else solver
 
 
@@ -43,6 +46,10 @@ def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[Ob
         allowed = {"tol", "max_iter", "check_every"}
         raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
         return solve_fista(problem, **options), name
+    if name == "admm":
+        allowed = {"tol", "max_iter", "check_every", "rho", "relaxation"}
+        raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
+        return solve_admm(problem, **options), name
     allowed = {"tol", "verbose"}
     raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
     backend = "SCS" if name == "cvxpy-scs" else "CLARABEL"
@@ -55,4 +62,4 @@ def raise_unknown(options: dict, name: str) -> None:
         raise OptionError(f"solver '{name}' does not take option(s) {sorted(options)}")
 
 
-__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_closed_form", "solve_fista", "solve_cvxpy"]
+__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_closed_form", "solve_fista", "solve_admm", "solve_cvxpy"]

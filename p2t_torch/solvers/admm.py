@@ -1,0 +1,149 @@
+"""ADMM for the L1 (and spectral-norm constrained) observer regression, with the duality-gap stop.
+
+Splits ``F(S, L) = f(S, L) + g(S, L)`` of :class:`~p2t_torch.solvers.reduced.ReducedProblem` (``f`` the
+least squares + ridge, ``g`` the L1 term and the ball) as ``min f(θ) + g(ψ)`` s.t. ``θ = ψ``, in the
+scaled form with over-relaxation ``alpha`` (Boyd et al. 2011, §3.4.3)::
+
+    θ ← argmin f(θ) + ρ/2 ||θ - ψ + w||^2      (one linear solve: exact, whatever the conditioning)
+    ψ ← prox_{g/ρ}(alpha θ + (1 - alpha) ψ + w)  (clip singular values of S, soft-threshold L)
+    w ← w + alpha θ + (1 - alpha) ψ_old - ψ
+
+The θ-step factorises ``2 Y^T Π Y + τ I`` once per ``ρ`` (Cholesky of the Gram when it is small
+enough, else Woodbury through ``N x N``); the ``S`` block is eliminated by a Schur complement and
+solved in the joint eigenbasis of ``P^{-1}`` and ``P^{1/2} H_s P^{1/2}``. ``ρ`` adapts by residual
+balancing. The iterate ``ψ`` is always feasible, and the solve stops once its duality gap is below
+``tol * F(ψ)``: the same certificate as FISTA's.
+
+On rendered images the pixel Gram is nearly singular, which slows gradient methods by orders of
+magnitude; the exact θ-solve is what makes ADMM fast here (it is also what the paper's solver,
+COSMO, does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import torch
+
+from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.solvers.closed_form import solve_closed_form
+from p2t_torch.solvers.fista import solve_ball_only
+from p2t_torch.solvers.reduced import ReducedProblem
+
+
+class _PixelSolve:
+    """``v ↦ (2 Y^T Π Y + τ I)^{-1} v`` for ``v (q, c)``: Cholesky of the Gram, or Woodbury."""
+
+    def __init__(self, reduced: ReducedProblem, tau: float):
+        self.reduced, self.tau = reduced, tau
+        if reduced.gram_ll is not None:
+            eye = torch.eye(reduced.gram_ll.shape[0], dtype=reduced.gram_ll.dtype, device=reduced.gram_ll.device)
+            self.factor = torch.linalg.cholesky(2.0 * reduced.gram_ll + tau * eye)
+        else:
+            basis, pixels = reduced.basis, reduced.pixels
+            outer = pixels @ pixels.mT
+            outer_u = outer @ basis
+            kernel = outer - basis @ outer_u.mT - outer_u @ basis.mT + basis @ (basis.mT @ outer_u) @ basis.mT
+            eye = torch.eye(kernel.shape[0], dtype=kernel.dtype, device=kernel.device)
+            self.factor = torch.linalg.cholesky(tau * eye + 2.0 * kernel)  # τ I + 2 Π Y Y^T Π
+
+    def __call__(self, rhs: torch.Tensor) -> torch.Tensor:
+        if self.reduced.gram_ll is not None:
+            return torch.cholesky_solve(rhs, self.factor)
+        reduced = self.reduced
+        projected = reduced.project_pixels(rhs.mT)  # Π Y v, (N, c)
+        inner = torch.cholesky_solve(projected, self.factor)
+        inner = inner - reduced.basis @ (reduced.basis.mT @ inner)
+        return (rhs - 2.0 * reduced.pixels.mT @ inner) / self.tau
+
+
+class _ThetaStep:
+    """Exact minimiser of ``f(S, L) + ρ/2 ||S - a||^2 + ρ/2 ||L - b||^2`` for a fixed ``ρ``.
+
+    With ``τ = ρ + 2 ridge`` and ``R = (2 Y^T Π Y + τ I)^{-1}``: ``L = (2 C_L + ρ b) R - M E^T`` with
+    ``E = 2 R Y^T Π X``; substituting, ``S`` solves ``2 P^{-1} S P^{1/2} H_s P^{1/2} + ρ S = rhs`` with
+    the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
+    """
+
+    def __init__(self, reduced: ReducedProblem, rho: float):
+        self.reduced, self.rho = reduced, rho
+        self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge)
+        if reduced.constrained:
+            metric = reduced.metric
+            self.coupling = 2.0 * self.solve_pixels(reduced.gram_lm)  # E (q, n)
+            schur = reduced.gram_mm - reduced.gram_lm.mT @ self.coupling
+            schur = 0.5 * (schur + schur.mT)
+            inverse_weight = metric.inv_sqrt_weight @ metric.inv_sqrt_weight
+            self.left_values, self.left_vectors = torch.linalg.eigh(inverse_weight)
+            scaled = metric.sqrt_weight @ schur @ metric.sqrt_weight
+            self.right_values, self.right_vectors = torch.linalg.eigh(0.5 * (scaled + scaled.mT))
+
+    def __call__(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        reduced, rho = self.reduced, self.rho
+        base_l = self.solve_pixels((2.0 * reduced.cross_l + rho * b).mT).mT  # L0 (n, q)
+        if not reduced.constrained:
+            return a, base_l
+        metric = reduced.metric
+        offset = 2.0 * (base_l @ reduced.gram_lm - reduced.cross_m)  # g0 (n, n)
+        rhs = rho * a - metric.pull_back(offset)
+        rotated = self.left_vectors.mT @ rhs @ self.right_vectors
+        scale = 2.0 * self.left_values.unsqueeze(1) * self.right_values.unsqueeze(0) + rho
+        s = self.left_vectors @ (rotated / scale) @ self.right_vectors.mT
+        gain_l = base_l - metric.to_dynamics(s) @ self.coupling.mT
+        return s, gain_l
+
+
+def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
+               rho: float | None = None, relaxation: float = 1.6) -> ObserverSolution:
+    """Solve ``problem`` to a relative duality gap ``tol``, warm-started from the closed form.
+
+    Args:
+        rho: initial penalty; default ``l1 / mean|L_warm|`` (the soft threshold ``l1 / rho`` then sits at
+            the typical size of a pixel gain), adapted by residual balancing.
+        relaxation: over-relaxation ``alpha`` in ``(0, 2)``.
+    """
+    warm = solve_closed_form(dataclasses.replace(problem, l1=0.0, max_norm=None))
+    if problem.l1 == 0 and problem.max_norm is None:
+        return dataclasses.replace(warm, gap=0.0)
+    if problem.l1 == 0:  # exact reduction to S alone: n^2 variables
+        return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
+    reduced = ReducedProblem(problem)
+    if rho is None:
+        typical = float(warm.L.abs().mean()) if warm.L.numel() else 1.0
+        rho = problem.l1 / max(typical, 1e-12)
+    theta_step = _ThetaStep(reduced, rho)
+    psi = reduced.prox(*reduced.start(warm), 0.0)
+    dual = tuple(torch.zeros_like(v) for v in psi)
+    primal, gap = reduced.primal_and_gap(*psi)
+    floor = reduced.floor()
+    iteration, refactorisations = 0, 0
+    while gap > tol * max(primal, floor) and iteration < max_iter:
+        iteration += 1
+        theta = theta_step(*(p - w for p, w in zip(psi, dual, strict=True)))
+        relaxed = tuple(relaxation * t + (1.0 - relaxation) * p for t, p in zip(theta, psi, strict=True))
+        previous = psi
+        psi = reduced.prox(*(r + w for r, w in zip(relaxed, dual, strict=True)), 1.0 / rho)
+        dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))
+        if iteration % check_every == 0 or iteration == max_iter:
+            primal, gap = reduced.primal_and_gap(*psi, dual_from=theta)
+            if iteration % (5 * check_every) == 0 and refactorisations < 20:
+                primal_residual = math.sqrt(sum(float((t - p).square().sum()) for t, p in zip(theta, psi, strict=True)))
+                dual_residual = rho * math.sqrt(sum(float((p - q).square().sum())
+                                                    for p, q in zip(psi, previous, strict=True)))
+                factor = 1.0
+                if primal_residual > 10.0 * dual_residual:
+                    factor = 4.0
+                elif dual_residual > 10.0 * primal_residual:
+                    factor = 0.25
+                if factor != 1.0:
+                    rho *= factor
+                    dual = tuple(w / factor for w in dual)
+                    theta_step = _ThetaStep(reduced, rho)
+                    refactorisations += 1
+    converged = gap <= tol * max(primal, floor)
+    if not converged:
+        warnings.warn(f"admm: stopped after {iteration} iterations with relative duality gap "
+                      f"{gap / max(primal, floor):.2e} > tol={tol:.1e}", RuntimeWarning, stacklevel=2)
+    return reduced.recover(*psi, iterations=iteration, gap=gap, converged=converged)

@@ -1,0 +1,231 @@
+"""The penalised part of the observer regression, with the free blocks projected out exactly.
+
+Shared by the iterative solvers (FISTA, ADMM). With the constraint
+``||P^{1/2} (A - B K) P^{-1/2}||_2 <= r`` the variables are ``S = P^{1/2} (A - B K) P^{-1/2}``, where the
+feasible set is a plain spectral-norm ball (exact projection: clip the singular values). Since
+``A x + B u = M x + B (u + K x)`` with ``M = A - B K = P^{-1/2} S P^{1/2}``, the regressors of the free
+blocks ``B, d`` (and ``A`` when unconstrained) are projected out (Frisch-Waugh-Lovell, ``Π = I - U U^T``)
+and the iteration runs on the penalised blocks ``(S, L)`` only::
+
+    F(S, L) = ||Π (X M^T + Y L^T - T)||_F^2 + ridge ||L||_F^2 + l1 ||L||_1,   ||S||_2 <= r
+
+The free blocks are recovered by least squares at the end.
+
+Duality gap. For a feasible ``(S, L)`` the residual, rescaled by ``alpha`` to be dual feasible
+(``alpha |grad_L F|_inf <= l1``; the conjugate of the ball is ``r ||.||_*``), gives a Fenchel dual value
+``D(alpha)``, and ``F - D >= F - F*``: a certified bound on the suboptimality.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
+from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.solvers.closed_form import ones_column
+
+
+@dataclasses.dataclass
+class Metric:
+    """The change of variables ``M = P^{-1/2} S P^{1/2}`` and its adjoint on gradients."""
+
+    sqrt_weight: torch.Tensor  # P^{1/2}
+    inv_sqrt_weight: torch.Tensor  # P^{-1/2}
+
+    @classmethod
+    def of(cls, problem: ObserverProblem) -> Metric:
+        if problem.weight is None:
+            eye = torch.eye(problem.state_dim, dtype=problem.states.dtype, device=problem.states.device)
+            return cls(eye, eye)
+        return cls(spd_power(problem.weight, 0.5), spd_power(problem.weight, -0.5))
+
+    def to_dynamics(self, s: torch.Tensor) -> torch.Tensor:
+        return self.inv_sqrt_weight @ s @ self.sqrt_weight
+
+    def to_scaled(self, m: torch.Tensor) -> torch.Tensor:
+        return self.sqrt_weight @ m @ self.inv_sqrt_weight
+
+    def pull_back(self, grad_m: torch.Tensor) -> torch.Tensor:
+        """Gradient in ``S`` from the gradient in ``M``: ``P^{-1/2} G P^{1/2}``."""
+        return self.inv_sqrt_weight @ grad_m @ self.sqrt_weight
+
+
+def free_regressors(problem: ObserverProblem) -> torch.Tensor:
+    """``[u + K x, 1]`` when constrained (``A = M + B K``), else ``[x, u, 1]``; shape ``(N, f)``."""
+    one = ones_column(problem.states)
+    if problem.max_norm is not None:
+        shifted_inputs = problem.inputs + problem.states @ problem.gain_or_zero().mT
+        return torch.cat([shifted_inputs, one], dim=1)
+    return torch.cat([problem.states, problem.inputs, one], dim=1)
+
+
+def soft_threshold(values: torch.Tensor, threshold: float) -> torch.Tensor:
+    """``sign(v) max(|v| - threshold, 0)``: the prox of ``threshold ||.||_1``."""
+    return values.sign() * (values.abs() - threshold).clamp(min=0)
+
+
+class ReducedProblem:
+    """``F(S, L)`` above, with the products that the solvers need.
+
+    Pixels ``Y`` stay as given (no projected copy); the Gram ``Y^T Π Y (q, q)`` is formed only when
+    ``q <= max(N, gram_limit)``, otherwise products go through ``Y`` (``N x q``) directly.
+    """
+
+    def __init__(self, problem: ObserverProblem, gram_limit: int = 4096):
+        self.problem = problem
+        self.metric = Metric.of(problem)
+        self.constrained = problem.max_norm is not None
+        self.radius = float(problem.max_norm) if self.constrained else 0.0
+        self.l1, self.ridge = problem.l1, problem.ridge
+        self.basis = orthonormal_range(free_regressors(problem))  # U (N, r)
+        project = lambda v: v - self.basis @ (self.basis.mT @ v)  # noqa: E731 - Π v
+        self.pixels = problem.pixels  # Y (N, q)
+        self.pixels_on_basis = self.basis.mT @ self.pixels  # U^T Y (r, q)
+        targets = project(problem.targets)  # Π T
+        self.targets_sq_rows = targets.square().sum(dim=0)  # ||Π T_i||^2 per state component (n,)
+        self.targets_sq = float(self.targets_sq_rows.sum())
+        self.cross_l = (self.pixels.mT @ targets).mT  # (Y^T Π T)^T (n, q)
+        n = problem.state_dim
+        self.states = project(problem.states) if self.constrained else problem.states.new_zeros(problem.num_samples, 0)
+        self.gram_mm = self.states.mT @ self.states  # X^T Π X (n, n)
+        self.gram_lm = self.pixels.mT @ self.states  # Y^T Π X (q, n)
+        self.cross_m = (self.states.mT @ targets).mT  # (n, n) or (n, 0)
+        num_samples, width = self.pixels.shape
+        self.gram_ll = None
+        if width <= max(num_samples, gram_limit):
+            self.gram_ll = self.pixels.mT @ self.pixels - self.pixels_on_basis.mT @ self.pixels_on_basis
+        self.state_dim = n
+
+    def dynamics(self, s: torch.Tensor) -> torch.Tensor:
+        """``M = P^{-1/2} S P^{1/2}`` (an empty ``(n, 0)`` block when unconstrained)."""
+        return self.metric.to_dynamics(s) if self.constrained else s
+
+    def pull_back(self, grad_m: torch.Tensor) -> torch.Tensor:
+        return self.metric.pull_back(grad_m) if self.constrained else grad_m
+
+    # -- products -------------------------------------------------------------------------------
+
+    def project_pixels(self, gain_l: torch.Tensor) -> torch.Tensor:
+        """``Π Y L^T``, shape ``(N, n)``."""
+        fitted = self.pixels @ gain_l.mT
+        return fitted - self.basis @ (self.pixels_on_basis @ gain_l.mT)
+
+    def pixel_gram_apply(self, gain_l: torch.Tensor) -> torch.Tensor:
+        """``L Y^T Π Y``, shape ``(n, q)``."""
+        if self.gram_ll is not None:
+            return gain_l @ self.gram_ll
+        return (self.pixels.mT @ self.project_pixels(gain_l)).mT
+
+    def hessian_apply(self, m: torch.Tensor, gain_l: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``θ D^T D`` for ``θ = [M L]``, split into its ``(n, n)`` and ``(n, q)`` blocks."""
+        part_l = self.pixel_gram_apply(gain_l) + m @ self.gram_lm.mT
+        part_m = m @ self.gram_mm + gain_l @ self.gram_lm
+        return part_m, part_l
+
+    def gradient(self, s: torch.Tensor, gain_l: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradient of the smooth part in ``(S, L)``."""
+        part_m, part_l = self.hessian_apply(self.dynamics(s), gain_l)
+        grad_l = 2.0 * (part_l - self.cross_l) + 2.0 * self.ridge * gain_l
+        grad_s = self.pull_back(2.0 * (part_m - self.cross_m))
+        return grad_s, grad_l
+
+    def hessian_norm(self, iterations: int = 200, rtol: float = 1e-5) -> float:
+        """Largest eigenvalue of the smooth part's Hessian in ``(S, L)``, by power iteration."""
+        generator = torch.Generator(device="cpu").manual_seed(0)
+        draw = lambda shape: torch.randn(shape, generator=generator, dtype=self.pixels.dtype).to(self.pixels.device)  # noqa: E731
+        n, q = self.state_dim, self.pixels.shape[1]
+        vector = [draw((n, self.states.shape[1])), draw((n, q))]
+        estimate = 0.0
+        for _ in range(iterations):
+            norm = math.sqrt(sum(float(v.square().sum()) for v in vector))
+            if norm == 0:
+                return 0.0
+            s, gain_l = (v / norm for v in vector)
+            part_m, part_l = self.hessian_apply(self.dynamics(s), gain_l)
+            vector = [self.pull_back(2.0 * part_m), 2.0 * part_l + 2.0 * self.ridge * gain_l]
+            new_estimate = math.sqrt(sum(float(v.square().sum()) for v in vector))
+            if abs(new_estimate - estimate) <= rtol * new_estimate:
+                return new_estimate
+            estimate = new_estimate
+        return estimate
+
+    # -- objective and certificate --------------------------------------------------------------
+
+    def _smooth_parts(self, s: torch.Tensor, gain_l: torch.Tensor):
+        """Per state component ``i``: smooth value and ``<θ_i, C_i>`` (each ``(n,)``), and the gradients."""
+        m = self.dynamics(s)
+        part_m, part_l = self.hessian_apply(m, gain_l)
+        linear = (m * self.cross_m).sum(1) + (gain_l * self.cross_l).sum(1)
+        quadratic = (m * part_m).sum(1) + (gain_l * part_l).sum(1)
+        smooth = quadratic - 2.0 * linear + self.targets_sq_rows + self.ridge * gain_l.square().sum(1)
+        grad_l = 2.0 * (part_l - self.cross_l) + 2.0 * self.ridge * gain_l
+        grad_m = 2.0 * (part_m - self.cross_m)
+        return smooth, linear, grad_m, grad_l
+
+    def primal_and_gap(self, s: torch.Tensor, gain_l: torch.Tensor,
+                       dual_from: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[float, float]:
+        """``F(S, L)`` at a feasible ``(S, L)`` and a duality-gap bound on ``F(S, L) - F*``.
+
+        The dual point is the residual at ``dual_from`` (default: ``(S, L)`` itself), each state
+        component's column ``i`` scaled by its own ``alpha_i`` (``alpha_i |grad_{L_i}|_inf <= l1``):
+        ``D = sum_i (-alpha_i slope_i - alpha_i^2 smooth_i) - r ||P^{-1/2} diag(alpha) G_M P^{1/2}||_*``.
+        Any point gives a valid bound; the closer to optimal, the tighter.
+        """
+        smooth, linear, grad_m, grad_l = self._smooth_parts(s, gain_l)
+        primal = float(smooth.sum()) + self.l1 * float(gain_l.abs().sum())
+        if dual_from is not None:
+            smooth, linear, grad_m, grad_l = self._smooth_parts(*dual_from)
+        slope = 2.0 * (linear - self.targets_sq_rows)
+        grad_inf = grad_l.abs().amax(1) if grad_l.shape[1] else torch.zeros_like(slope)
+        alpha_max = torch.where(grad_inf > 0, self.l1 / grad_inf.clamp(min=1e-300), torch.full_like(slope, math.inf))
+        alpha = torch.where(smooth > 0, -slope / (2.0 * smooth).clamp(min=1e-300), alpha_max)
+        candidates = [alpha.clamp(min=0.0).minimum(alpha_max)]
+        if self.constrained:  # the ball term couples the components: also try one common alpha
+            common = -(float(slope.sum()) + self.radius * float(torch.linalg.matrix_norm(
+                self.pull_back(grad_m), ord="nuc"))) / (2.0 * max(float(smooth.sum()), 1e-300))
+            candidates.append(torch.full_like(slope, common).clamp(min=0.0).minimum(alpha_max.min()))
+        best = -math.inf
+        for alpha in candidates:
+            ball = 0.0
+            if self.constrained:
+                ball = self.radius * float(torch.linalg.matrix_norm(self.pull_back(alpha.unsqueeze(1) * grad_m),
+                                                                    ord="nuc"))
+            best = max(best, float((-alpha * slope - alpha * alpha * smooth).sum()) - ball)
+        return primal, max(primal - best, 0.0)
+
+    def floor(self) -> float:
+        """An absolute scale for relative tests: ``1e-12 ||T||_F^2``."""
+        return 1e-12 * float(self.problem.targets.square().sum()) + 1e-300
+
+    def prox(self, s: torch.Tensor, gain_l: torch.Tensor, step: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """Prox of ``step * g``: clip ``S`` onto the ball, soft-threshold ``L``."""
+        if self.constrained:
+            s = project_spectral_ball(s, self.radius)
+        return s, soft_threshold(gain_l, step * self.l1)
+
+    def start(self, warm: ObserverSolution) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(S, L)`` of a warm start (an unconstrained fit)."""
+        n = self.state_dim
+        if not self.constrained:
+            return warm.L.new_zeros(n, 0), warm.L
+        return self.metric.to_scaled(warm.A - warm.B @ self.problem.gain_or_zero()), warm.L
+
+    def recover(self, s: torch.Tensor, gain_l: torch.Tensor, *, iterations: int, gap: float,
+                converged: bool) -> ObserverSolution:
+        """Least-squares ``B, d`` (and ``A`` when unconstrained) given the penalised blocks."""
+        problem = self.problem
+        n, m = problem.state_dim, problem.input_dim
+        remainder = problem.targets - problem.pixels @ gain_l.mT
+        dynamics = self.dynamics(s) if self.constrained else None
+        if dynamics is not None:
+            remainder = remainder - problem.states @ dynamics.mT
+        coef = (torch.linalg.pinv(free_regressors(problem)) @ remainder).mT  # (n, f)
+        if dynamics is not None:
+            b = coef[:, :m]
+            a, d = dynamics + b @ problem.gain_or_zero(), coef[:, m]
+        else:
+            a, b, d = coef[:, :n], coef[:, n:n + m], coef[:, n + m]
+        return ObserverSolution(A=a, B=b, L=gain_l, d=d, iterations=iterations, gap=gap, converged=converged)
