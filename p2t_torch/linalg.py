@@ -66,6 +66,8 @@ def psd_solve(gram: torch.Tensor, rhs: torch.Tensor, ridge: float = 0.0) -> torc
     eigenvalues below ``k * eps * max eig`` are treated as zero (the pseudo-inverse).
     """
     k = gram.shape[-1]
+    if k == 0:
+        return rhs.clone()
     eye = torch.eye(k, dtype=gram.dtype, device=gram.device)
     if ridge > 0:
         factor, info = torch.linalg.cholesky_ex(gram + ridge * eye)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -73,6 +74,8 @@ class OutputFeedbackPolicy(nn.Module):
     def export(self, path: str | Path) -> Path:
         """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed."""
         path = Path(path)
-        scripted = torch.jit.script(self)
+        with warnings.catch_warnings():  # TorchScript is deprecated upstream but is what loads without us
+            warnings.simplefilter("ignore", FutureWarning)
+            scripted = torch.jit.script(self)
         scripted.save(str(path))
         return path

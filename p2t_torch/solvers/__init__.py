@@ -62,4 +62,5 @@ def raise_unknown(options: dict, name: str) -> None:
         raise OptionError(f"solver '{name}' does not take option(s) {sorted(options)}")
 
 
-__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_closed_form", "solve_fista", "solve_admm", "solve_cvxpy"]
+__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_admm", "solve_closed_form", "solve_cvxpy",
+           "solve_fista"]

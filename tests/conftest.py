@@ -1,0 +1,36 @@
+"""Shared fixtures: small known systems and image-like data."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from p2t_torch.synthetic import image_like_demonstrations, known_observer_system, simulate_known_observer
+
+
+@pytest.fixture(scope="session")
+def known_system():
+    return known_observer_system(state_dim=4, obs_dim=40, input_dim=1, seed=0)
+
+
+@pytest.fixture(scope="session")
+def known_data(known_system):
+    """Noiseless teacher data: (estimates, inputs, observations, true states)."""
+    return simulate_known_observer(known_system, num_trajectories=6, horizon=40)
+
+
+@pytest.fixture(scope="session")
+def noisy_small_problem():
+    """A small problem where the fit is not exact, so L1 and the constraint both bite."""
+    system = known_observer_system(state_dim=3, obs_dim=20, input_dim=1, seed=3)
+    states, inputs, images, _ = simulate_known_observer(system, num_trajectories=4, horizon=25, seed=4,
+                                                        pixel_noise=0.3, process_noise=0.3)
+    generator = torch.Generator().manual_seed(5)
+    states = states + 0.05 * torch.randn(states.shape, generator=generator, dtype=states.dtype)
+    return system, states, inputs, images
+
+
+@pytest.fixture(scope="session")
+def sketch_data():
+    """Image-like data: (estimates (8, 40, 4), images (8, 40, 20 * 24))."""
+    return image_like_demonstrations(num_trajectories=8, horizon=40, height=20, width=24, seed=0)

@@ -1,0 +1,99 @@
+"""Contracts every observer class keeps: shapes, dtypes, devices, state_dict, determinism, export."""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from p2t_torch import LinearObserver, OutputFeedbackPolicy
+
+OBSERVER_FACTORIES = {
+    "linear": lambda: LinearObserver(state_dim=4, obs_dim=30, input_dim=1),
+    "linear-folded": lambda: LinearObserver(state_dim=4, obs_dim=30),
+}
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def _inputs(observer, batch=3, horizon=5, dtype=torch.float32, device="cpu"):
+    generator = torch.Generator().manual_seed(0)
+    draw = lambda *shape: torch.rand(*shape, generator=generator).to(dtype=dtype, device=device)  # noqa: E731
+    inputs = draw(batch, horizon - 1, observer.input_dim) if observer.input_dim else None
+    return draw(batch, horizon, 4), inputs, draw(batch, horizon, 30)
+
+
+def _fitted(name, dtype=torch.float64):
+    observer = OBSERVER_FACTORIES[name]().to(dtype)
+    states, inputs, images = _inputs(observer, batch=4, horizon=20, dtype=dtype)
+    return observer.fit(states, inputs, images, ridge=0.1)
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("device", DEVICES)
+def test_shapes_dtype_and_device(name, dtype, device):
+    observer = OBSERVER_FACTORIES[name]().to(dtype=dtype, device=device)
+    states, inputs, images = _inputs(observer, dtype=dtype, device=device)
+    rolled = observer.rollout(states[:, 0], inputs, images)
+    assert rolled.shape == (3, 5, 4) and rolled.dtype == dtype and rolled.device.type == device
+    observer.fit(states, inputs, images, ridge=0.1)
+    assert observer.A.dtype == dtype and observer.A.device.type == device
+    step = observer(states[:, 0], inputs[:, 0] if inputs is not None else None, images[:, 1])
+    assert step.shape == (3, 4)
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_runs_before_any_fit_from_documented_zeros(name):
+    observer = OBSERVER_FACTORIES[name]()
+    states, inputs, images = _inputs(observer)
+    rolled = observer.rollout(states[:, 0], inputs, images)
+    assert torch.equal(rolled[:, 1:], torch.zeros_like(rolled[:, 1:]))
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_state_dict_round_trip_in_a_new_process(name, tmp_path):
+    observer = _fitted(name)
+    torch.save(observer.state_dict(), tmp_path / "observer.pt")
+    states, inputs, images = _inputs(observer, dtype=torch.float64)
+    torch.save({"states": states, "inputs": inputs, "images": images}, tmp_path / "data.pt")
+    script = textwrap.dedent(f"""
+        import torch
+        from p2t_torch import LinearObserver
+        observer = LinearObserver(state_dim=4, obs_dim=30, input_dim={observer.input_dim}).double()
+        observer.load_state_dict(torch.load("{tmp_path}/observer.pt"))
+        data = torch.load("{tmp_path}/data.pt")
+        torch.save(observer.rollout(data["states"][:, 0], data["inputs"], data["images"]), "{tmp_path}/out.pt")
+    """)
+    subprocess.run([sys.executable, "-c", script], check=True)
+    expected = observer.rollout(states[:, 0], inputs, images)
+    assert torch.equal(torch.load(tmp_path / "out.pt"), expected)
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_fit_is_deterministic(name):
+    first, second = _fitted(name), _fitted(name)
+    for key, value in first.state_dict().items():
+        assert torch.equal(value, second.state_dict()[key]), key
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_exported_policy_gives_the_same_torques_without_the_package(name, tmp_path):
+    observer = _fitted(name)
+    gain = torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64)
+    policy = OutputFeedbackPolicy(observer, gain)
+    states, _, images = _inputs(observer, batch=6, horizon=8, dtype=torch.float64)
+    torques = [policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 8)]
+    path = policy.export(tmp_path / "policy.pt")
+    torch.save({"x0": states[:, 0], "images": images}, tmp_path / "data.pt")
+    script = textwrap.dedent(f"""
+        import sys
+        sys.modules["p2t_torch"] = None  # the exported file must not need this package
+        import torch
+        policy = torch.jit.load("{path}")
+        data = torch.load("{tmp_path}/data.pt")
+        torques = [policy.reset(data["x0"])] + [policy.step(data["images"][:, k]) for k in range(1, 8)]
+        torch.save(torch.stack(torques), "{tmp_path}/torques.pt")
+    """)
+    subprocess.run([sys.executable, "-W", "ignore", "-c", script], check=True)
+    torch.testing.assert_close(torch.load(tmp_path / "torques.pt"), torch.stack(torques), rtol=0, atol=1e-12)

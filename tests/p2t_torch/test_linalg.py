@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from p2t_torch.errors import SolverError
+from p2t_torch.linalg import (
+    orthonormal_range,
+    project_spectral_ball,
+    psd_solve,
+    solve_discrete_lyapunov,
+    spd_power,
+    spectral_norm,
+    spectral_radius,
+    weighted_spectral_norm,
+)
+
+
+def test_spectral_norm_and_radius_pencil_and_paper():
+    # [[0, 2], [0, 0]]: nilpotent (rho = 0) but ||.||_2 = 2.
+    m = torch.tensor([[0.0, 2.0], [0.0, 0.0]], dtype=torch.float64)
+    assert float(spectral_radius(m)) == pytest.approx(0.0, abs=1e-12)
+    assert float(spectral_norm(m)) == pytest.approx(2.0)
+
+
+def test_projection_clips_singular_values():
+    m = torch.diag(torch.tensor([2.0, 0.3], dtype=torch.float64))
+    rotation = torch.tensor([[0.6, -0.8], [0.8, 0.6]], dtype=torch.float64)
+    projected = project_spectral_ball(rotation @ m @ rotation.T, 1.0)
+    clipped = torch.diag(torch.tensor([1.0, 0.3], dtype=torch.float64))
+    torch.testing.assert_close(projected, rotation @ clipped @ rotation.T)
+    inside = 0.5 * rotation
+    torch.testing.assert_close(project_spectral_ball(inside, 1.0), inside)
+
+
+def test_lyapunov_matches_scipy_and_certifies():
+    generator = torch.Generator().manual_seed(0)
+    m = torch.randn(5, 5, generator=generator, dtype=torch.float64)
+    m = 0.9 * m / spectral_radius(m)
+    p = solve_discrete_lyapunov(m, torch.eye(5, dtype=torch.float64))
+    # scipy solves A X A^H - X + Q = 0; with A = M^T that is M^T X M - X + Q = 0.
+    expected = scipy.linalg.solve_discrete_lyapunov(m.T.numpy(), np.eye(5))
+    np.testing.assert_allclose(p.numpy(), expected, rtol=1e-10, atol=1e-10)
+    norm = float(weighted_spectral_norm(m, p))
+    assert norm < 1.0
+    assert norm == pytest.approx(np.sqrt(1 - 1 / np.linalg.eigvalsh(expected).max()), rel=1e-9)
+
+
+def test_psd_solve_is_pinv_for_singular_gram():
+    generator = torch.Generator().manual_seed(1)
+    factor = torch.randn(6, 3, generator=generator, dtype=torch.float64)
+    gram = factor @ factor.T  # rank 3
+    rhs = torch.randn(6, 2, generator=generator, dtype=torch.float64)
+    torch.testing.assert_close(psd_solve(gram, rhs), torch.linalg.pinv(gram, hermitian=True) @ rhs)
+    torch.testing.assert_close(psd_solve(gram, rhs, ridge=0.5),
+                               torch.linalg.solve(gram + 0.5 * torch.eye(6, dtype=torch.float64), rhs))
+
+
+def test_spd_power_and_range():
+    p = torch.tensor([[4.0, 0.0], [0.0, 9.0]], dtype=torch.float64)
+    torch.testing.assert_close(spd_power(p, 0.5), torch.diag(torch.tensor([2.0, 3.0], dtype=torch.float64)))
+    with pytest.raises(SolverError, match="positive-definite"):
+        spd_power(-p, 0.5)
+    z = torch.tensor([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]], dtype=torch.float64)
+    assert orthonormal_range(z).shape == (3, 1)

@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+import torch
+
+from p2t_torch import LinearObserver
+from p2t_torch.synthetic import simulate_known_observer
+
+
+def _relative(estimate, truth):
+    return float((estimate.detach() - truth).norm() / truth.norm())
+
+
+def test_closed_form_recovers_known_observer(known_system, known_data):
+    states, inputs, images, _ = known_data
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(states, inputs, images)
+    for name in "ABLd":
+        assert _relative(getattr(observer, name), getattr(known_system, name)) < 1e-6, name
+    assert observer.fit_report.solver == "lstsq"
+    assert observer.fit_report.objective < 1e-18
+
+
+def test_folded_form_recovers_a_minus_bk(known_system):
+    states, _, images, _ = simulate_known_observer(known_system, num_trajectories=6, horizon=40, folded=True)
+    observer = LinearObserver(state_dim=4, obs_dim=40).double().fit(states, None, images)
+    assert _relative(observer.A, known_system.folded_A) < 1e-6
+    assert _relative(observer.L, known_system.L) < 1e-6
+    report = observer.fit_report
+    radius = float(torch.linalg.eigvals(known_system.folded_A).abs().max())
+    assert report.spectral_radius == pytest.approx(radius, rel=1e-6)
+
+
+def test_closed_form_agrees_with_numpy_lstsq_on_the_stacked_regression(noisy_small_problem):
+    _, states, inputs, images = noisy_small_problem
+    observer = LinearObserver(state_dim=3, obs_dim=20, input_dim=1).double().fit(states, inputs, images)
+    # Independent: build W = [x_k, u_k, y_{k+1}, 1] and solve with numpy.
+    x = states[:, :-1].reshape(-1, 3).numpy()
+    u = inputs.reshape(-1, 1).numpy()
+    y = images[:, 1:].reshape(-1, 20).numpy()
+    design = np.hstack([x, u, y, np.ones((len(x), 1))])
+    theta = np.linalg.lstsq(design, states[:, 1:].reshape(-1, 3).numpy(), rcond=None)[0].T
+    fitted = torch.cat([observer.A, observer.B, observer.L, observer.d[:, None]], dim=1).detach().numpy()
+    np.testing.assert_allclose(fitted, theta, rtol=1e-7, atol=1e-9)
+
+
+def test_constant_pixels_are_dropped_without_changing_the_answer(noisy_small_problem):
+    _, states, inputs, images = noisy_small_problem
+    padded = torch.cat([images, torch.zeros_like(images[..., :5]), torch.full_like(images[..., :3], 0.7)], dim=-1)
+    base = LinearObserver(state_dim=3, obs_dim=20, input_dim=1).double()
+    wide = LinearObserver(state_dim=3, obs_dim=28, input_dim=1).double()
+    for options in (dict(ridge=0.1), dict(l1=0.05, solver="admm", tol=1e-9)):
+        base.fit(states, inputs, images, **options)
+        wide.fit(states, inputs, padded, **options)
+        assert wide.fit_report.kept_pixels == 20
+        torch.testing.assert_close(wide.L[:, :20], base.L, rtol=1e-6, atol=1e-8)
+        assert float(wide.L.detach()[:, 20:].abs().max()) == 0.0
+        # The constant 0.7 pixels live in d: predictions agree on the padded images.
+        torch.testing.assert_close(wide.rollout(states[:, 0], inputs, padded),
+                                   base.rollout(states[:, 0], inputs, images), rtol=1e-6, atol=1e-8)
+
+
+def test_rollout_follows_the_teacher_exactly(known_system, known_data):
+    states, inputs, images, _ = known_data
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(states, inputs, images)
+    torch.testing.assert_close(observer.rollout(states[:, 0], inputs, images), states, rtol=1e-7, atol=1e-8)
+
+
+def test_wide_problem_interpolates(known_system):
+    states, inputs, images, _ = simulate_known_observer(known_system, num_trajectories=1, horizon=12)
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(states, inputs, images)
+    assert observer.fit_report.num_samples == 11 < 40
+    assert observer.fit_report.objective < 1e-18
+
+
+def test_project_enforces_the_norm_ball(noisy_small_problem):
+    system, states, inputs, images = noisy_small_problem
+    observer = LinearObserver(state_dim=3, obs_dim=20, input_dim=1).double().fit(states, inputs, images)
+    gain = system.K
+    observer.project_(0.4, gain=gain)
+    assert float(torch.linalg.matrix_norm(observer.internal_dynamics(gain), ord=2)) <= 0.4 + 1e-12
+    weight = torch.diag(torch.tensor([1.0, 4.0, 9.0], dtype=torch.float64))
+    observer.project_(0.3, gain=gain, weight=weight)
+    scaled = torch.diag(weight.diag().sqrt()) @ observer.internal_dynamics(gain) @ torch.diag(weight.diag().rsqrt())
+    assert float(torch.linalg.matrix_norm(scaled, ord=2)) <= 0.3 + 1e-12
+
+
+def test_gradient_training_runs_from_construction(sketch_data):
+    estimates, images = sketch_data
+    observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1])
+    optimiser = torch.optim.Adam(observer.parameters(), lr=1e-2)
+    x, y, target = estimates[:, :-1].float(), images[:, 1:].float(), estimates[:, 1:].float()
+    losses = []
+    for _ in range(30):
+        optimiser.zero_grad()
+        loss = (observer(x.reshape(-1, 4), None, y.reshape(-1, y.shape[-1])) - target.reshape(-1, 4)).square().sum()
+        loss.backward()
+        optimiser.step()
+        observer.project_(1.0)
+        losses.append(float(loss))
+    assert losses[-1] < 0.5 * losses[0]
+    assert float(torch.linalg.matrix_norm(observer.A.detach(), ord=2)) <= 1.0 + 1e-6

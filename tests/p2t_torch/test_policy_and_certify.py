@@ -1,0 +1,61 @@
+import pytest
+import torch
+
+from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
+from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.synthetic import simulate_known_observer
+
+
+def test_policy_replays_the_teacher_torques(known_system):
+    # Folded teacher: u = -K x̂ exactly, so the student's torques equal the teacher's.
+    states, inputs, images, _ = simulate_known_observer(known_system, num_trajectories=5, horizon=30, folded=True)
+    observer = LinearObserver(state_dim=4, obs_dim=40).double().fit(states, None, images)
+    policy = OutputFeedbackPolicy(observer, known_system.K)
+    torques = [policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 30)]
+    torch.testing.assert_close(torch.stack(torques[:-1], dim=1), inputs, rtol=1e-6, atol=1e-8)
+
+
+def test_unfolded_policy_feeds_back_its_own_torques(known_system, known_data):
+    states, _, images, _ = known_data
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double()
+    observer.fit(*known_data[:3])
+    policy = OutputFeedbackPolicy(observer, known_system.K)
+    u = policy.reset(states[:, 0])
+    x = states[:, 0]
+    for k in range(1, 10):
+        x = observer(x, u, images[:, k])
+        u_policy = policy.step(images[:, k])
+        u = -x @ known_system.K.T
+        torch.testing.assert_close(u_policy, u)
+
+
+def test_policy_checks_its_inputs(known_system):
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double()
+    with pytest.raises(ShapeError, match=r"gain: expected shape \(1, 4\), found \(2, 4\)"):
+        OutputFeedbackPolicy(observer, torch.zeros(2, 4))
+    policy = OutputFeedbackPolicy(observer, known_system.K)
+    policy.reset(torch.zeros(3, 4))
+    with pytest.raises(ShapeError, match=r"image: expected shape \(3, 40\), found \(3, 39\)"):
+        policy.step(torch.zeros(3, 39))
+    with pytest.raises(OptionError, match="expected a LinearObserver"):
+        OutputFeedbackPolicy(object(), known_system.K)
+
+
+def test_certificate_pencil_and_paper():
+    # diag(0.5, 0.9) with a large off-diagonal: rho = 0.9 < 1 but ||M||_2 > 1; Lyapunov certifies it.
+    m = torch.tensor([[0.5, 3.0], [0.0, 0.9]], dtype=torch.float64)
+    certificate = certify_dynamics(m)
+    assert certificate.spectral_radius == pytest.approx(0.9)
+    assert certificate.spectral_norm > 1.0
+    assert certificate.certified and certificate.lyapunov_norm < 1.0
+    p = certificate.lyapunov_weight
+    torch.testing.assert_close(m.T @ p @ m - p, -torch.eye(2, dtype=torch.float64))
+    unstable = certify_dynamics(torch.tensor([[1.1]], dtype=torch.float64))
+    assert not unstable.certified and unstable.lyapunov_weight is None
+
+
+def test_certify_observer_uses_a_minus_bk(known_system, known_data):
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(*known_data[:3])
+    certificate = certify(observer, known_system.K)
+    expected = float(torch.linalg.eigvals(known_system.folded_A).abs().max())
+    assert certificate.spectral_radius == pytest.approx(expected, rel=1e-6)
