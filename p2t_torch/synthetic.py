@@ -147,5 +147,8 @@ def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150,
     estimates = true_states.clone()
     for k in range(1, horizon):
         estimates[:, k] = 0.2 * estimates[:, k - 1] + 0.8 * true_states[:, k]
-    images = sketch_cartpole(true_states[..., 0], true_states[..., 1], height=height, width=width)
-    return estimates, images.reshape(num_trajectories, horizon, height * width)
+    images = torch.empty(num_trajectories, horizon, height * width, dtype=dtype)
+    for b in range(num_trajectories):  # one trajectory at a time keeps the intermediates small
+        frames = sketch_cartpole(true_states[b, :, 0], true_states[b, :, 1], height=height, width=width)
+        images[b] = frames.reshape(horizon, height * width)
+    return estimates, images

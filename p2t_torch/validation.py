@@ -35,7 +35,11 @@ def check_shape(tensor: Any, shape: Sequence[Dim], name: str) -> torch.Tensor:
 def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
     """Raise :class:`NonFiniteError` naming ``name`` and the first bad index if ``tensor`` has NaN/Inf."""
     if tensor.is_floating_point() or tensor.is_complex():
+        if bool(torch.isfinite(tensor.sum())):  # one cheap pass; a NaN or Inf anywhere makes the sum non-finite
+            return tensor
         bad = ~torch.isfinite(tensor)
+        if not bool(bad.any()):  # the sum overflowed, the values are fine
+            return tensor
         if bool(bad.any()):
             first = tuple(int(i) for i in torch.nonzero(bad)[0])
             count = int(bad.sum())

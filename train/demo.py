@@ -44,7 +44,7 @@ def heatmaps(observer: LinearObserver, height: int, width: int, path: Path, titl
     names = ["x", "θ", "ẋ", "θ̇"]
     figure, axes = plt.subplots(1, 4, figsize=(14, 3))
     for row, (axis, name) in enumerate(zip(axes, names, strict=True)):
-        gain = observer.L.detach()[row].reshape(height, width)  # flattened row-major
+        gain = observer.L.detach()[row].reshape(height, width).numpy()  # flattened row-major
         bound = float(gain.abs().max()) or 1.0
         image = axis.imshow(gain, cmap="RdBu_r", vmin=-bound, vmax=bound)
         axis.set_title(f"L row {row}: {name}")
@@ -56,12 +56,13 @@ def heatmaps(observer: LinearObserver, height: int, width: int, path: Path, titl
     plt.close(figure)
 
 
-def image_demo(out: Path) -> None:
-    height, width = 50, 64
-    estimates, images = image_like_demonstrations(num_trajectories=30, horizon=150, height=height,
-                                                  width=width, seed=0)
-    train, held_out = slice(0, 20), slice(20, 30)
-    print(f"\n2) Sketched cart-pole images {height}x{width}: 20 training and 10 held-out trajectories of 150 steps")
+def image_demo(out: Path, height: int = 50, width: int = 64, trajectories: int = 20) -> None:
+    held = max(trajectories // 2, 1)
+    estimates, images = image_like_demonstrations(num_trajectories=trajectories + held, horizon=150,
+                                                  height=height, width=width, seed=0)
+    train, held_out = slice(0, trajectories), slice(trajectories, trajectories + held)
+    print(f"\n2) Sketched cart-pole images {height}x{width}: {trajectories} training and {held} held-out "
+          "trajectories of 150 steps")
     print(f"   non-zero pixels per image: {float((images > 0).float().mean()) * 100:.1f}%")
     print(f"   {'variant':<26}{'solver':<8}{'time':>8}{'iters':>7}{'objective':>11}{'nnz(L)':>8}"
           f"{'||A||2':>8}{'rho(A)':>8}{'rollout RMSE':>14}")
@@ -94,7 +95,7 @@ def image_demo(out: Path) -> None:
     policy.reset(estimates[held_out, 0])
     torque = policy.step(images[held_out, 1])
     path = policy.export(out / "policy.pt")
-    print(f"   policy: one batched step of 10 closed loops -> torques of shape {tuple(torque.shape)}; "
+    print(f"   policy: one batched step of {held} closed loops -> torques of shape {tuple(torque.shape)}; "
           f"exported to {path}")
     print(f"   heat maps of L: {out}/gains_*.png")
 
@@ -102,11 +103,14 @@ def image_demo(out: Path) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="folder for plots and the policy")
+    parser.add_argument("--height", type=int, default=50, help="image height in pixels")
+    parser.add_argument("--width", type=int, default=64, help="image width in pixels")
+    parser.add_argument("--trajectories", type=int, default=20, help="training trajectories")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
     recovery_demo()
-    image_demo(args.out)
+    image_demo(args.out, args.height, args.width, args.trajectories)
 
 
 if __name__ == "__main__":

@@ -245,7 +245,8 @@ class LinearObserver(nn.Module):
             check_finite(inputs, "inputs")
         work = dict(dtype=torch.float64, device=observations.device)
         future_images = observations[:, 1:]
-        kept = future_images.amax(dim=(0, 1)) != future_images.amin(dim=(0, 1))
+        lowest, highest = torch.aminmax(future_images.reshape(-1, self.obs_dim), dim=0)
+        kept = highest != lowest
         n, m = self.state_dim, self.input_dim
         problem = ObserverProblem(
             states=states[:, :-1].reshape(-1, n).to(**work),

@@ -28,33 +28,38 @@ import warnings
 import torch
 
 from p2t_torch.regression import ObserverProblem, ObserverSolution
-from p2t_torch.solvers.closed_form import solve_closed_form
+from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.fista import solve_ball_only
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
 class _PixelSolve:
-    """``v ↦ (2 Y^T Π Y + τ I)^{-1} v`` for ``v (q, c)``: Cholesky of the Gram, or Woodbury."""
+    """``v ↦ (2 Y^T Π Y + τ I)^{-1} v`` for ``v (q, c)``: the inverse of the Gram, or Woodbury via ``N x N``.
+
+    The inverse is formed explicitly once per ``τ`` (Cholesky, then ``cholesky_inverse``): ADMM applies
+    it to only ``n`` right-hand sides per step, where a multithreaded matrix product beats the
+    triangular solves by several times. (It stays float64: with ``ρ`` far below the Gram's largest
+    eigenvalue, a float32 inverse was measured to stall the iteration.)
+    """
 
     def __init__(self, reduced: ReducedProblem, tau: float):
         self.reduced, self.tau = reduced, tau
         if reduced.gram_ll is not None:
-            eye = torch.eye(reduced.gram_ll.shape[0], dtype=reduced.gram_ll.dtype, device=reduced.gram_ll.device)
-            self.factor = torch.linalg.cholesky(2.0 * reduced.gram_ll + tau * eye)
+            system = 2.0 * reduced.gram_ll
         else:
             basis, pixels = reduced.basis, reduced.pixels
             outer = pixels @ pixels.mT
             outer_u = outer @ basis
-            kernel = outer - basis @ outer_u.mT - outer_u @ basis.mT + basis @ (basis.mT @ outer_u) @ basis.mT
-            eye = torch.eye(kernel.shape[0], dtype=kernel.dtype, device=kernel.device)
-            self.factor = torch.linalg.cholesky(tau * eye + 2.0 * kernel)  # τ I + 2 Π Y Y^T Π
+            system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
+                            + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
+        system.diagonal().add_(tau)
+        self.inverse = torch.cholesky_inverse(torch.linalg.cholesky(system))
 
     def __call__(self, rhs: torch.Tensor) -> torch.Tensor:
         if self.reduced.gram_ll is not None:
-            return torch.cholesky_solve(rhs, self.factor)
+            return self.inverse @ rhs
         reduced = self.reduced
-        projected = reduced.project_pixels(rhs.mT)  # Π Y v, (N, c)
-        inner = torch.cholesky_solve(projected, self.factor)
+        inner = self.inverse @ reduced.project_pixels(rhs.mT)  # (τ I + 2 Π Y Y^T Π)^{-1} Π Y v
         inner = inner - reduced.basis @ (reduced.basis.mT @ inner)
         return (rhs - 2.0 * reduced.pixels.mT @ inner) / self.tau
 
@@ -104,9 +109,9 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
             the typical size of a pixel gain), adapted by residual balancing.
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``.
     """
-    warm = solve_closed_form(dataclasses.replace(problem, l1=0.0, max_norm=None))
     if problem.l1 == 0 and problem.max_norm is None:
-        return dataclasses.replace(warm, gap=0.0)
+        return dataclasses.replace(solve_closed_form(problem), gap=0.0)
+    warm = warm_start(problem)
     if problem.l1 == 0:  # exact reduction to S alone: n^2 variables
         return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)

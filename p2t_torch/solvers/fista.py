@@ -23,7 +23,7 @@ import torch
 
 from p2t_torch.linalg import project_spectral_ball
 from p2t_torch.regression import ObserverProblem, ObserverSolution, partial_ridge_lstsq
-from p2t_torch.solvers.closed_form import solve_closed_form
+from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.reduced import Metric, ReducedProblem, free_regressors
 
 Blocks = tuple[torch.Tensor, ...]
@@ -32,9 +32,9 @@ Blocks = tuple[torch.Tensor, ...]
 def solve_fista(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000,
                 check_every: int = 10) -> ObserverSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from the closed form."""
-    warm = solve_closed_form(dataclasses.replace(problem, l1=0.0, max_norm=None))
     if problem.l1 == 0 and problem.max_norm is None:
-        return dataclasses.replace(warm, gap=0.0)
+        return dataclasses.replace(solve_closed_form(problem), gap=0.0)
+    warm = warm_start(problem)
     if problem.l1 == 0:
         return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)

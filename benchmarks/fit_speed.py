@@ -1,0 +1,144 @@
+"""Fit speed: our solvers against cvxpy (SCS, Clarabel) on the same problem, then ours at the paper's sizes.
+
+Every case runs in its own subprocess so that its peak memory (max RSS) is its own. Data are the
+sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly collinear pixels, like renders),
+with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
+``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
+
+Run: ``python benchmarks/fit_speed.py [--quick]``; writes the table into ``BENCHMARKS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SECTION = "## Fit speed (`benchmarks/fit_speed.py`)"
+
+CASE_SCRIPT = r"""
+import json, sys, time, warnings, resource
+import torch
+from p2t_torch import LinearObserver
+from p2t_torch.synthetic import image_like_demonstrations
+case = json.loads(sys.argv[1])
+torch.manual_seed(0)
+estimates, images = image_like_demonstrations(num_trajectories=case["trajectories"], horizon=151,
+                                              height=case["height"], width=case["width"], seed=0)
+images = images.float()  # pixels stored as float32; the solve runs in float64 on the kept pixels
+observer = LinearObserver(state_dim=4, obs_dim=case["height"] * case["width"])
+options = dict(case["options"])
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    observer.fit(estimates, None, images, solver=case["solver"], **options)
+report = observer.fit_report.as_dict()
+notable = ("inaccurate", "stopped")
+report["warnings"] = [str(w.message)[:120] for w in caught if any(word in str(w.message) for word in notable)]
+report["nonzero_L"] = int((observer.L.detach() != 0).sum())
+report["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print("RESULT " + json.dumps(report))
+"""
+
+
+def run_case(case: dict, timeout: float) -> dict:
+    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", str(os.cpu_count())))
+    try:
+        done = subprocess.run([sys.executable, "-c", CASE_SCRIPT, json.dumps(case)], capture_output=True,
+                              text=True, timeout=timeout, env=env, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return {"error": f"timeout after {timeout:.0f} s"}
+    for line in done.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT "):])
+    return {"error": (done.stderr.strip().splitlines() or ["no output"])[-1][:200]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes only, to check the script")
+    parser.add_argument("--timeout", type=float, default=900.0, help="seconds per case")
+    parser.add_argument("--output", type=Path, default=ROOT / "BENCHMARKS.md")
+    args = parser.parse_args()
+    stability = {"l1": 1e-3, "max_norm": 1.0}
+    comparisons = [(20, 25, 40), (20, 50, 80)] if not args.quick else [(4, 10, 12)]
+    rows = []
+    for trajectories, height, width in comparisons:
+        group = []
+        for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-5}),
+                                ("cvxpy-clarabel", {"tol": 1e-8})):
+            case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
+                        options={**stability, **options})
+            result = run_case(case, args.timeout)
+            print(f"{trajectories}x150 samples, {height}x{width} px, {solver}: {result}", flush=True)
+            group.append((case, result))
+        rows.append(("compare", group))
+    paper = [(20, {"solver": "admm", "options": stability}),
+             (20, {"solver": "fista", "options": stability}),
+             (80, {"solver": "lstsq", "options": {"ridge": 1e-3}}),
+             (80, {"solver": "admm", "options": {"l1": 1e-3}}),
+             (80, {"solver": "admm", "options": stability})]
+    if args.quick:
+        paper = paper[:1]
+    group = []
+    for trajectories, spec in paper:
+        height, width = (125, 160) if not args.quick else (20, 24)
+        case = dict(trajectories=trajectories, height=height, width=width, **spec)
+        result = run_case(case, args.timeout)
+        print(f"paper size {trajectories}x150, {height}x{width}: {spec['solver']}: {result}", flush=True)
+        group.append((case, result))
+    rows.append(("paper", group))
+    write_markdown(rows, args.output, quick=args.quick)
+
+
+def _format(case: dict, result: dict, reference: float | None, baseline_seconds: float | None) -> str:
+    options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items() if k != "tol")
+    size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
+    if "error" in result:
+        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | |"
+    relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
+    speedup = "" if not baseline_seconds else f"{baseline_seconds / result['seconds']:.0f}x"
+    gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
+    note = "; ".join(result.get("warnings", []))[:80]
+    return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.2f} | "
+            f"{speedup} | {result['objective']:.6f} | {relative} | {gap} | {result['spectral_norm']:.6f} | "
+            f"{result['peak_rss_mib']:.0f} | {result['iterations']} {note} |")
+
+
+def write_markdown(rows, output: Path, quick: bool) -> None:
+    lines = [SECTION, "",
+             f"Run `python benchmarks/fit_speed.py{' --quick' if quick else ''}` on "
+             f"{datetime.date.today().isoformat()}: {platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
+             "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
+             "(column *gap*, default `tol = 1e-3`). *vs best* is the objective relative to the lowest of the row "
+             "group; *speed-up* is cvxpy/SCS's time over this row's. Peak memory is the whole process's max RSS "
+             "(about 500 MiB of it is Python + torch).", "",
+             "| samples x pixels | solver | problem | time (s) | speed-up vs SCS | objective | vs best | gap | "
+             "spectral norm | peak MiB | iterations |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for kind, group in rows:
+        valid = [r["objective"] for _, r in group if "objective" in r]
+        reference = min(valid) if valid and kind == "compare" else None
+        scs = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
+        for case, result in group:
+            lines.append(_format(case, result, reference, scs[0] if scs else None))
+    table = "\n".join(lines) + "\n"
+    text = output.read_text() if output.exists() else "# Benchmarks\n\n"
+    if SECTION in text:
+        start = text.index(SECTION)
+        end = text.find("\n## ", start + len(SECTION))
+        text = text[:start] + table + (text[end + 1:] if end != -1 else "")
+    else:
+        text = text.rstrip() + "\n\n" + table
+    output.write_text(text)
+    print(f"wrote {output}")
+
+
+if __name__ == "__main__":
+    main()
