@@ -111,8 +111,11 @@ class LinearObserver(nn.Module):
             max_norm: radius of the spectral-norm constraint on the policy's internal dynamics.
             gain: the teacher's ``K (m, n)`` (``u = -K x̂``); needed with ``max_norm`` when ``m > 0``.
             weight: positive-definite ``P (n, n)`` of the Lyapunov-weighted constraint.
-            solver: ``"auto"``, ``"lstsq"``, ``"fista"``, ``"cvxpy"`` (Clarabel), ``"cvxpy-scs"``.
-            **solver_options: passed to the solver (``tol``, ``max_iter``, ``check_every``, ``verbose``).
+            solver: ``"auto"`` (closed form when ``l1 = 0`` and no constraint, else ADMM), ``"lstsq"``,
+                ``"admm"``, ``"fista"``, ``"cvxpy"`` (Clarabel) or ``"cvxpy-scs"``.
+            **solver_options: passed to the solver: ``tol`` (relative duality gap, default ``1e-3``),
+                ``max_iter``, ``check_every`` for ADMM and FISTA, plus ``rho``, ``relaxation`` for
+                ADMM; ``tol``, ``verbose`` for cvxpy. Unknown options are refused.
 
         Returns:
             ``self``, with :attr:`fit_report` set.

@@ -35,8 +35,8 @@ def resolve_solver(solver: str, problem: ObserverProblem) -> str:
 def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[ObserverSolution, str]:
     """Solve ``problem`` with ``solver``; returns the solution and the concrete solver's name.
 
-    ``options`` go to the solver: ``tol``, ``max_iter``, ``check_every`` for FISTA; ``tol``,
-    ``verbose`` for cvxpy.
+    ``options`` go to the solver: ``tol``, ``max_iter``, ``check_every`` for FISTA and ADMM (plus
+    ``rho``, ``relaxation``); ``tol``, ``verbose`` for cvxpy; none for the closed form.
     """
     name = resolve_solver(solver, problem)
     if name == "lstsq":
