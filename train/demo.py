@@ -45,7 +45,7 @@ def heatmaps(observer: LinearObserver, height: int, width: int, path: Path, titl
     figure, axes = plt.subplots(1, 4, figsize=(14, 3))
     for row, (axis, name) in enumerate(zip(axes, names, strict=True)):
         gain = observer.L.detach()[row].reshape(height, width).numpy()  # flattened row-major
-        bound = float(gain.abs().max()) or 1.0
+        bound = float(abs(gain).max()) or 1.0
         image = axis.imshow(gain, cmap="RdBu_r", vmin=-bound, vmax=bound)
         axis.set_title(f"L row {row}: {name}")
         axis.axis("off")
