@@ -85,7 +85,7 @@ def cartpole_dynamics(params: CartPoleParameters) -> Dynamics:
 
     The force is clipped to ``±force_limit`` (the actuator's saturation).
     """
-    mc, mp, l, inertia = params.cart_mass, params.pole_mass, params.com_distance, params.pole_inertia
+    mc, mp, arm, inertia = params.cart_mass, params.pole_mass, params.com_distance, params.pole_inertia
     g, bp, bt, limit = params.gravity, params.cart_damping, params.pole_damping, params.force_limit
 
     def f(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -93,9 +93,9 @@ def cartpole_dynamics(params: CartPoleParameters) -> Dynamics:
         force = u[..., 0].clamp(-limit, limit) if math.isfinite(limit) else u[..., 0]
         sin, cos = torch.sin(theta), torch.cos(theta)
         # M [p̈, θ̈] = rhs with M = [[mc + mp, mp l cos], [mp l cos, I + mp l^2]]
-        m11, m12, m22 = mc + mp, mp * l * cos, inertia + mp * l * l
-        rhs1 = force - bp * velocity + mp * l * sin * rate**2
-        rhs2 = mp * g * l * sin - bt * rate
+        m11, m12, m22 = mc + mp, mp * arm * cos, inertia + mp * arm * arm
+        rhs1 = force - bp * velocity + mp * arm * sin * rate**2
+        rhs2 = mp * g * arm * sin - bt * rate
         determinant = m11 * m22 - m12 * m12
         accel = (m22 * rhs1 - m12 * rhs2) / determinant
         angular = (m11 * rhs2 - m12 * rhs1) / determinant

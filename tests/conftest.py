@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
+import torch._dynamo  # noqa: F401 - before any dm_control import: see envs/__init__.py
+
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 from p2t_torch.synthetic import image_like_demonstrations, known_observer_system, simulate_known_observer
 

@@ -83,7 +83,7 @@ def solve_dare(a: torch.Tensor, b: torch.Tensor, q: torch.Tensor, r: torch.Tenso
         if float(change.max()) <= tol:
             break
     if not bool(torch.isfinite(h_k).all()):
-        raise SolverError("solve_dare (SDA): diverged; is (A, B) stabilisable and (Q, A) detectable?")
+        raise SolverError("solve_dare (SDA): diverged: (A, B) is not stabilisable or (Q, A) is not detectable")
     gain = torch.linalg.solve(r + b.mT @ h_k @ b, b.mT @ h_k @ a)
     radius = torch.linalg.eigvals(a - b @ gain).abs().amax(-1)
     if float(radius.max()) >= 1.0:

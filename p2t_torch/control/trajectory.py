@@ -1,0 +1,230 @@
+"""Trajectory optimisation and tracking: iLQR, finite-horizon (time-varying) LQR and a tracking policy.
+
+Costs are ``sum_{k<T} ½ (x_k - r_k)^T Q (x_k - r_k) + ½ u_k^T R u_k + ½ (x_T - r_T)^T Q_f (x_T - r_T)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.func import jacrev, vmap
+
+from p2t_torch.control.riccati import check_system, check_weight
+from p2t_torch.errors import OptionError, ShapeError, SolverError
+from p2t_torch.validation import check_finite, check_shape
+
+
+@dataclass(frozen=True)
+class TVLQRSolution:
+    """``u_k = -K_k x_k`` for ``x_{k+1} = A_k x_k + B_k u_k``; ``S_k`` the cost-to-go ``x^T S_k x``."""
+
+    K: torch.Tensor  # (T, m, n)
+    S: torch.Tensor  # (T + 1, n, n)
+
+
+def tvlqr(a: torch.Tensor, b: torch.Tensor, q: torch.Tensor, r: torch.Tensor, qf: torch.Tensor) -> TVLQRSolution:
+    """Finite-horizon discrete LQR along ``A_k (T, n, n)``, ``B_k (T, n, m)`` by the backward Riccati recursion
+
+    ``K_k = (R + B_k^T S_{k+1} B_k)^{-1} B_k^T S_{k+1} A_k``, ``S_k = Q + A_k^T S_{k+1} (A_k - B_k K_k)``,
+    ``S_T = Q_f``.
+    """
+    if a.ndim != 3:
+        raise ShapeError(f"A: expected shape (T, n, n), found {tuple(a.shape)}")
+    n, m = check_system(a, b)
+    check_weight(q, n, "Q", definite=False)
+    check_weight(r, m, "R", definite=True)
+    check_weight(qf, n, "Qf", definite=False)
+    horizon = a.shape[0]
+    gains, costs = [], [qf]
+    s = qf
+    for k in reversed(range(horizon)):
+        gain = torch.linalg.solve(r + b[k].mT @ s @ b[k], b[k].mT @ s @ a[k])
+        s = q + a[k].mT @ s @ (a[k] - b[k] @ gain)
+        s = 0.5 * (s + s.mT)
+        gains.append(gain)
+        costs.append(s)
+    return TVLQRSolution(K=torch.stack(gains[::-1]), S=torch.stack(costs[::-1]))
+
+
+@dataclass(frozen=True)
+class ILQRResult:
+    """A locally optimal trajectory: ``states (T+1, n)``, ``controls (T, m)``, feedback ``gains (T, m, n)``
+    (``u = u_k + K_k (x - x_k)`` in the physical control), ``cost``, ``iterations``, ``converged``."""
+
+    states: torch.Tensor
+    controls: torch.Tensor
+    gains: torch.Tensor
+    cost: float
+    iterations: int
+    converged: bool
+
+
+def _squash(v: torch.Tensor, limit: float | None) -> torch.Tensor:
+    return v if limit is None else limit * torch.tanh(v / limit)
+
+
+def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: torch.Tensor, U0: torch.Tensor,
+         Q: torch.Tensor, R: torch.Tensor, Qf: torch.Tensor, x_ref: torch.Tensor, *, control_limit: float | None = None,
+         max_iter: int = 200, tol: float = 1e-7, regularisation: float = 1e-6) -> ILQRResult:
+    """Iterative LQR (Gauss-Newton DDP) with backtracking line search and Levenberg-Marquardt regularisation.
+
+    Control bounds ``|u| <= control_limit`` are handled by squashing, ``u = c tanh(v / c)``: the solver
+    optimises the unbounded ``v`` (so every iterate is feasible) and the cost is on the physical ``u``.
+
+    Args:
+        dynamics: discrete ``F(x (n,), u (m,)) -> (n,)``, differentiable.
+        x0: ``(n,)``. U0: initial controls ``(T, m)``.
+        Q, R, Qf: weights ``(n, n)``, ``(m, m)``, ``(n, n)``.
+        x_ref: reference ``(n,)`` (a goal) or ``(T + 1, n)``.
+
+    Raises:
+        SolverError: when no decrease can be found from the first iterate (non-finite rollouts).
+    """
+    n = check_shape(x0, (None,), "x0").shape[0]
+    check_shape(U0, (None, None), "U0")
+    horizon, m = U0.shape
+    check_weight(Q, n, "Q", definite=False)
+    check_weight(R, m, "R", definite=True)
+    check_weight(Qf, n, "Qf", definite=False)
+    for tensor, name in ((x0, "x0"), (U0, "U0")):
+        check_finite(tensor, name)
+    if control_limit is not None and not control_limit > 0:
+        raise OptionError(f"control_limit: expected a number > 0, found {control_limit!r}")
+    reference = x_ref.expand(horizon + 1, n) if x_ref.ndim == 1 else check_shape(x_ref, (horizon + 1, n), "x_ref")
+    if control_limit is not None:
+        inner = (U0 / control_limit).clamp(-0.999, 0.999)
+        V = control_limit * torch.atanh(inner)
+    else:
+        V = U0.clone()
+
+    def step(x, v):
+        return dynamics(x, _squash(v, control_limit))
+
+    jacobians = vmap(jacrev(step, argnums=(0, 1)))
+
+    def rollout(v_nominal, x_nominal=None, k_ff=None, k_fb=None, alpha=1.0):
+        xs, vs = [x0], []
+        for k in range(horizon):
+            v = v_nominal[k]
+            if k_ff is not None:
+                v = v + alpha * k_ff[k] + k_fb[k] @ (xs[-1] - x_nominal[k])
+            vs.append(v)
+            xs.append(step(xs[-1], v))
+        return torch.stack(xs), torch.stack(vs)
+
+    def total_cost(xs, vs):
+        error = xs - reference
+        u = _squash(vs, control_limit)
+        running = 0.5 * ((error[:-1] @ Q) * error[:-1]).sum() + 0.5 * ((u @ R) * u).sum()
+        return float(running + 0.5 * error[-1] @ Qf @ error[-1])
+
+    X, V = rollout(V)
+    cost = total_cost(X, V)
+    if not math.isfinite(cost):
+        raise SolverError("ilqr: the initial rollout is not finite")
+    mu = regularisation
+    converged = False
+    iterations = 0
+    gains_v = torch.zeros(horizon, m, n, dtype=x0.dtype)
+    for iterations in range(1, max_iter + 1):  # noqa: B007 - the count is reported
+        a, b = jacobians(X[:-1], V)
+        # Derivatives of the cost in (x, v): Gauss-Newton on the squashed control.
+        du_dv = torch.ones_like(V) if control_limit is None else 1.0 - torch.tanh(V / control_limit) ** 2
+        u = _squash(V, control_limit)
+        lx = (X - reference) @ Q.mT
+        lu = (u @ R.mT) * du_dv
+        luu = du_dv.unsqueeze(-1) * R * du_dv.unsqueeze(-2)
+        vx, vxx = (X[-1] - reference[-1]) @ Qf.mT, Qf
+        k_ff, k_fb = torch.zeros_like(V), torch.zeros(horizon, m, n, dtype=x0.dtype)
+        failed = False
+        for k in reversed(range(horizon)):
+            qx = lx[k] + a[k].mT @ vx
+            qu = lu[k] + b[k].mT @ vx
+            qxx = Q + a[k].mT @ vxx @ a[k]
+            quu = luu[k] + b[k].mT @ vxx @ b[k] + mu * torch.eye(m, dtype=x0.dtype)
+            qux = b[k].mT @ vxx @ a[k]
+            factor, info = torch.linalg.cholesky_ex(quu)
+            if int(info) != 0:
+                failed = True
+                break
+            k_ff[k] = -torch.cholesky_solve(qu.unsqueeze(-1), factor).squeeze(-1)
+            k_fb[k] = -torch.cholesky_solve(qux, factor)
+            vx = qx + k_fb[k].mT @ quu @ k_ff[k] + k_fb[k].mT @ qu + qux.mT @ k_ff[k]
+            vxx = qxx + k_fb[k].mT @ quu @ k_fb[k] + k_fb[k].mT @ qux + qux.mT @ k_fb[k]
+            vxx = 0.5 * (vxx + vxx.mT)
+        if failed:
+            mu = max(mu * 10.0, 1e-6)
+            continue
+        accepted = False
+        for alpha in (1.0, 0.5, 0.25, 0.1, 0.05, 0.01, 0.001):
+            X_new, V_new = rollout(V, X, k_ff, k_fb, alpha)
+            new_cost = total_cost(X_new, V_new)
+            if math.isfinite(new_cost) and new_cost < cost:  # plain decrease: the steps are Gauss-Newton
+                accepted = True
+                break
+        if not accepted:
+            mu = max(mu * 10.0, 1e-6)
+            if mu > 1e10:
+                break
+            continue
+        improvement = cost - new_cost
+        X, V, cost, gains_v = X_new, V_new, new_cost, k_fb
+        mu = max(mu / 3.0, regularisation)
+        if improvement <= tol * max(cost, 1.0):
+            converged = True
+            break
+    du_dv = torch.ones_like(V) if control_limit is None else 1.0 - torch.tanh(V / control_limit) ** 2
+    return ILQRResult(states=X, controls=_squash(V, control_limit), gains=du_dv.unsqueeze(-1) * gains_v,
+                      cost=cost, iterations=iterations, converged=converged)
+
+
+class TrajectoryTracker(nn.Module):
+    """``u_k = clip(u_ref_k - K_k (x̂_k - x_ref_k))`` with ``x̂`` from a filter (an EKF for swing-up).
+
+    Interface as :class:`~p2t_torch.control.LQGPolicy`: ``reset(x̂_0) -> u_0``, ``step(y_{k+1}) -> u_{k+1}``;
+    after the reference ends it keeps the last gain and reference.
+
+    Args:
+        filter: a Kalman filter or EKF with ``reset``/``step(u, y)``.
+        states: ``x_ref (T + 1, n)``; controls: ``u_ref (T, m)``; gains: ``K_k (T, m, n)``.
+        limit: ``|u| <= limit`` or ``None``.
+    """
+
+    def __init__(self, filter: nn.Module, states: torch.Tensor, controls: torch.Tensor, gains: torch.Tensor,
+                 limit: float | None = None):
+        super().__init__()
+        horizon, m = controls.shape
+        check_shape(states, (horizon + 1, None), "states")
+        check_shape(gains, (horizon, m, states.shape[1]), "gains")
+        self.filter, self.limit = filter, limit
+        self.register_buffer("x_ref", states.clone())
+        self.register_buffer("u_ref", controls.clone())
+        self.register_buffer("K", gains.clone())
+        self.time = 0
+        self.register_buffer("last_control", controls.new_zeros(0, m), persistent=False)
+
+    @property
+    def estimate(self) -> torch.Tensor:
+        return self.filter.mean
+
+    def _control(self) -> torch.Tensor:
+        k = min(self.time, self.u_ref.shape[0] - 1)
+        u = self.u_ref[k] - (self.filter.mean - self.x_ref[min(self.time, self.x_ref.shape[0] - 1)]) @ self.K[k].mT
+        if self.limit is not None:
+            u = u.clamp(-self.limit, self.limit)
+        self.last_control = u
+        return u
+
+    def reset(self, initial_estimate: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
+        self.time = 0
+        self.filter.reset(initial_estimate, cov)
+        return self._control()
+
+    def step(self, measurement: torch.Tensor) -> torch.Tensor:
+        self.filter.step(self.last_control, measurement)
+        self.time += 1
+        return self._control()
