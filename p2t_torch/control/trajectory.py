@@ -76,7 +76,8 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
     optimises the unbounded ``v`` (so every iterate is feasible) and the cost is on the physical ``u``.
 
     Args:
-        dynamics: discrete ``F(x (n,), u (m,)) -> (n,)``, differentiable.
+        dynamics: discrete ``F(x, u)``, differentiable, on single vectors ``(n,), (m,)`` and on batches
+            ``(S, n), (S, m)`` (the line search rolls out all step sizes as one batch).
         x0: ``(n,)``. U0: initial controls ``(T, m)``.
         Q, R, Qf: weights ``(n, n)``, ``(m, m)``, ``(n, n)``.
         x_ref: reference ``(n,)`` (a goal) or ``(T + 1, n)``.
@@ -106,24 +107,31 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
 
     jacobians = vmap(jacrev(step, argnums=(0, 1)))
 
-    def rollout(v_nominal, x_nominal=None, k_ff=None, k_fb=None, alpha=1.0):
-        xs, vs = [x0], []
+    step_sizes = torch.tensor([1.0, 0.5, 0.25, 0.1, 0.05, 0.01, 0.001], dtype=x0.dtype)
+
+    def rollout(v_nominal, x_nominal=None, k_ff=None, k_fb=None):
+        """Rollouts for every step size at once: states ``(S, T+1, n)``, controls ``(S, T, m)``."""
+        count = 1 if k_ff is None else step_sizes.shape[0]
+        x = x0.expand(count, n)
+        xs, vs = [x], []
         for k in range(horizon):
-            v = v_nominal[k]
+            v = v_nominal[k].expand(count, m)
             if k_ff is not None:
-                v = v + alpha * k_ff[k] + k_fb[k] @ (xs[-1] - x_nominal[k])
+                v = v + step_sizes.unsqueeze(1) * k_ff[k] + (x - x_nominal[k]) @ k_fb[k].mT
+            x = step(x, v)
             vs.append(v)
-            xs.append(step(xs[-1], v))
-        return torch.stack(xs), torch.stack(vs)
+            xs.append(x)
+        return torch.stack(xs, 1), torch.stack(vs, 1)
 
     def total_cost(xs, vs):
+        """Costs of rollouts ``(S, T+1, n)``, ``(S, T, m)``: shape ``(S,)``."""
         error = xs - reference
         u = _squash(vs, control_limit)
-        running = 0.5 * ((error[:-1] @ Q) * error[:-1]).sum() + 0.5 * ((u @ R) * u).sum()
-        return float(running + 0.5 * error[-1] @ Qf @ error[-1])
+        running = 0.5 * ((error[:, :-1] @ Q) * error[:, :-1]).sum((1, 2)) + 0.5 * ((u @ R) * u).sum((1, 2))
+        return running + 0.5 * ((error[:, -1] @ Qf) * error[:, -1]).sum(1)
 
-    X, V = rollout(V)
-    cost = total_cost(X, V)
+    X, V = (t[0] for t in rollout(V))
+    cost = float(total_cost(X[None], V[None])[0])
     if not math.isfinite(cost):
         raise SolverError("ilqr: the initial rollout is not finite")
     mu = regularisation
@@ -159,14 +167,14 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
         if failed:
             mu = max(mu * 10.0, 1e-6)
             continue
-        accepted = False
-        for alpha in (1.0, 0.5, 0.25, 0.1, 0.05, 0.01, 0.001):
-            X_new, V_new = rollout(V, X, k_ff, k_fb, alpha)
-            new_cost = total_cost(X_new, V_new)
-            if math.isfinite(new_cost) and new_cost < cost:  # plain decrease: the steps are Gauss-Newton
-                accepted = True
-                break
-        if not accepted:
+        # Line search over all step sizes in one batched rollout; keep the best that decreases the cost.
+        candidates_x, candidates_v = rollout(V, X, k_ff, k_fb)
+        costs = total_cost(candidates_x, candidates_v)
+        costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, math.inf))
+        best = int(costs.argmin())
+        new_cost = float(costs[best])
+        X_new, V_new = candidates_x[best], candidates_v[best]
+        if not new_cost < cost:
             mu = max(mu * 10.0, 1e-6)
             if mu > 1e10:
                 break
