@@ -75,9 +75,9 @@ def test_iterative_solvers_agree_with_cvxpy(noisy_small_problem, options):
 
 def test_inactive_constraint_changes_nothing(noisy_small_problem):
     system = noisy_small_problem[0]
-    free = _fit(noisy_small_problem, "admm", l1=0.1, gain=system.K)
+    free = _fit(noisy_small_problem, "fista", l1=0.1, gain=system.K)
     assert free.spectral_norm < 10.0  # so a ball of radius 10 is inactive
-    constrained = _fit(noisy_small_problem, "admm", l1=0.1, max_norm=10.0, gain=system.K)
+    constrained = _fit(noisy_small_problem, "fista", l1=0.1, max_norm=10.0, gain=system.K)
     assert constrained.objective == pytest.approx(free.objective, rel=1e-7)
     assert constrained.spectral_norm == pytest.approx(free.spectral_norm, rel=1e-4)
 
