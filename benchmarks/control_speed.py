@@ -17,10 +17,10 @@ import scipy.linalg
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.report import write_section  # noqa: E402
 from envs.cartpole_model import CartPoleParameters, discrete_cartpole  # noqa: E402
 from p2t_torch.control import ExtendedKalmanFilter, dare_residual, dlqr, linearize, solve_dare  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 SECTION = "## Control speed (`benchmarks/control_speed.py`)"
 f64 = dict(dtype=torch.float64)
 
@@ -136,15 +136,7 @@ def main() -> None:
              "|---|---|---|---|---|---|", *rows]
     table = "\n".join(lines) + "\n"
     print(table)
-    output = ROOT / "BENCHMARKS.md"
-    text = output.read_text() if output.exists() else "# Benchmarks\n"
-    if SECTION in text:
-        start = text.index(SECTION)
-        end = text.find("\n## ", start + len(SECTION))
-        text = text[:start] + table + (text[end + 1:] if end != -1 else "")
-    else:
-        text = text.rstrip() + "\n\n" + table
-    output.write_text(text)
+    write_section(SECTION, table)
 
 
 if __name__ == "__main__":

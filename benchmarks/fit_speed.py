@@ -20,6 +20,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from benchmarks.report import write_section  # noqa: E402
+
 SECTION = "## Fit speed (`benchmarks/fit_speed.py`)"
 
 CASE_SCRIPT = r"""
@@ -128,16 +131,7 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
         scs = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
         for case, result in group:
             lines.append(_format(case, result, reference, scs[0] if scs else None))
-    table = "\n".join(lines) + "\n"
-    text = output.read_text() if output.exists() else "# Benchmarks\n\n"
-    if SECTION in text:
-        start = text.index(SECTION)
-        end = text.find("\n## ", start + len(SECTION))
-        text = text[:start] + table + (text[end + 1:] if end != -1 else "")
-    else:
-        text = text.rstrip() + "\n\n" + table
-    output.write_text(text)
-    print(f"wrote {output}")
+    write_section(SECTION, "\n".join(lines) + "\n", output)
 
 
 if __name__ == "__main__":
