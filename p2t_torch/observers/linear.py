@@ -248,8 +248,7 @@ class LinearObserver(nn.Module):
             check_finite(inputs, "inputs")
         work = dict(dtype=torch.float64, device=observations.device)
         future_images = observations[:, 1:]
-        lowest, highest = torch.aminmax(future_images.reshape(-1, self.obs_dim), dim=0)
-        kept = highest != lowest
+        kept = (future_images != future_images[0, 0]).any(dim=1).any(dim=0)  # varies somewhere; no copy
         n, m = self.state_dim, self.input_dim
         problem = ObserverProblem(
             states=states[:, :-1].reshape(-1, n).to(**work),

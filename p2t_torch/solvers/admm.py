@@ -102,7 +102,11 @@ class _ThetaStep:
 
 def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
                rho: float | None = None, relaxation: float = 1.6) -> ObserverSolution:
-    """Solve ``problem`` to a relative duality gap ``tol``, warm-started from the closed form.
+    """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
+
+    The warm start is the θ-step from zero with a tiny penalty (``1e-6`` of the mean squared pixel):
+    the ridge solution of the reduced problem, from the same factorisation machinery, so the pixel
+    Gram is built only once.
 
     Args:
         rho: initial penalty; default ``l1 / mean|L_warm|`` (the soft threshold ``l1 / rho`` then sits at
@@ -111,15 +115,19 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     """
     if problem.l1 == 0 and problem.max_norm is None:
         return dataclasses.replace(solve_closed_form(problem), gap=0.0)
-    warm = warm_start(problem)
     if problem.l1 == 0:  # exact reduction to S alone: n^2 variables
-        return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
+        return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)
+    pixels = problem.pixels
+    tiny = 1e-6 * float(pixels.square().sum()) / max(pixels.shape[1], 1) + 1e-12
+    n, k_state = problem.state_dim, reduced.states.shape[1]
+    zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
+    start = _ThetaStep(reduced, tiny)(*zeros)
     if rho is None:
-        typical = float(warm.L.abs().mean()) if warm.L.numel() else 1.0
+        typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
         rho = problem.l1 / max(typical, 1e-12)
     theta_step = _ThetaStep(reduced, rho)
-    psi = reduced.prox(*reduced.start(warm), 0.0)
+    psi = reduced.prox(*start, 0.0)
     dual = tuple(torch.zeros_like(v) for v in psi)
     primal, gap = reduced.primal_and_gap(*psi)
     floor = reduced.floor()
