@@ -39,11 +39,27 @@ observer = LinearObserver(state_dim=4, obs_dim=case["height"] * case["width"])
 options = dict(case["options"])
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
-    observer.fit(estimates, None, images, solver=case["solver"], **options)
-report = observer.fit_report.as_dict()
+    if case.get("all_pixels"):  # cvxpy as a user would pose it directly: every pixel, none dropped
+        import dataclasses
+        from p2t_torch.linalg import spectral_norm
+        from p2t_torch.regression import objective
+        from p2t_torch.solvers.conic import solve_cvxpy
+        start = time.perf_counter()
+        problem, _ = observer._build_problem(estimates, None, images, l1=options["l1"], ridge=0.0,
+                                             max_norm=options["max_norm"], gain=None, weight=None)
+        problem = dataclasses.replace(problem, pixels=images[:, 1:].reshape(problem.num_samples, -1).double())
+        solution = solve_cvxpy(problem, backend="SCS", tol=options["tol"])
+        report = dict(solver="cvxpy-scs (all pixels)", objective=objective(problem, solution),
+                      iterations=solution.iterations, seconds=time.perf_counter() - start,
+                      spectral_norm=float(spectral_norm(solution.A)), gap=None,
+                      kept_pixels=problem.pixels.shape[1])
+    else:
+        observer.fit(estimates, None, images, solver=case["solver"], **options)
+        report = observer.fit_report.as_dict()
+if not case.get("all_pixels"):
+    report["nonzero_L"] = int((observer.L.detach() != 0).sum())
 notable = ("inaccurate", "stopped")
 report["warnings"] = [str(w.message)[:120] for w in caught if any(word in str(w.message) for word in notable)]
-report["nonzero_L"] = int((observer.L.detach() != 0).sum())
 report["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print("RESULT " + json.dumps(report))
 """
@@ -74,9 +90,9 @@ def main() -> None:
     for trajectories, height, width in comparisons:
         group = []
         for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-5}),
-                                ("cvxpy-clarabel", {"tol": 1e-8})):
+                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-5})):
             case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
-                        options={**stability, **options})
+                        options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all")
             result = run_case(case, args.timeout)
             print(f"{trajectories}x150 samples, {height}x{width} px, {solver}: {result}", flush=True)
             group.append((case, result))
@@ -99,17 +115,20 @@ def main() -> None:
     write_markdown(rows, args.output, quick=args.quick)
 
 
-def _format(case: dict, result: dict, reference: float | None, baseline_seconds: float | None) -> str:
+def _format(case: dict, result: dict, reference: float | None, baseline_seconds: float | None,
+            all_pixels_seconds: float | None) -> str:
     options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items() if k != "tol")
     size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
     if "error" in result:
-        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | |"
+        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | |"
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
     speedup = "" if not baseline_seconds else f"{baseline_seconds / result['seconds']:.0f}x"
+    speedup_all = "" if not all_pixels_seconds else f"{all_pixels_seconds / result['seconds']:.0f}x"
     gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
     note = "; ".join(result.get("warnings", []))[:80]
     return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.2f} | "
-            f"{speedup} | {result['objective']:.6f} | {relative} | {gap} | {result['spectral_norm']:.6f} | "
+            f"{speedup} | {speedup_all} | {result['objective']:.6f} | {relative} | {gap} | "
+            f"{result['spectral_norm']:.6f} | "
             f"{result['peak_rss_mib']:.0f} | {result['iterations']} {note} |")
 
 
@@ -120,17 +139,20 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
              f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
              "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
              "(column *gap*, default `tol = 1e-3`). *vs best* is the objective relative to the lowest of the row "
-             "group; *speed-up* is cvxpy/SCS's time over this row's. Peak memory is the whole process's max RSS "
+             "group; *speed-up* is cvxpy/SCS's time over this row's, with SCS given the kept pixels (as "
+             "`fit(solver='cvxpy-scs')` does) or every pixel (*cvxpy-scs-all*: the problem as a user would write it "
+             "in cvxpy). Peak memory is the whole process's max RSS "
              "(about 500 MiB of it is Python + torch).", "",
-             "| samples x pixels | solver | problem | time (s) | speed-up vs SCS | objective | vs best | gap | "
-             "spectral norm | peak MiB | iterations |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| samples x pixels | solver | problem | time (s) | speed-up vs SCS | vs SCS on all pixels | objective | "
+             "vs best | gap | spectral norm | peak MiB | iterations |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, group in rows:
         valid = [r["objective"] for _, r in group if "objective" in r]
         reference = min(valid) if valid and kind == "compare" else None
         scs = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
+        scs_all = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs-all" and "seconds" in r]
         for case, result in group:
-            lines.append(_format(case, result, reference, scs[0] if scs else None))
+            lines.append(_format(case, result, reference, scs[0] if scs else None, scs_all[0] if scs_all else None))
     write_section(SECTION, "\n".join(lines) + "\n", output)
 
 

@@ -13,7 +13,7 @@ def write_section(title: str, table: str, output: Path = BENCHMARKS) -> None:
     if title in text:
         start = text.index(title)
         end = text.find("\n## ", start + len(title))
-        text = text[:start] + table + (text[end + 1:] if end != -1 else "")
+        text = text[:start] + table + ("\n" + text[end + 1:] if end != -1 else "")
     else:
         text = text.rstrip() + "\n\n" + table
     output.write_text(text)
