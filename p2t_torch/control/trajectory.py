@@ -69,7 +69,8 @@ def _squash(v: torch.Tensor, limit: float | None) -> torch.Tensor:
 
 def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: torch.Tensor, U0: torch.Tensor,
          Q: torch.Tensor, R: torch.Tensor, Qf: torch.Tensor, x_ref: torch.Tensor, *, control_limit: float | None = None,
-         max_iter: int = 200, tol: float = 1e-7, regularisation: float = 1e-6) -> ILQRResult:
+         state_penalty: Callable[[torch.Tensor], torch.Tensor] | None = None, max_iter: int = 200, tol: float = 1e-7,
+         regularisation: float = 1e-6) -> ILQRResult:
     """Iterative LQR (Gauss-Newton DDP) with backtracking line search and Levenberg-Marquardt regularisation.
 
     Control bounds ``|u| <= control_limit`` are handled by squashing, ``u = c tanh(v / c)``: the solver
@@ -81,6 +82,9 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
         x0: ``(n,)``. U0: initial controls ``(T, m)``.
         Q, R, Qf: weights ``(n, n)``, ``(m, m)``, ``(n, n)``.
         x_ref: reference ``(n,)`` (a goal) or ``(T + 1, n)``.
+        state_penalty: an extra running cost ``c(x (n,)) -> ()`` on ``x_1..x_T`` (for instance a soft rail
+            limit), convex or not; its gradient and Gauss-Newton-safe Hessian (eigenvalues clipped at 0)
+            come from autograd.
 
     Raises:
         SolverError: when no decrease can be found from the first iterate (non-finite rollouts).
@@ -128,7 +132,13 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
         error = xs - reference
         u = _squash(vs, control_limit)
         running = 0.5 * ((error[:, :-1] @ Q) * error[:, :-1]).sum((1, 2)) + 0.5 * ((u @ R) * u).sum((1, 2))
+        if state_penalty is not None:
+            running = running + vmap(vmap(state_penalty))(xs[:, 1:]).sum(1)
         return running + 0.5 * ((error[:, -1] @ Qf) * error[:, -1]).sum(1)
+
+    if state_penalty is not None:
+        penalty_gradient = vmap(torch.func.grad(state_penalty))
+        penalty_hessian = vmap(torch.func.hessian(state_penalty))
 
     X, V = (t[0] for t in rollout(V))
     cost = float(total_cost(X[None], V[None])[0])
@@ -144,15 +154,23 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
         du_dv = torch.ones_like(V) if control_limit is None else 1.0 - torch.tanh(V / control_limit) ** 2
         u = _squash(V, control_limit)
         lx = (X - reference) @ Q.mT
+        lxx = Q.expand(horizon + 1, n, n)
+        if state_penalty is not None:  # on x_1..x_T, the states that the controls reach
+            values, vectors = torch.linalg.eigh(penalty_hessian(X[1:]))
+            lx = lx + torch.cat([torch.zeros_like(X[:1]), penalty_gradient(X[1:])])
+            convexified = (vectors * values.clamp(min=0).unsqueeze(-2)) @ vectors.mT
+            lxx = lxx + torch.cat([torch.zeros_like(Q)[None], convexified])
         lu = (u @ R.mT) * du_dv
         luu = du_dv.unsqueeze(-1) * R * du_dv.unsqueeze(-2)
         vx, vxx = (X[-1] - reference[-1]) @ Qf.mT, Qf
+        if state_penalty is not None:
+            vx, vxx = vx + lx[-1] - (X[-1] - reference[-1]) @ Q.mT, vxx + lxx[-1] - Q
         k_ff, k_fb = torch.zeros_like(V), torch.zeros(horizon, m, n, dtype=x0.dtype)
         failed = False
         for k in reversed(range(horizon)):
             qx = lx[k] + a[k].mT @ vx
             qu = lu[k] + b[k].mT @ vx
-            qxx = Q + a[k].mT @ vxx @ a[k]
+            qxx = lxx[k] + a[k].mT @ vxx @ a[k]
             quu = luu[k] + b[k].mT @ vxx @ b[k] + mu * torch.eye(m, dtype=x0.dtype)
             qux = b[k].mT @ vxx @ a[k]
             factor, info = torch.linalg.cholesky_ex(quu)

@@ -79,3 +79,20 @@ def test_tvlqr_tracking_with_an_ekf_keeps_the_error_bounded_under_noise(paper_sw
     # Measured: at most 0.11 m and 0.09 rad off the reference over the swing-up, 0.02 rad at the end.
     assert float(worst[0]) < 0.2 and float(worst[1]) < 0.2  # metres, radians: bounded throughout
     assert float((x[:, 1]).abs().max()) < 0.1  # and upright at the end
+
+
+def test_ilqr_state_penalty_shapes_the_trajectory():
+    # A double integrator driven to x = 1 overshoots (to 1.037) without a penalty; a soft wall at 1.005 stops that.
+    dt = 0.1
+
+    def dynamics(x, u):
+        return torch.stack([x[..., 0] + dt * x[..., 1], x[..., 1] + dt * u[..., 0]], dim=-1)
+
+    q, r, qf = torch.diag(torch.tensor([10.0, 0.0], **f64)), 1e-3 * torch.eye(1, **f64), 1e3 * torch.eye(2, **f64)
+    goal = torch.tensor([1.0, 0.0], **f64)
+    plain = ilqr(dynamics, torch.zeros(2, **f64), torch.zeros(30, 1, **f64), q, r, qf, goal)
+    walled = ilqr(dynamics, torch.zeros(2, **f64), torch.zeros(30, 1, **f64), q, r, qf, goal,
+                  state_penalty=lambda x: 1e5 * torch.relu(x[0] - 1.005) ** 2)
+    assert float(plain.states[:, 0].max()) > 1.03
+    assert float(walled.states[:, 0].max()) < 1.015
+    assert float((walled.states[-1] - goal).abs().max()) < 1e-2
