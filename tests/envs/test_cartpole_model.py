@@ -67,3 +67,16 @@ def test_mass_scaling_and_force_limit():
     f = cartpole_dynamics(nominal)
     assert torch.equal(f(torch.zeros(4), torch.tensor([50.0])), f(torch.zeros(4), torch.tensor([10.0])))
     assert float(wrap_angle(torch.tensor(3 * math.pi / 2))) == pytest.approx(-math.pi / 2)
+
+
+def test_dm_control_swing_up_within_the_force_limit_in_3_s():
+    # The shortest horizon at which this planner reached upright (on a 0.1 s grid): 3.0 s = 90 steps at
+    # 30 Hz. From 2.5 to 2.9 s it stalled short of upright: an upper bound on what ±10 N allows.
+    from envs.swing_up import plan_swing_up
+
+    params = CartPoleParameters.dm_control()
+    plan = plan_swing_up(params, seconds=3.0)
+    final = plan.states[-1]
+    assert float(final[:2].abs().max()) < 1e-2 and float(final[2:].abs().max()) < 5e-2
+    assert float(plan.controls.abs().max()) <= params.force_limit
+    assert float(plan.states[:, 0].abs().max()) < 1.8  # the rail
