@@ -42,7 +42,7 @@ class _PixelSolve:
     eigenvalue, a float32 inverse was measured to stall the iteration.)
     """
 
-    def __init__(self, reduced: ReducedProblem, tau: float):
+    def __init__(self, reduced: ReducedProblem, tau: float, explicit: bool = True):
         self.reduced, self.tau = reduced, tau
         if reduced.gram_ll is not None:
             system = 2.0 * reduced.gram_ll
@@ -53,13 +53,20 @@ class _PixelSolve:
             system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
                             + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
         system.diagonal().add_(tau)
-        self.inverse = torch.cholesky_inverse(torch.linalg.cholesky(system))
+        self.factor = torch.linalg.cholesky(system)
+        # A one-off solve (the warm start) keeps the factor; the iteration's solver forms the inverse.
+        self.inverse = torch.cholesky_inverse(self.factor) if explicit else None
+
+    def apply(self, rhs: torch.Tensor) -> torch.Tensor:
+        if self.inverse is not None:
+            return self.inverse @ rhs
+        return torch.cholesky_solve(rhs, self.factor)
 
     def __call__(self, rhs: torch.Tensor) -> torch.Tensor:
         if self.reduced.gram_ll is not None:
-            return self.inverse @ rhs
+            return self.apply(rhs)
         reduced = self.reduced
-        inner = self.inverse @ reduced.project_pixels(rhs.mT)  # (τ I + 2 Π Y Y^T Π)^{-1} Π Y v
+        inner = self.apply(reduced.project_pixels(rhs.mT))  # (τ I + 2 Π Y Y^T Π)^{-1} Π Y v
         inner = inner - reduced.basis @ (reduced.basis.mT @ inner)
         return (rhs - 2.0 * reduced.pixels.mT @ inner) / self.tau
 
@@ -72,9 +79,9 @@ class _ThetaStep:
     the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
     """
 
-    def __init__(self, reduced: ReducedProblem, rho: float):
+    def __init__(self, reduced: ReducedProblem, rho: float, explicit: bool = True):
         self.reduced, self.rho = reduced, rho
-        self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge)
+        self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, explicit)
         if reduced.constrained:
             metric = reduced.metric
             self.coupling = 2.0 * self.solve_pixels(reduced.gram_lm)  # E (q, n)
@@ -122,7 +129,7 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     tiny = 1e-6 * float(pixels.square().sum()) / max(pixels.shape[1], 1) + 1e-12
     n, k_state = problem.state_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
-    start = _ThetaStep(reduced, tiny)(*zeros)
+    start = _ThetaStep(reduced, tiny, explicit=False)(*zeros)
     if rho is None:
         typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
         rho = problem.l1 / max(typical, 1e-12)
