@@ -14,7 +14,9 @@ Dim = int | None
 
 
 def _format_shape(shape: Sequence[Dim]) -> str:
-    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+    """``(3, *, 2)``; a single dimension keeps Python's trailing comma, ``(3,)``."""
+    parts = ["*" if s is None else str(s) for s in shape]
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
 
 def check_shape(tensor: Any, shape: Sequence[Dim], name: str) -> torch.Tensor:

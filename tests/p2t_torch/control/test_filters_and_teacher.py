@@ -99,3 +99,27 @@ def test_lqg_interface_matches_the_student():
     assert teacher.step(torch.zeros(5, 1, **f64)).shape == (5, 1)
     with pytest.raises(ValueError, match="gain"):
         LQGPolicy(KalmanFilter(a, b, c, w, v), torch.zeros(1, 3, **f64))
+
+
+def test_filter_and_planner_bad_input():
+    from p2t_torch.control import ilqr, tvlqr
+    from p2t_torch.errors import OptionError, ShapeError
+
+    a, b, c, w, v = _system()
+    with pytest.raises(ShapeError, match=r"C: expected shape \(p, 2\), found \(1, 3\)"):
+        KalmanFilter(a, b, torch.ones(1, 3, **f64), w, v)
+    with pytest.raises(OptionError, match="measurement_cov: expected a positive definite matrix"):
+        KalmanFilter(a, b, c, w, torch.zeros(1, 1, **f64))
+    with pytest.raises(OptionError, match="process_cov: expected a positive semi-definite matrix"):
+        KalmanFilter(a, b, c, -w, v)
+    kf = KalmanFilter(a, b, c, w, v)
+    with pytest.raises(ShapeError, match=r"mean: expected shape \(\*, 2\), found \(3,\)"):
+        kf.reset(torch.zeros(3, **f64))
+    with pytest.raises(ShapeError, match=r"A: expected shape \(T, n, n\), found \(2, 2\)"):
+        tvlqr(a, b, w, v, w)
+    with pytest.raises(ShapeError, match=r"x_ref: expected shape \(6, 2\), found \(5, 2\)"):
+        ilqr(lambda x, u: a @ x + b @ u, torch.zeros(2, **f64), torch.zeros(5, 1, **f64), w, v, w,
+             torch.zeros(5, 2, **f64))
+    with pytest.raises(ValueError, match="x0: 1 non-finite value"):
+        ilqr(lambda x, u: a @ x + b @ u, torch.tensor([math.nan, 0.0], **f64), torch.zeros(5, 1, **f64), w, v, w,
+             torch.zeros(2, **f64))
