@@ -1,0 +1,68 @@
+"""The fast renderer: deterministic, sized right, sparse in the clean look, geometry consistent."""
+
+import numpy as np
+import pytest
+from dm_control import suite
+
+from envs.rendering import CartPoleRenderer, to_float
+from p2t_torch.errors import OptionError
+
+
+@pytest.fixture(scope="module")
+def physics():
+    return suite.load("cartpole", "balance").physics
+
+
+def _frame(physics, renderer, position=0.0, angle=0.0):
+    with physics.reset_context():
+        physics.named.data.qpos["slider"] = position
+        physics.named.data.qpos["hinge_1"] = angle
+    return renderer.render(physics.data.ptr)
+
+
+def test_deterministic_sized_and_sparse(physics):
+    renderer = CartPoleRenderer(physics.model.ptr, height=30, width=40)
+    first, second = _frame(physics, renderer), _frame(physics, renderer)
+    assert first.shape == (30, 40) and first.dtype == np.uint8
+    assert np.array_equal(first, second)
+    assert 0.005 < float((first > 0).mean()) < 0.2  # sparse: a few percent of pixels light up
+    assert int(first[0, 0]) == 0  # black background
+
+
+def test_moving_the_cart_right_moves_the_bright_pixels_right(physics):
+    renderer = CartPoleRenderer(physics.model.ptr, height=30, width=40)
+    columns = np.arange(40)
+    centroids = []
+    for position in (-0.5, 0.0, 0.5):
+        frame = _frame(physics, renderer, position).astype(float)
+        centroids.append(float((frame.sum(0) * columns).sum() / frame.sum()))
+    assert centroids[0] < centroids[1] < centroids[2]
+
+
+def test_tilting_the_pole_right_moves_its_tip_right(physics):
+    renderer = CartPoleRenderer(physics.model.ptr, height=60, width=80)
+    upright, tilted = _frame(physics, renderer, 0.0, 0.0), _frame(physics, renderer, 0.0, 0.4)
+    top_rows = slice(0, 25)  # above the cart: only the pole
+    columns = np.arange(80)
+    centroid = lambda f: float((f[top_rows].astype(float).sum(0) * columns).sum() / f[top_rows].sum())  # noqa: E731
+    assert centroid(tilted) > centroid(upright) + 2
+
+
+def test_default_look_is_not_sparse_and_physics_model_is_untouched(physics):
+    before = physics.model.geom_rgba.copy()
+    clean = CartPoleRenderer(physics.model.ptr, height=30, width=40)
+    default = CartPoleRenderer(physics.model.ptr, height=30, width=40, look="default")
+    assert np.array_equal(physics.model.geom_rgba, before)
+    assert float((_frame(physics, default) > 0).mean()) > float((_frame(physics, clean) > 0).mean())
+
+
+def test_bad_options(physics):
+    with pytest.raises(OptionError, match="follows the cart"):
+        CartPoleRenderer(physics.model.ptr, camera="lookatcart")
+    with pytest.raises(OptionError, match="no camera named 'side'"):
+        CartPoleRenderer(physics.model.ptr, camera="side")
+    with pytest.raises(OptionError, match=r"look: unknown option 'dark'"):
+        CartPoleRenderer(physics.model.ptr, look="dark")
+    with pytest.raises(OptionError, match="expected uint8"):
+        to_float(np.zeros((2, 2), dtype=np.float64))
+    assert to_float(np.array([[0, 255]], dtype=np.uint8)).tolist() == [[0.0, 1.0]]
