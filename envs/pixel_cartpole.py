@@ -1,0 +1,143 @@
+"""dm-control's cart-pole as a pixel environment: camera frames for students, privileged state for teachers.
+
+The plant is dm-control's MuJoCo model (RK4), run at a configurable control rate with physics
+sub-steps, masses scaled away from the nominal model, process noise on the applied force and
+quantised encoders for the teacher, after the paper's simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from dm_control import suite
+
+from envs.cartpole_model import wrap_angle
+from envs.rendering import CartPoleRenderer, Look
+from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_choice
+
+GEAR = 10.0  # cartpole.xml: motor gear 10 on ctrl in [-1, 1]
+
+
+@dataclass(frozen=True)
+class PixelCartPoleConfig:
+    """Settings (paper defaults).
+
+    Attributes:
+        task: dm-control's ``"balance"`` or ``"swingup"`` domain task (model and start).
+        control_rate: Hz (60 balance, 30 swing-up in the paper).
+        physics_step: MuJoCo's time step; ``1 / (control_rate * physics_step)`` must be an integer.
+        mass_scale: cart and pole masses (and inertia) times this over the nominal model (paper: 1.05).
+        force_noise: the applied force gets ``force_noise / sqrt(dt) * N(0, 1)`` on top (N; paper: 0.05).
+        encoder_counts: quantisation of the teacher's encoders, counts per pole length and per 2π.
+        height, width, camera, look: the camera (see :class:`~envs.rendering.CartPoleRenderer`).
+    """
+
+    task: str = "balance"
+    control_rate: float = 60.0
+    physics_step: float = 1.0 / 120.0
+    mass_scale: float = 1.05
+    force_noise: float = 0.05
+    encoder_counts: int = 600
+    height: int = 125
+    width: int = 160
+    camera: str = "fixed"
+    look: Look = "clean"
+
+    @property
+    def substeps(self) -> int:
+        ratio = 1.0 / (self.control_rate * self.physics_step)
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise OptionError(f"control_rate: 1 / (control_rate * physics_step) = {ratio:.6g} must be a whole "
+                              "number of physics steps")
+        return round(ratio)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_rate
+
+
+class PixelCartPole:
+    """One cart-pole: ``reset(state) -> frame``, ``step(force) -> frame``; frames uint8 ``(H, W)``.
+
+    State ``(x, θ, ẋ, θ̇)`` with ``θ = 0`` upright (wrapped to ``[-π, π)``), read by :attr:`state` (for
+    teachers and scoring, never for students) and as quantised :meth:`encoders`.
+
+    Args:
+        config: :class:`PixelCartPoleConfig`.
+        seed: seeds the force noise.
+    """
+
+    def __init__(self, config: PixelCartPoleConfig | None = None, seed: int = 0):
+        self.config = config = config or PixelCartPoleConfig()
+        check_choice(config.task, ("balance", "swingup"), "task")
+        self.substeps = config.substeps
+        self.physics = suite.load("cartpole", config.task).physics
+        model = self.physics.model
+        model.opt.timestep = config.physics_step
+        model.body_mass[1:] *= config.mass_scale
+        model.body_inertia[1:] *= config.mass_scale
+        self.pole_length = 1.0
+        self.renderer = CartPoleRenderer(model.ptr, height=config.height, width=config.width,
+                                         camera=config.camera, look=config.look)
+        self.rng = np.random.default_rng(seed)
+        self.saturated = False
+        self.applied_force = 0.0
+
+    @property
+    def state(self) -> np.ndarray:
+        """True ``(x, θ, ẋ, θ̇)``, float64 ``(4,)``."""
+        qpos, qvel = self.physics.data.qpos, self.physics.data.qvel
+        theta = float(wrap_angle_np(qpos[1]))
+        return np.array([qpos[0], theta, qvel[0], qvel[1]])
+
+    def encoders(self) -> np.ndarray:
+        """Quantised ``(x, θ)``: ``encoder_counts`` per pole length and per 2π."""
+        counts = self.config.encoder_counts
+        steps = np.array([self.pole_length / counts, 2 * math.pi / counts])
+        return np.round(self.state[:2] / steps) * steps
+
+    def render(self) -> np.ndarray:
+        return self.renderer.render(self.physics.data.ptr)
+
+    def reset(self, state: np.ndarray) -> np.ndarray:
+        """Set ``(x, θ, ẋ, θ̇)`` and return the frame."""
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (4,) or not np.isfinite(state).all():
+            raise OptionError(f"state: expected 4 finite numbers (x, θ, ẋ, θ̇), found {state!r}")
+        with self.physics.reset_context():
+            self.physics.data.qpos[:] = state[:2]
+            self.physics.data.qvel[:] = state[2:]
+            self.physics.data.ctrl[:] = 0.0
+            self.physics.data.qfrc_applied[:] = 0.0
+        self.saturated, self.applied_force = False, 0.0
+        return self.render()
+
+    def step(self, force: float) -> np.ndarray:
+        """Hold ``force`` (N, on the cart) for one control period and return the new frame.
+
+        The motor saturates at ±10 N (:attr:`saturated` records it); the process noise is an external
+        force on the cart, outside the motor's limit.
+        """
+        force = float(force)
+        if not math.isfinite(force):
+            raise OptionError(f"force: expected a finite number, found {force!r}")
+        ctrl = max(-1.0, min(1.0, force / GEAR))
+        self.saturated = abs(force) > GEAR
+        noise = self.config.force_noise / math.sqrt(self.config.dt) * float(self.rng.standard_normal())
+        self.applied_force = ctrl * GEAR + noise
+        self.physics.data.ctrl[:] = ctrl
+        self.physics.data.qfrc_applied[0] = noise
+        for _ in range(self.substeps):
+            self.physics.step()
+        return self.render()
+
+
+def wrap_angle_np(theta: float) -> float:
+    """``θ`` wrapped to ``[-π, π)`` (numpy twin of :func:`envs.cartpole_model.wrap_angle`)."""
+    return (theta + math.pi) % (2 * math.pi) - math.pi
+
+
+__all__ = ["PixelCartPole", "PixelCartPoleConfig", "wrap_angle", "wrap_angle_np"]

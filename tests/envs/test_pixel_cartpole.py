@@ -1,0 +1,65 @@
+"""The pixel cart-pole: mass scaling, rates, noise, saturation, encoders, and agreement with the model."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t_torch.errors import OptionError
+
+
+def test_mass_scaling_and_rate():
+    env = PixelCartPole(PixelCartPoleConfig(height=20, width=24))
+    assert env.substeps == 2
+    assert env.physics.model.body_mass[1:].tolist() == pytest.approx([1.05, 0.105])
+    assert env.physics.model.opt.timestep == pytest.approx(1 / 120)
+    assert PixelCartPole(PixelCartPoleConfig(control_rate=30.0, height=20, width=24)).substeps == 4
+
+
+def test_noiseless_steps_match_the_analytic_true_model():
+    env = PixelCartPole(PixelCartPoleConfig(force_noise=0.0, height=20, width=24))
+    model = discrete_cartpole(CartPoleParameters.dm_control().with_mass_scale(1.05), 1 / 60, 2)
+    x = np.array([0.1, 0.2, -0.1, 0.3])
+    env.reset(x)
+    predicted = torch.tensor(x)
+    for force in (3.0, -2.0, 15.0, 0.0):
+        env.step(force)
+        predicted = model(predicted, torch.tensor([force]))
+    np.testing.assert_allclose(env.state, predicted.numpy(), atol=1e-9)
+
+
+def test_saturation_noise_and_encoders():
+    env = PixelCartPole(PixelCartPoleConfig(height=20, width=24), seed=3)
+    env.reset(np.zeros(4))
+    env.step(25.0)
+    assert env.saturated
+    assert env.applied_force != pytest.approx(10.0)  # noise on top of the saturated motor
+    env.step(2.0)
+    assert not env.saturated
+    env.reset(np.array([0.1234, 0.0567, 0.0, 0.0]))
+    step_x, step_theta = 1.0 / 600, 2 * math.pi / 600
+    x_read, theta_read = env.encoders()
+    assert abs(x_read - 0.1234) <= step_x / 2 and abs(theta_read - 0.0567) <= step_theta / 2
+    assert x_read / step_x == pytest.approx(round(x_read / step_x))
+
+
+def test_frames_and_state_wrap():
+    env = PixelCartPole(PixelCartPoleConfig(height=20, width=24, task="swingup"))
+    frame = env.reset(np.array([0.0, 3 * math.pi / 2, 0.0, 0.0]))
+    assert frame.shape == (20, 24) and frame.dtype == np.uint8
+    assert env.state[1] == pytest.approx(-math.pi / 2)
+
+
+def test_bad_input():
+    with pytest.raises(OptionError, match="whole number of physics steps"):
+        PixelCartPole(PixelCartPoleConfig(control_rate=50.0, physics_step=1 / 120))
+    with pytest.raises(OptionError, match="task: unknown option 'walk'"):
+        PixelCartPole(PixelCartPoleConfig(task="walk"))
+    env = PixelCartPole(PixelCartPoleConfig(height=20, width=24))
+    with pytest.raises(OptionError, match="expected 4 finite numbers"):
+        env.reset(np.array([0.0, math.nan, 0.0, 0.0]))
+    with pytest.raises(OptionError, match="force: expected a finite number"):
+        env.step(math.inf)
