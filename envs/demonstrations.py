@@ -1,0 +1,132 @@
+"""Teacher demonstrations: a dataset type with atomic, versioned ``.npz`` files.
+
+Shapes (``B`` trajectories, ``T`` steps, ``n = 4`` states, ``m = 1`` input, ``H x W`` frames):
+``estimates (B, T, n)`` the teacher's estimates (what the student regresses on), ``true_states (B, T, n)``,
+``commanded (B, T-1, m)`` and ``applied (B, T-1, m)`` forces, ``saturated (B, T-1)``, ``images (B, T, H, W)``
+uint8, ``seeds (B,)``, and ``config``: every setting, stored beside the data.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from envs.rendering import to_float
+from p2t_torch.errors import DatasetError, ShapeError
+
+FORMAT = "p2t_torch.demonstrations/1"
+ARRAYS = ("estimates", "true_states", "commanded", "applied", "saturated", "images", "seeds")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that shape the data."""
+    versions = {}
+    for name in ("p2t_torch", "torch", "numpy", "mujoco", "dm-control"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+@dataclass
+class Demonstrations:
+    """A collection of teacher trajectories (see the module docstring for the shapes)."""
+
+    estimates: np.ndarray
+    true_states: np.ndarray
+    commanded: np.ndarray
+    applied: np.ndarray
+    saturated: np.ndarray
+    images: np.ndarray
+    seeds: np.ndarray
+    config: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.estimates.ndim != 3:
+            raise ShapeError(f"estimates: expected shape (B, T, n), found {self.estimates.shape}")
+        batch, horizon, n = self.estimates.shape
+        expected = {"true_states": (batch, horizon, n), "commanded": (batch, horizon - 1, None),
+                    "applied": (batch, horizon - 1, None), "saturated": (batch, horizon - 1),
+                    "images": (batch, horizon, None, None), "seeds": (batch,)}
+        for name, shape in expected.items():
+            found = getattr(self, name).shape
+            if len(found) != len(shape) or any(s is not None and s != f for s, f in zip(shape, found, strict=True)):
+                raise ShapeError(f"{name}: expected shape {shape}, found {found}")
+        if self.images.dtype != np.uint8:
+            raise ShapeError(f"images: expected uint8 frames, found {self.images.dtype}")
+
+    def __len__(self) -> int:
+        return self.estimates.shape[0]
+
+    def observations(self) -> np.ndarray:
+        """Frames as floats in ``[0, 1]``, flattened row-major: ``(B, T, H * W)`` float32."""
+        batch, horizon = self.images.shape[:2]
+        return to_float(self.images).reshape(batch, horizon, -1)
+
+    def select(self, indices) -> Demonstrations:
+        """The trajectories at ``indices`` (a slice or index array)."""
+        return Demonstrations(**{name: getattr(self, name)[indices] for name in ARRAYS}, config=dict(self.config))
+
+    @staticmethod
+    def concatenate(parts: list[Demonstrations]) -> Demonstrations:
+        if not parts:
+            raise DatasetError("concatenate: no demonstrations given")
+        return Demonstrations(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in ARRAYS},
+                              config=dict(parts[0].config))
+
+    def save(self, path: str | Path) -> Path:
+        """Write one compressed ``.npz``, atomically: a temporary file in the same folder, then a rename,
+        so an interrupted write never leaves a file that reads as whole."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = {"format": FORMAT, "config": self.config, "versions": package_versions()}
+        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(handle, "wb") as file:
+                np.savez_compressed(file, header=np.array(json.dumps(header)),
+                                    **{name: getattr(self, name) for name in ARRAYS})
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(temporary, path)
+        except BaseException:
+            Path(temporary).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Demonstrations:
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            DatasetError: when the file is missing, truncated or corrupt, or not a demonstrations file.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise DatasetError(f"{path}: no such demonstrations file")
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                if "header" not in archive.files:
+                    raise DatasetError(f"{path}: not a p2t_torch demonstrations file (no header)")
+                header = json.loads(str(archive["header"]))
+                if header.get("format") != FORMAT:
+                    raise DatasetError(f"{path}: unknown format {header.get('format')!r}, expected {FORMAT!r}")
+                missing = [name for name in ARRAYS if name not in archive.files]
+                if missing:
+                    raise DatasetError(f"{path}: missing arrays {missing}")
+                arrays = {name: archive[name] for name in ARRAYS}
+        except DatasetError:
+            raise
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as error:
+            raise DatasetError(f"{path}: truncated or corrupt demonstrations file ({error})") from error
+        try:
+            return cls(**arrays, config=header.get("config", {}))
+        except ShapeError as error:
+            raise DatasetError(f"{path}: inconsistent arrays: {error}") from error

@@ -1,0 +1,56 @@
+"""The demonstrations file: round trip, atomic writes, and clear errors for bad files."""
+
+import numpy as np
+import pytest
+
+from envs.demonstrations import Demonstrations
+from p2t_torch.errors import DatasetError, ShapeError
+
+
+def _demos(batch=3, horizon=5, seed=0):
+    rng = np.random.default_rng(seed)
+    states, forces = (batch, horizon, 4), (batch, horizon - 1, 1)
+    return Demonstrations(estimates=rng.normal(size=states), true_states=rng.normal(size=states),
+                          commanded=rng.normal(size=forces), applied=rng.normal(size=forces),
+                          saturated=rng.random((batch, horizon - 1)) > 0.5,
+                          images=rng.integers(0, 256, size=(batch, horizon, 6, 8), dtype=np.uint8),
+                          seeds=np.arange(batch), config={"rate": 60, "note": "test"})
+
+
+def test_round_trip_is_exact(tmp_path):
+    demos = _demos()
+    path = demos.save(tmp_path / "demos.npz")
+    loaded = Demonstrations.load(path)
+    for name in ("estimates", "true_states", "commanded", "applied", "saturated", "images", "seeds"):
+        assert np.array_equal(getattr(loaded, name), getattr(demos, name)), name
+    assert loaded.config == demos.config
+    assert loaded.observations().shape == (3, 5, 48) and float(loaded.observations().max()) <= 1.0
+    assert not list(tmp_path.glob(".*.tmp"))  # the temporary file was renamed away
+
+
+def test_select_and_concatenate():
+    demos = _demos()
+    both = Demonstrations.concatenate([demos.select(slice(0, 1)), demos.select(slice(1, 3))])
+    assert np.array_equal(both.images, demos.images) and len(both) == 3
+
+
+def test_missing_truncated_and_foreign_files(tmp_path):
+    with pytest.raises(DatasetError, match="no such demonstrations file"):
+        Demonstrations.load(tmp_path / "absent.npz")
+    path = _demos().save(tmp_path / "demos.npz")
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(DatasetError, match="truncated or corrupt"):
+        Demonstrations.load(truncated)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, something=np.zeros(3))
+    with pytest.raises(DatasetError, match="not a p2t_torch demonstrations file"):
+        Demonstrations.load(foreign)
+
+
+def test_inconsistent_shapes_are_refused():
+    demos = _demos()
+    with pytest.raises(ShapeError, match=r"images: expected shape \(3, 5, None, None\)"):
+        Demonstrations(**{**{k: getattr(demos, k) for k in ("estimates", "true_states", "commanded", "applied",
+                                                            "saturated", "seeds")},
+                          "images": demos.images[:, :4]})
