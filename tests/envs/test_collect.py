@@ -1,0 +1,78 @@
+"""Collection: teacher rollouts on tiny frames, worker-count independence, resume, and a first fit."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from envs import collect as collect_module
+from envs.collect import collect
+from envs.demonstrations import Demonstrations
+from envs.pixel_cartpole import PixelCartPoleConfig
+from p2t_torch import LinearObserver
+
+CONFIG = PixelCartPoleConfig(height=16, width=20)
+
+
+def _starts(count, seed=0):
+    rng = np.random.default_rng(seed)
+    box = np.array([1 / 6, math.radians(7.5), 0.05, math.radians(5)])
+    return rng.uniform(-box, box, size=(count, 4)), np.arange(count) + 100
+
+
+def test_teacher_rollouts_balance_and_record_everything(tmp_path):
+    starts, seeds = _starts(3)
+    demos = collect(tmp_path / "d.npz", starts, seeds, horizon=90, config=CONFIG, progress=False)
+    assert demos.images.shape == (3, 90, 16, 20) and demos.estimates.shape == (3, 90, 4)
+    assert demos.commanded.shape == (3, 89, 1) and demos.saturated.dtype == bool
+    assert np.abs(demos.true_states[:, -1, 1]).max() < math.radians(10)  # still up after 1.5 s
+    assert np.abs(demos.estimates - demos.true_states)[:, :, :2].max() < 0.05
+    assert Demonstrations.load(tmp_path / "d.npz").config["env"]["height"] == 16
+    assert not (tmp_path / "d.npz.parts").exists()
+
+
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
+    starts, seeds = _starts(2)
+    one = collect(tmp_path / "one.npz", starts, seeds, horizon=10, config=CONFIG, progress=False)
+    two = collect(tmp_path / "two.npz", starts, seeds, horizon=10, config=CONFIG, workers=2, progress=False)
+    assert np.array_equal(one.images, two.images) and np.array_equal(one.estimates, two.estimates)
+
+
+def test_an_interrupted_collection_resumes_without_redoing_finished_work(tmp_path):
+    starts, seeds = _starts(3)
+    done = []
+
+    def failing(job):
+        if job[0] == 1:
+            raise KeyboardInterrupt("killed")
+        done.append(job[0])
+        return collect_module._work(job)
+
+    with pytest.raises(KeyboardInterrupt):
+        collect(tmp_path / "d.npz", starts, seeds, horizon=8, config=CONFIG, progress=False, worker=failing)
+    assert not (tmp_path / "d.npz").exists() and done == [0]
+    resumed = []
+
+    def counting(job):
+        resumed.append(job[0])
+        return collect_module._work(job)
+
+    demos = collect(tmp_path / "d.npz", starts, seeds, horizon=8, config=CONFIG, progress=False, worker=counting)
+    assert resumed == [1, 2] and len(demos) == 3
+    fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=8, config=CONFIG, progress=False)
+    assert np.array_equal(fresh.images, demos.images)
+
+
+def test_end_to_end_a_linear_observer_fits_the_teacher(tmp_path):
+    starts, seeds = _starts(6)
+    demos = collect(tmp_path / "d.npz", starts, seeds, horizon=60, config=CONFIG, progress=False)
+    images = torch.from_numpy(demos.observations()).double()
+    estimates = torch.from_numpy(demos.estimates)
+    observer = LinearObserver(state_dim=4, obs_dim=16 * 20).double().fit(estimates, None, images, ridge=1e-3)
+    report = observer.fit_report
+    assert 0 < report.kept_pixels < 16 * 20
+    with torch.no_grad():
+        rolled = observer.rollout(estimates[:, 0], None, images)
+    # The student tracks the teacher's estimates of angle closely along the demonstrations.
+    assert float((rolled - estimates)[:, :, 1].abs().mean()) < 0.02
