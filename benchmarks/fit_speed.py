@@ -89,8 +89,11 @@ def main() -> None:
     rows = []
     for trajectories, height, width in comparisons:
         group = []
-        for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-5}),
-                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-5})):
+        # SCS at its default eps (1e-4), looser and tighter: the fastest SCS run within 1e-3 of the best
+        # objective is the fair baseline "at equal objective".
+        for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-3}),
+                                ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
+                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-4})):
             case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
                         options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all")
             result = run_case(case, args.timeout)
@@ -115,21 +118,33 @@ def main() -> None:
     write_markdown(rows, args.output, quick=args.quick)
 
 
-def _format(case: dict, result: dict, reference: float | None, baseline_seconds: float | None,
-            all_pixels_seconds: float | None) -> str:
-    options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items() if k != "tol")
+def _format(case: dict, result: dict, reference: float | None, default_scs: float | None,
+            fastest_scs: float | None) -> str:
+    options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items())
     size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
     if "error" in result:
         return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | |"
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
-    speedup = "" if not baseline_seconds else f"{baseline_seconds / result['seconds']:.0f}x"
-    speedup_all = "" if not all_pixels_seconds else f"{all_pixels_seconds / result['seconds']:.0f}x"
+    speedup = "" if not default_scs else f"{default_scs / result['seconds']:.0f}x"
+    speedup_fastest = "" if not fastest_scs else f"{fastest_scs / result['seconds']:.0f}x"
     gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
     note = "; ".join(result.get("warnings", []))[:80]
-    return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.2f} | "
-            f"{speedup} | {speedup_all} | {result['objective']:.6f} | {relative} | {gap} | "
+    return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.3f} | "
+            f"{speedup} | {speedup_fastest} | {result['objective']:.6f} | {relative} | {gap} | "
             f"{result['spectral_norm']:.6f} | "
             f"{result['peak_rss_mib']:.0f} | {result['iterations']} {note} |")
+
+
+def scs_baselines(group) -> tuple[float | None, float | None]:
+    """SCS's time at its default eps (1e-4), and its fastest time within 1e-3 of the group's best objective."""
+    valid = [r["objective"] for _, r in group if "objective" in r]
+    if not valid:
+        return None, None
+    best = min(valid)
+    scs = [(c["options"].get("tol"), r) for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
+    default = next((r["seconds"] for tol, r in scs if tol == 1e-4), None)
+    equal = [r["seconds"] for _, r in scs if (r["objective"] - best) <= 1e-3 * abs(best)]
+    return default, min(equal) if equal else None
 
 
 def write_markdown(rows, output: Path, quick: bool) -> None:
@@ -139,20 +154,21 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
              f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
              "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
              "(column *gap*, default `tol = 1e-3`). *vs best* is the objective relative to the lowest of the row "
-             "group; *speed-up* is cvxpy/SCS's time over this row's, with SCS given the kept pixels (as "
-             "`fit(solver='cvxpy-scs')` does) or every pixel (*cvxpy-scs-all*: the problem as a user would write it "
-             "in cvxpy). Peak memory is the whole process's max RSS "
+             "group. Speed-ups are SCS's time over this row's: *vs SCS default* against SCS at its default "
+             "`eps = 1e-4`, *vs fastest equal SCS* against the fastest SCS run whose objective is within 1e-3 of the "
+             "best (the fair baseline at equal objective). SCS is given the kept pixels (as "
+             "`fit(solver='cvxpy-scs')` does); *cvxpy-scs-all* gives it every pixel, as a user would write the "
+             "problem in cvxpy. Peak memory is the whole process's max RSS "
              "(about 500 MiB of it is Python + torch).", "",
-             "| samples x pixels | solver | problem | time (s) | speed-up vs SCS | vs SCS on all pixels | objective | "
+             "| samples x pixels | solver | problem | time (s) | vs SCS default | vs fastest equal SCS | objective | "
              "vs best | gap | spectral norm | peak MiB | iterations |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, group in rows:
         valid = [r["objective"] for _, r in group if "objective" in r]
         reference = min(valid) if valid and kind == "compare" else None
-        scs = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
-        scs_all = [r["seconds"] for c, r in group if c["solver"] == "cvxpy-scs-all" and "seconds" in r]
+        default_scs, fastest_scs = scs_baselines(group) if kind == "compare" else (None, None)
         for case, result in group:
-            lines.append(_format(case, result, reference, scs[0] if scs else None, scs_all[0] if scs_all else None))
+            lines.append(_format(case, result, reference, default_scs, fastest_scs))
     write_section(SECTION, "\n".join(lines) + "\n", output)
 
 

@@ -34,16 +34,18 @@ from p2t_torch.solvers.reduced import ReducedProblem
 
 
 class _PixelSolve:
-    """``v ↦ (2 Y^T Π Y + τ I)^{-1} v`` for ``v (q, c)``: the inverse of the Gram, or Woodbury via ``N x N``.
+    """``v ↦ v (2 Y^T Π Y + τ I)^{-1}`` for rows ``v (c, q)``: the inverse of the Gram, or Woodbury via ``N x N``.
 
-    The inverse is formed explicitly once per ``τ`` (Cholesky, then ``cholesky_inverse``): ADMM applies
-    it to only ``n`` right-hand sides per step, where a multithreaded matrix product beats the
-    triangular solves by several times. (It stays float64: with ``ρ`` far below the Gram's largest
-    eigenvalue, a float32 inverse was measured to stall the iteration.)
+    Solves go through the Cholesky factor until it has served ``inverse_after`` of them; then the
+    inverse is formed once (``cholesky_inverse``, about as costly as a dozen solves): ADMM applies it
+    to only ``n`` rows per step, where one multithreaded matrix product beats the triangular solves by
+    several times. Short-lived factors (``ρ`` is adapted every few steps early on) never pay for the
+    inverse. (It stays float64: with ``ρ`` far below the Gram's largest eigenvalue, a float32
+    inverse was measured to stall the iteration.)
     """
 
-    def __init__(self, reduced: ReducedProblem, tau: float, explicit: bool = True):
-        self.reduced, self.tau = reduced, tau
+    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None = 12):
+        self.reduced, self.tau, self.inverse_after, self.uses = reduced, tau, inverse_after, 0
         if reduced.gram_ll is not None:
             system = 2.0 * reduced.gram_ll
         else:
@@ -54,21 +56,24 @@ class _PixelSolve:
                             + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
         system.diagonal().add_(tau)
         self.factor = torch.linalg.cholesky(system)
-        # A one-off solve (the warm start) keeps the factor; the iteration's solver forms the inverse.
-        self.inverse = torch.cholesky_inverse(self.factor) if explicit else None
+        self.inverse: torch.Tensor | None = None
 
-    def apply(self, rhs: torch.Tensor) -> torch.Tensor:
+    def apply(self, rows: torch.Tensor) -> torch.Tensor:
+        """``rows (c, k) ↦ rows system^{-1}`` (the system is symmetric)."""
+        self.uses += 1
+        if self.inverse is None and self.inverse_after is not None and self.uses > self.inverse_after:
+            self.inverse = torch.cholesky_inverse(self.factor)
         if self.inverse is not None:
-            return self.inverse @ rhs
-        return torch.cholesky_solve(rhs, self.factor)
+            return rows @ self.inverse
+        return torch.cholesky_solve(rows.mT, self.factor).mT
 
-    def __call__(self, rhs: torch.Tensor) -> torch.Tensor:
+    def __call__(self, rows: torch.Tensor) -> torch.Tensor:
         if self.reduced.gram_ll is not None:
-            return self.apply(rhs)
+            return self.apply(rows)
         reduced = self.reduced
-        inner = self.apply(reduced.project_pixels(rhs.mT))  # (τ I + 2 Π Y Y^T Π)^{-1} Π Y v
-        inner = inner - reduced.basis @ (reduced.basis.mT @ inner)
-        return (rhs - 2.0 * reduced.pixels.mT @ inner) / self.tau
+        inner = self.apply(reduced.project_pixels(rows).mT)  # (Π Y v^T)^T (τ I + 2 Π Y Y^T Π)^{-1}
+        inner = inner - (inner @ reduced.basis) @ reduced.basis.mT
+        return (rows - 2.0 * inner @ reduced.pixels) / self.tau
 
 
 class _ThetaStep:
@@ -79,12 +84,12 @@ class _ThetaStep:
     the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
     """
 
-    def __init__(self, reduced: ReducedProblem, rho: float, explicit: bool = True):
+    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None = 12):
         self.reduced, self.rho = reduced, rho
-        self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, explicit)
+        self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, inverse_after)
         if reduced.constrained:
             metric = reduced.metric
-            self.coupling = 2.0 * self.solve_pixels(reduced.gram_lm)  # E (q, n)
+            self.coupling = 2.0 * self.solve_pixels(reduced.gram_lm.mT).mT  # E (q, n)
             schur = reduced.gram_mm - reduced.gram_lm.mT @ self.coupling
             schur = 0.5 * (schur + schur.mT)
             inverse_weight = metric.inv_sqrt_weight @ metric.inv_sqrt_weight
@@ -94,7 +99,7 @@ class _ThetaStep:
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         reduced, rho = self.reduced, self.rho
-        base_l = self.solve_pixels((2.0 * reduced.cross_l + rho * b).mT).mT  # L0 (n, q)
+        base_l = self.solve_pixels(2.0 * reduced.cross_l + rho * b)  # L0 (n, q)
         if not reduced.constrained:
             return a, base_l
         metric = reduced.metric
@@ -129,7 +134,7 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     tiny = 1e-6 * float(pixels.square().sum()) / max(pixels.shape[1], 1) + 1e-12
     n, k_state = problem.state_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
-    start = _ThetaStep(reduced, tiny, explicit=False)(*zeros)
+    start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)
     if rho is None:
         typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
         rho = problem.l1 / max(typical, 1e-12)
@@ -148,7 +153,7 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
         dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))
         if iteration % check_every == 0 or iteration == max_iter:
             primal, gap = reduced.primal_and_gap(*psi, dual_from=theta)
-            if iteration % (5 * check_every) == 0 and refactorisations < 20:
+            if refactorisations < 20:  # balance at every check: early ρ changes save the most steps
                 primal_residual = math.sqrt(sum(float((t - p).square().sum()) for t, p in zip(theta, psi, strict=True)))
                 dual_residual = rho * math.sqrt(sum(float((p - q).square().sum())
                                                     for p, q in zip(psi, previous, strict=True)))
