@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +78,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
             bar.update()
     bar.close()
     demos = Demonstrations.concatenate([Demonstrations.load(job[-1]) for job in jobs])
-    demos.config = {"env": asdict(config), "teacher": "lqg_teacher()", "horizon": horizon,
+    demos.config = {"env": config.to_dict(), "teacher": "lqg_teacher()", "horizon": horizon,
                     "initial_states": np.asarray(initial_states).tolist()}
     demos.save(path)
     for job in jobs:

@@ -7,6 +7,7 @@ quantised encoders for the teacher, after the paper's simulation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ import numpy as np
 from dm_control import suite
 
 from envs.cartpole_model import wrap_angle
+from envs.image_ops import ImageOp, Pipeline
 from envs.rendering import CartPoleRenderer, Look
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_choice
@@ -33,6 +35,8 @@ class PixelCartPoleConfig:
         force_noise: the applied force gets ``force_noise / sqrt(dt) * N(0, 1)`` on top (N; paper: 0.05).
         encoder_counts: quantisation of the teacher's encoders, counts per pole length and per 2π.
         height, width, camera, look: the camera (see :class:`~envs.rendering.CartPoleRenderer`).
+        image_ops: :mod:`envs.image_ops` operations applied to every rendered frame, in order
+            (preprocessing and disturbances); ``image_seed`` seeds their random draws.
     """
 
     task: str = "balance"
@@ -45,6 +49,33 @@ class PixelCartPoleConfig:
     width: int = 160
     camera: str = "fixed"
     look: Look = "clean"
+    image_ops: tuple[ImageOp, ...] = ()
+    image_seed: int = 0
+
+    @property
+    def observation_shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the frames a student sees: the render size after :attr:`image_ops`."""
+        return Pipeline(self.image_ops).output_shape((self.height, self.width))
+
+    def to_dict(self) -> dict:
+        """Plain data for configs and dataset headers (image operations by :meth:`Pipeline.spec`)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        fields["image_ops"] = Pipeline(self.image_ops, seed=self.image_seed).spec()["ops"]
+        return fields
+
+    @classmethod
+    def from_dict(cls, fields: dict) -> PixelCartPoleConfig:
+        """Inverse of :meth:`to_dict`."""
+        fields = dict(fields)
+        fields["image_ops"] = Pipeline.from_spec({"ops": fields.get("image_ops", [])}).ops
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(fields) - known)
+        if unknown:
+            raise OptionError(f"config: unknown field(s) {unknown}; expected some of {sorted(known)}")
+        return cls(**fields)
+
+    def replace(self, **changes) -> PixelCartPoleConfig:
+        return dataclasses.replace(self, **changes)
 
     @property
     def substeps(self) -> int:
@@ -67,10 +98,12 @@ class PixelCartPole:
 
     Args:
         config: :class:`PixelCartPoleConfig`.
-        seed: seeds the force noise.
+        seed: seeds the force noise and, with the episode count, the image operations' draws.
+        renderer: a :class:`CartPoleRenderer` to share with other cart-poles of the same config.
     """
 
-    def __init__(self, config: PixelCartPoleConfig | None = None, seed: int = 0):
+    def __init__(self, config: PixelCartPoleConfig | None = None, seed: int = 0,
+                 renderer: CartPoleRenderer | None = None):
         self.config = config = config or PixelCartPoleConfig()
         check_choice(config.task, ("balance", "swingup"), "task")
         self.substeps = config.substeps
@@ -80,9 +113,12 @@ class PixelCartPole:
         model.body_mass[1:] *= config.mass_scale
         model.body_inertia[1:] *= config.mass_scale
         self.pole_length = 1.0
-        self.renderer = CartPoleRenderer(model.ptr, height=config.height, width=config.width,
-                                         camera=config.camera, look=config.look)
+        # Cart-poles of one config may share a renderer (it renders whichever MjData it is given).
+        self.renderer = renderer or CartPoleRenderer(model.ptr, height=config.height, width=config.width,
+                                                     camera=config.camera, look=config.look)
         self.rng = np.random.default_rng(seed)
+        self.seed, self.episodes = seed, 0
+        self.pipeline = Pipeline(config.image_ops, seed=config.image_seed)
         self.saturated = False
         self.applied_force = 0.0
 
@@ -100,7 +136,8 @@ class PixelCartPole:
         return np.round(self.state[:2] / steps) * steps
 
     def render(self) -> np.ndarray:
-        return self.renderer.render(self.physics.data.ptr)
+        """The student's frame: the camera image through :attr:`PixelCartPoleConfig.image_ops`."""
+        return self.pipeline(self.renderer.render(self.physics.data.ptr))
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         """Set ``(x, θ, ẋ, θ̇)`` and return the frame."""
@@ -113,10 +150,12 @@ class PixelCartPole:
             self.physics.data.ctrl[:] = 0.0
             self.physics.data.qfrc_applied[:] = 0.0
         self.saturated, self.applied_force = False, 0.0
+        self.pipeline.reset((self.seed, self.episodes), (self.config.height, self.config.width))
+        self.episodes += 1
         return self.render()
 
-    def step(self, force: float) -> np.ndarray:
-        """Hold ``force`` (N, on the cart) for one control period and return the new frame.
+    def step(self, force: float, render: bool = True) -> np.ndarray | None:
+        """Hold ``force`` (N, on the cart) for one control period and return the new frame (``None`` if not ``render``).
 
         The motor saturates at ±10 N (:attr:`saturated` records it); the process noise is an external
         force on the cart, outside the motor's limit.
@@ -132,7 +171,7 @@ class PixelCartPole:
         self.physics.data.qfrc_applied[0] = noise
         for _ in range(self.substeps):
             self.physics.step()
-        return self.render()
+        return self.render() if render else None
 
 
 def wrap_angle_np(theta: float) -> float:

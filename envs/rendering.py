@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 from typing import Literal
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -19,8 +20,10 @@ from p2t_torch.validation import check_choice
 Look = Literal["clean", "default"]
 LOOKS = ("clean", "default")
 TRACKING_CAMERAS = ("lookatcart",)  # follows the cart: its position would be invisible to an observer
-# ITU-R 601 luma weights for RGB -> grey.
-LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+# Our fixed views, as MuJoCo free cameras (``lookat``, ``distance`` m, ``azimuth``/``elevation`` degrees).
+# "close": 1.4x nearer than dm-control's "fixed" (4 m), still showing |x| <= 1 m with the cart's 0.2 m
+# half-width and the pole from hanging (z = 0) to upright (z = 2) at 125x160 with MuJoCo's 45 degree fovy.
+FIXED_VIEWS = {"close": {"lookat": (0.0, 0.0, 1.0), "distance": 2.8, "azimuth": 90.0, "elevation": 0.0}}
 
 
 class CartPoleRenderer:
@@ -36,7 +39,8 @@ class CartPoleRenderer:
         model: the cart-pole's ``mujoco.MjModel`` (``physics.model.ptr``); a copy is recoloured, so the
             physics' own model is untouched.
         height, width: frame size in pixels.
-        camera: a fixed camera's name (default dm-control's ``"fixed"``, which sees the whole rail).
+        camera: a fixed camera: the model's (default dm-control's ``"fixed"``, which sees the whole rail)
+            or one of :data:`FIXED_VIEWS` (``"close"``: sees ``|x| <= 1 m`` at 1.4x the resolution).
         look: ``"clean"`` or ``"default"``.
     """
 
@@ -46,8 +50,9 @@ class CartPoleRenderer:
         if camera in TRACKING_CAMERAS:
             raise OptionError(f"camera: {camera!r} follows the cart, so the cart's position is invisible in its "
                               "images; use a fixed camera such as 'fixed'")
-        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
-            raise OptionError(f"camera: no camera named {camera!r} in the model")
+        if camera not in FIXED_VIEWS and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+            raise OptionError(f"camera: no camera named {camera!r} in the model or in FIXED_VIEWS "
+                              f"{sorted(FIXED_VIEWS)}")
         for name, value in (("height", height), ("width", width)):
             if not isinstance(value, int) or value < 1:
                 raise OptionError(f"{name}: expected an int >= 1, found {value!r}")
@@ -58,6 +63,13 @@ class CartPoleRenderer:
         if look == "clean":
             self._recolour_clean()
         self.renderer = mujoco.Renderer(self.model, height=height, width=width)
+        self._view: str | mujoco.MjvCamera = camera
+        if camera in FIXED_VIEWS:
+            self._view = mujoco.MjvCamera()
+            self._view.type = mujoco.mjtCamera.mjCAMERA_FREE
+            for key, value in FIXED_VIEWS[camera].items():
+                setattr(self._view, key, value)
+        self._rgb = np.empty((height, width, 3), dtype=np.uint8)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
             self.renderer.scene.flags[flag] = False
@@ -73,9 +85,9 @@ class CartPoleRenderer:
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The frame of ``data``'s current state: uint8 ``(height, width)``."""
-        self.renderer.update_scene(data, camera=self.camera)
-        rgb = self.renderer.render()
-        return np.rint(rgb.astype(np.float32) @ LUMA).astype(np.uint8)
+        self.renderer.update_scene(data, camera=self._view)
+        self.renderer.render(out=self._rgb)
+        return cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY)  # ITU-R 601 luma, rounded
 
     def close(self) -> None:
         self.renderer.close()

@@ -63,3 +63,28 @@ def test_bad_input():
         env.reset(np.array([0.0, math.nan, 0.0, 0.0]))
     with pytest.raises(OptionError, match="force: expected a finite number"):
         env.step(math.inf)
+
+
+def test_image_ops_apply_to_every_frame_and_replay_per_episode():
+    from envs.image_ops import Crop, GaussianBlur, Occlusion, OtsuThreshold
+
+    ops = (GaussianBlur(3), OtsuThreshold(), Occlusion(0.1), Crop(0, 0, 16, 20))
+    config = PixelCartPoleConfig(height=20, width=24, image_ops=ops, image_seed=4)
+    assert config.observation_shape == (16, 20)
+    env = PixelCartPole(config, seed=1)
+    frame = env.reset(np.zeros(4))
+    assert frame.shape == (16, 20) and set(np.unique(frame)) <= {0, 255}
+    again = PixelCartPole(config, seed=1).reset(np.zeros(4))
+    np.testing.assert_array_equal(frame, again)  # same env seed and episode: same occluder
+
+
+def test_config_round_trips_through_plain_data():
+    import json
+
+    from envs.image_ops import CameraShift, PixelNoise
+
+    config = PixelCartPoleConfig(height=20, width=24, camera="close", image_ops=(PixelNoise(2.0), CameraShift(1, 2)))
+    data = json.loads(json.dumps(config.to_dict()))
+    assert PixelCartPoleConfig.from_dict(data) == config
+    with pytest.raises(OptionError, match=r"unknown field\(s\) \['colour'\]"):
+        PixelCartPoleConfig.from_dict({**data, "colour": 1})

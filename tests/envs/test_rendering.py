@@ -66,3 +66,25 @@ def test_bad_options(physics):
     with pytest.raises(OptionError, match="expected uint8"):
         to_float(np.zeros((2, 2), dtype=np.float64))
     assert to_float(np.array([[0, 255]], dtype=np.uint8)).tolist() == [[0.0, 1.0]]
+
+
+def _bright_columns(frame):
+    columns = np.flatnonzero(frame.max(axis=0) > 0)
+    return int(columns.min()), int(columns.max())
+
+
+def test_close_camera_sees_the_working_range_at_higher_resolution(physics):
+    close = CartPoleRenderer(physics.model.ptr, height=125, width=160, camera="close")
+    fixed = CartPoleRenderer(physics.model.ptr, height=125, width=160)
+    for position in (-1.0, 1.0):  # cart and upright pole inside the frame, off its borders
+        frame = _frame(physics, close, position)
+        left, right = _bright_columns(frame)
+        assert 0 < left and right < 159
+        assert frame[0].max() == 0 and frame[-1].max() == 0
+    left_c, right_c = _bright_columns(_frame(physics, close, 0.0))
+    left_f, right_f = _bright_columns(_frame(physics, fixed, 0.0))
+    assert right_c - left_c > 1.3 * (right_f - left_f)  # the cart spans more pixels
+    centroid = lambda f: float((f.astype(float).sum(0) * np.arange(160)).sum() / f.sum())  # noqa: E731
+    assert centroid(_frame(physics, close, -0.5)) < centroid(_frame(physics, close, 0.5))
+    hanging = _frame(physics, close, 0.0, np.pi)  # swing-up start: the pole below the cart is visible too
+    assert hanging[-3:].max() == 0 and hanging[100:115].max() > 0

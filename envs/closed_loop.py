@@ -1,0 +1,145 @@
+"""Batched closed-loop rollouts on the pixel cart-pole: a teacher on encoders, or a student on pixels.
+
+``B`` cart-poles (one seed each, one shared renderer) step in lock-step; the policy sees a batch of
+observations per step and returns a batch of forces, so a batched policy runs once per step. Rollouts
+stop early outside the paper's limits (see :mod:`envs.scoring`) unless told not to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from envs.rendering import to_float
+from envs.scoring import Score, outside_limits, score
+from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_choice
+
+Observe = Literal["encoders", "pixels"]
+StartEstimate = Literal["encoders", "zero"]
+
+
+@dataclass
+class ClosedLoop:
+    """Rollouts: ``states (B, T, 4)`` true states (frozen after a stop), ``forces (B, T-1)`` commanded,
+    ``saturated (B, T-1)``, ``steps (B,)`` states recorded before any stop, ``images`` ``(B, T, H, W)`` uint8
+    if recorded, and the :class:`~envs.scoring.Score`."""
+
+    states: np.ndarray
+    forces: np.ndarray
+    saturated: np.ndarray
+    steps: np.ndarray
+    score: Score
+    images: np.ndarray | None = None
+    estimates: np.ndarray | None = None
+
+
+def make_envs(config: PixelCartPoleConfig, seeds) -> list[PixelCartPole]:
+    """One cart-pole per seed, sharing one renderer."""
+    envs = []
+    for seed in seeds:
+        env = PixelCartPole(config, seed=int(seed), renderer=envs[0].renderer if envs else None)
+        envs.append(env)
+    return envs
+
+
+def start_estimate(env: PixelCartPole, how: StartEstimate) -> np.ndarray:
+    """``x̂_0``: the encoders with zero rates (what the teacher starts from), or zero."""
+    if how == "zero":
+        return np.zeros(4)
+    return np.concatenate([env.encoders(), np.zeros(2)])
+
+
+def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
+                    horizon: int = 601, observe: Observe = "pixels", initial_estimate: StartEstimate = "encoders",
+                    stop_outside: bool = True, record_images: bool = False, progress: bool = False,
+                    envs: list[PixelCartPole] | None = None) -> ClosedLoop:
+    """Run ``policy`` from each initial state (``(B, 4)``) for ``horizon`` states (601: 10 s at 60 Hz).
+
+    Args:
+        policy: batched ``reset(x0 (B, n)) -> u (B, 1)`` and ``step(obs (B, ·)) -> u (B, 1)`` (an
+            :class:`~p2t_torch.OutputFeedbackPolicy` on flattened float pixels, or an LQG teacher on encoders).
+        observe: ``"pixels"`` (frames through :func:`~envs.rendering.to_float`, flattened row-major) or
+            ``"encoders"`` (quantised ``(x, θ)``).
+        initial_estimate: the policy's ``x̂_0``.
+        stop_outside: stop a rollout once outside the paper's limits (then its last state is repeated).
+    """
+    check_choice(observe, ("encoders", "pixels"), "observe")
+    check_choice(initial_estimate, ("encoders", "zero"), "initial_estimate")
+    config = config or PixelCartPoleConfig()
+    initial_states = np.asarray(initial_states, dtype=np.float64)
+    seeds = list(seeds)
+    if initial_states.ndim != 2 or initial_states.shape[1] != 4 or len(seeds) != initial_states.shape[0]:
+        raise OptionError(f"initial_states: expected shape (B, 4) with one seed each, found {initial_states.shape} "
+                          f"and {len(seeds)} seeds")
+    envs = envs or make_envs(config, seeds)
+    batch = len(envs)
+    render = observe == "pixels" or record_images
+    frames = [env.reset(x0) for env, x0 in zip(envs, initial_states, strict=True)]
+    dtype = dict(dtype=torch.float64)
+    x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs]), **dtype)
+    command = policy.reset(x0.to(_policy_dtype(policy)))
+    states = np.zeros((batch, horizon, 4))
+    states[:, 0] = [env.state for env in envs]
+    forces, saturated = np.zeros((batch, horizon - 1)), np.zeros((batch, horizon - 1), dtype=bool)
+    images = np.zeros((batch, horizon, *frames[0].shape), dtype=np.uint8) if record_images else None
+    if images is not None:
+        images[:, 0] = frames
+    estimates = np.zeros((batch, horizon, 4))
+    estimates[:, 0] = _estimate(policy, x0)
+    steps = np.full(batch, horizon)
+    active = np.ones(batch, dtype=bool)
+    if stop_outside:
+        active &= ~outside_limits(states[:, 0])
+        steps[~active] = 1
+    for k in tqdm(range(1, horizon), desc="closed loop", unit="step", disable=not progress, leave=False):
+        force = command.detach().to(torch.float64).numpy()[:, 0]
+        observations = []
+        for b, env in enumerate(envs):
+            if active[b]:
+                forces[b, k - 1] = force[b]
+                frames[b] = env.step(force[b], render=render)
+                saturated[b, k - 1] = env.saturated
+            states[b, k] = env.state if active[b] else states[b, k - 1]
+            observations.append(env.encoders() if observe == "encoders" else frames[b])
+        if images is not None:
+            images[:, k] = frames
+        command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
+        estimates[:, k] = _estimate(policy, None)
+        if stop_outside:
+            left = active & outside_limits(states[:, k])
+            steps[left] = k + 1
+            active &= ~left
+            if not active.any():
+                states[:, k + 1:] = states[:, k:k + 1]
+                break
+    return ClosedLoop(states=states, forces=forces, saturated=saturated, steps=steps,
+                      score=score(states, steps, horizon=horizon), images=images, estimates=estimates)
+
+
+def _policy_dtype(policy) -> torch.dtype:
+    for tensor in list(policy.parameters()) + list(policy.buffers()):
+        if tensor.is_floating_point():
+            return tensor.dtype
+    return torch.float64
+
+
+def _observation_batch(observations: list[np.ndarray], observe: Observe, dtype: torch.dtype) -> torch.Tensor:
+    stacked = np.stack(observations)
+    if observe == "pixels":
+        flat = to_float(stacked).reshape(len(observations), -1)  # row-major flattening, as everywhere here
+        return torch.from_numpy(flat).to(dtype)
+    return torch.from_numpy(stacked).to(dtype)
+
+
+def _estimate(policy, fallback: torch.Tensor | None) -> np.ndarray:
+    estimate = getattr(policy, "estimate", fallback)
+    return estimate.detach().to(torch.float64).numpy()
+
+
+__all__ = ["ClosedLoop", "make_envs", "run_closed_loop", "start_estimate"]

@@ -1,0 +1,32 @@
+"""Batched closed loops: the teacher holds the pole from encoders; early stops; recorded frames."""
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.closed_loop import run_closed_loop
+from envs.pixel_cartpole import PixelCartPoleConfig
+from envs.teachers import lqg_teacher
+from p2t_torch.errors import OptionError
+
+CONFIG = PixelCartPoleConfig(height=12, width=16)
+
+
+def test_teacher_holds_and_a_start_outside_the_limits_stops_at_once():
+    starts = np.array([[0.1, 0.05, 0.0, 0.0], [-0.1, -0.05, 0.02, 0.0], [0.0, math.radians(40), 0.0, 0.0]])
+    result = run_closed_loop(lqg_teacher(), starts, [0, 1, 2], config=CONFIG, horizon=181, observe="encoders",
+                             record_images=True)
+    assert result.steps.tolist() == [181, 181, 1]
+    assert result.score.success.tolist() == [True, True, False]
+    assert result.images.shape == (3, 181, 12, 16)
+    assert (result.states[2] == result.states[2, 0]).all()  # frozen after the stop
+    again = run_closed_loop(lqg_teacher(), starts[:2], [0, 1], config=CONFIG, horizon=181, observe="encoders")
+    np.testing.assert_array_equal(again.states, result.states[:2])  # seeded: the batch does not matter
+
+
+def test_bad_arguments():
+    with pytest.raises(OptionError, match=r"initial_states: expected shape \(B, 4\) with one seed each"):
+        run_closed_loop(lqg_teacher(), np.zeros((2, 4)), [0], config=CONFIG, horizon=40)
+    with pytest.raises(OptionError, match="observe: unknown option 'lidar'"):
+        run_closed_loop(lqg_teacher(), np.zeros((1, 4)), [0], config=CONFIG, horizon=40, observe="lidar")
