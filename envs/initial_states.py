@@ -22,7 +22,7 @@ from p2t_torch.validation import check_choice
 
 # Half-widths of the paper's box for a pole of length l = 1 m: (x, θ, ẋ, θ̇).
 PAPER_BOX = np.array([1.0 / 3.0, math.radians(15.0), 0.05, math.radians(5.0)])
-BALANCE_SCALE = 0.5
+BALANCE_SCALE = 0.6
 SWING_UP_NOISE = np.array([0.05, math.radians(5.0), 0.05, math.radians(5.0)])
 
 Task = Literal["balance", "swingup"]
