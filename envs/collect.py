@@ -9,6 +9,7 @@ atomically and the parts removed.
 from __future__ import annotations
 
 import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from collections.abc import Callable
 from pathlib import Path
 
@@ -69,8 +70,11 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     todo = [job for job in jobs if not _readable(job[-1])]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="traj", disable=not progress)
     if workers > 1 and todo:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for _ in pool.imap_unordered(worker, todo):
+        # A pool of executors, not multiprocessing.Pool: a worker that dies (a crash in the renderer, a
+        # script without a ``__main__`` guard) raises BrokenProcessPool here instead of hanging forever.
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for future in as_completed([pool.submit(worker, job) for job in todo]):
+                future.result()
                 bar.update()
     else:
         for job in todo:

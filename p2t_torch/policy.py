@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from pathlib import Path
 
@@ -21,12 +22,18 @@ class OutputFeedbackPolicy(nn.Module):
     A whole batch of closed loops steps at once. The matrices are copied from the observer as
     buffers, so the policy is self-contained and scripts with :meth:`export`.
 
+    With a ``limit`` the torque is ``u = clip(-K x̂, -limit, limit)``, and in the unfolded form that
+    clipped torque is what the observer feeds back through ``B``: the actuator's saturation, modelled
+    as the teacher's controller does (fit such an observer on the teacher's clipped commands). The folded
+    form cannot represent saturation: its ``A - B K`` assumes the unclipped ``u``.
+
     Args:
         observer: a (fitted) :class:`LinearObserver`.
         gain: ``K``, shape ``(m_u, n)``, with ``u = -K x̂``; ``m_u`` must equal ``input_dim`` unless folded.
+        limit: actuator limit ``> 0`` on each torque, or ``None``.
     """
 
-    def __init__(self, observer: LinearObserver, gain: torch.Tensor):
+    def __init__(self, observer: LinearObserver, gain: torch.Tensor, limit: float | None = None):
         super().__init__()
         if not isinstance(observer, LinearObserver):
             raise OptionError(f"observer: expected a LinearObserver, found {type(observer).__name__}")
@@ -43,6 +50,9 @@ class OutputFeedbackPolicy(nn.Module):
         self.register_buffer("d", observer.d.detach().clone())
         self.register_buffer("K", gain.detach().to(like).clone())
         self.folded = bool(observer.folded)
+        if limit is not None and not (isinstance(limit, int | float) and limit > 0):
+            raise OptionError(f"limit: expected a number > 0 or None, found {limit!r}")
+        self.limit = float(limit) if limit is not None else math.inf  # a float: TorchScript-friendly
         self.register_buffer("estimate", like.new_zeros(0, n), persistent=False)
         self.register_buffer("last_control", like.new_zeros(0, controls), persistent=False)
 
@@ -52,7 +62,7 @@ class OutputFeedbackPolicy(nn.Module):
         if not torch.jit.is_scripting():
             check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
         self.estimate = initial_estimate.to(self.A)
-        self.last_control = -self.estimate @ self.K.t()
+        self.last_control = self._torque(self.estimate)
         return self.last_control
 
     @torch.jit.export
@@ -64,8 +74,11 @@ class OutputFeedbackPolicy(nn.Module):
         if not self.folded:
             estimate = estimate + self.last_control @ self.B.t()
         self.estimate = estimate
-        self.last_control = -estimate @ self.K.t()
+        self.last_control = self._torque(estimate)
         return self.last_control
+
+    def _torque(self, estimate: torch.Tensor) -> torch.Tensor:
+        return (-estimate @ self.K.t()).clamp(-self.limit, self.limit)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`step`."""

@@ -59,3 +59,29 @@ def test_certify_observer_uses_a_minus_bk(known_system, known_data):
     certificate = certify(observer, known_system.K)
     expected = float(torch.linalg.eigvals(known_system.folded_A).abs().max())
     assert certificate.spectral_radius == pytest.approx(expected, rel=1e-6)
+
+
+def test_limited_policy_clips_and_feeds_back_the_clipped_torque(known_system, known_data):
+    states, _, images, _ = known_data
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(*known_data[:3])
+    limit = 0.05
+    policy = OutputFeedbackPolicy(observer, known_system.K, limit=limit)
+    u = (-states[:, 0] @ known_system.K.T).clamp(-limit, limit)
+    torch.testing.assert_close(policy.reset(states[:, 0]), u)
+    x = states[:, 0]
+    for k in range(1, 6):
+        x = observer(x, u, images[:, k])
+        u = (-x @ known_system.K.T).clamp(-limit, limit)
+        torch.testing.assert_close(policy.step(images[:, k]), u)
+    assert (u.abs() <= limit).all() and (u.abs() == limit).any()
+    with pytest.raises(OptionError, match="limit: expected a number > 0 or None"):
+        OutputFeedbackPolicy(observer, known_system.K, limit=0.0)
+
+
+def test_limited_policy_exports(known_system, known_data, tmp_path):
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(*known_data[:3])
+    policy = OutputFeedbackPolicy(observer, known_system.K, limit=0.05)
+    loaded = torch.jit.load(str(policy.export(tmp_path / "p.pt")))
+    states, _, images, _ = known_data
+    torch.testing.assert_close(loaded.reset(states[:, 0]), policy.reset(states[:, 0]))
+    torch.testing.assert_close(loaded.step(images[:, 1]), policy.step(images[:, 1]))
