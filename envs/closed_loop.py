@@ -7,6 +7,8 @@ stop early outside the paper's limits (see :mod:`envs.scoring`) unless told not 
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -122,6 +124,35 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
                       score=score(states, steps, horizon=horizon), images=images, estimates=estimates)
 
 
+def _evaluate_chunk(job: tuple) -> ClosedLoop:
+    policy, starts, seeds, config, options = job
+    torch.set_num_threads(1)
+    return run_closed_loop(policy, starts, seeds, config=config, **options)
+
+
+def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
+                     workers: int = 1, **options) -> ClosedLoop:
+    """:func:`run_closed_loop` split over ``workers`` processes (spawned; the policy is pickled to each).
+
+    Each rollout depends only on its own start and seed, so the result does not depend on ``workers``.
+    """
+    initial_states = np.asarray(initial_states, dtype=np.float64)
+    seeds = list(seeds)
+    if workers <= 1 or len(seeds) < 2:
+        return run_closed_loop(policy, initial_states, seeds, config=config, **options)
+    chunks = np.array_split(np.arange(len(seeds)), min(workers, len(seeds)))
+    jobs = [(policy, initial_states[c], [seeds[i] for i in c], config, options) for c in chunks]
+    with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+        parts = list(pool.map(_evaluate_chunk, jobs))
+    horizon = parts[0].states.shape[1]
+    join = lambda name: None if getattr(parts[0], name) is None else np.concatenate(  # noqa: E731
+        [getattr(part, name) for part in parts])
+    steps = join("steps")
+    states = join("states")
+    return ClosedLoop(states=states, forces=join("forces"), saturated=join("saturated"), steps=steps,
+                      score=score(states, steps, horizon=horizon), images=join("images"), estimates=join("estimates"))
+
+
 def _policy_dtype(policy) -> torch.dtype:
     for tensor in list(policy.parameters()) + list(policy.buffers()):
         if tensor.is_floating_point():
@@ -142,4 +173,4 @@ def _estimate(policy, fallback: torch.Tensor | None) -> np.ndarray:
     return estimate.detach().to(torch.float64).numpy()
 
 
-__all__ = ["ClosedLoop", "make_envs", "run_closed_loop", "start_estimate"]
+__all__ = ["ClosedLoop", "make_envs", "run_closed_loop", "run_closed_loops", "start_estimate"]

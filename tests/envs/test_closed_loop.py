@@ -22,7 +22,7 @@ def test_teacher_holds_and_a_start_outside_the_limits_stops_at_once():
     assert result.images.shape == (3, 181, 12, 16)
     assert (result.states[2] == result.states[2, 0]).all()  # frozen after the stop
     again = run_closed_loop(lqg_teacher(), starts[:2], [0, 1], config=CONFIG, horizon=181, observe="encoders")
-    np.testing.assert_array_equal(again.states, result.states[:2])  # seeded: the batch does not matter
+    np.testing.assert_allclose(again.states, result.states[:2], rtol=0, atol=1e-12)  # seeded, batch-independent
 
 
 def test_bad_arguments():
@@ -30,3 +30,14 @@ def test_bad_arguments():
         run_closed_loop(lqg_teacher(), np.zeros((2, 4)), [0], config=CONFIG, horizon=40)
     with pytest.raises(OptionError, match="observe: unknown option 'lidar'"):
         run_closed_loop(lqg_teacher(), np.zeros((1, 4)), [0], config=CONFIG, horizon=40, observe="lidar")
+
+
+def test_two_workers_give_the_same_rollouts():
+    from envs.closed_loop import run_closed_loops
+
+    starts = np.array([[0.1, 0.05, 0.0, 0.0], [-0.1, -0.05, 0.02, 0.0], [0.05, 0.02, 0.0, 0.01]])
+    one = run_closed_loops(lqg_teacher(), starts, [4, 5, 6], config=CONFIG, horizon=61, observe="encoders")
+    two = run_closed_loops(lqg_teacher(), starts, [4, 5, 6], config=CONFIG, horizon=61, observe="encoders", workers=2)
+    # equal up to rounding: the batched filter's matrix products round differently for other batch sizes
+    np.testing.assert_allclose(one.states, two.states, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(one.score.success, two.score.success)

@@ -1,0 +1,127 @@
+"""``p2t``: the experiment's command-line tool.
+
+    p2t collect  --out DIR                      teacher demonstrations into DIR/data/train.npz
+    p2t fit      --out DIR --size 40 --variant none --l1 1e-3
+    p2t evaluate --out DIR --observer DIR/observers/none_40.pt
+    p2t sweep    --out DIR [--preset main]      the whole sweep, analysis, plots, robustness, report
+    p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
+
+Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
+Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# isort: off
+import envs  # noqa: F401  (before dm_control: see envs/__init__.py)
+# isort: on
+from p2t_torch.errors import P2TError
+from train.config import VARIANTS, ExperimentConfig
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports errors on one line (and exit status 2)."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"p2t: error: {message} (see p2t --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="p2t", description="Pixels-to-torques experiments on dm-control's cart-pole.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+
+    def common(sub: argparse.ArgumentParser, out_default: str = "runs/main") -> None:
+        sub.add_argument("--out", type=Path, default=Path(out_default), help="run folder (default: %(default)s)")
+        sub.add_argument("--preset", default="paper", choices=["paper", "main", "tiny"],
+                         help="settings to start from (default: %(default)s, the paper's)")
+        sub.add_argument("--config", type=Path, help="YAML file of settings over the preset's")
+        sub.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    common(commands.add_parser("collect", help="collect teacher demonstrations"))
+    fit = commands.add_parser("fit", help="fit one observer")
+    common(fit)
+    fit.add_argument("--size", type=int, default=40, help="training trajectories (default: %(default)s)")
+    fit.add_argument("--variant", choices=VARIANTS, default="none")
+    fit.add_argument("--l1", type=float, default=1e-3)
+    evaluate = commands.add_parser("evaluate", help="score a fitted observer in closed loop")
+    common(evaluate)
+    evaluate.add_argument("--observer", type=Path, required=True, help="a .pt file written by `p2t fit`")
+    evaluate.add_argument("--test", type=int, help="number of test rollouts (default: the config's)")
+    common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"))
+    common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
+    return parser
+
+
+def load_config(args) -> ExperimentConfig:
+    base = ExperimentConfig.preset(args.preset)
+    if args.config is not None:
+        return ExperimentConfig.load(args.config, base=base)
+    saved = args.out / "config.yaml"
+    if args.command in ("evaluate", "report") and saved.is_file():
+        return ExperimentConfig.load(saved, base=base)
+    return base
+
+
+def run(args) -> int:
+    from train import pipeline, report, sweep
+
+    config = load_config(args)
+    progress = not args.quiet
+    out: Path = args.out
+    if args.command == "report":
+        path = report.write_report(out)
+        print(f"report: {path}")
+        return 0
+    if args.command == "evaluate" and not args.observer.is_file():
+        raise P2TError(f"observer: no such file {str(args.observer)!r}")
+    sweep.prepare_run(config, out)
+    if args.command == "collect":
+        demos = pipeline.collect_training_data(config, out / "data" / "train.npz", progress=progress)
+        print(f"collected {len(demos)} trajectories into {out / 'data' / 'train.npz'}")
+    elif args.command == "fit":
+        demos = pipeline.load_training_data(out / "data" / "train.npz", config)
+        env = config.env_config()
+        student = pipeline.fit_student(demos, size=args.size, variant=args.variant, l1=args.l1, ridge=config.ridge,
+                                       form=config.form, gain=pipeline.teacher_gain(env))
+        path = student.save(out / "observers" / f"{args.variant}_{args.size}.pt")
+        pipeline.write_json(path.with_suffix(".json"), student.info)
+        print(f"fitted {path}: ρ(A-BK) {student.info['spectral_radius']:.3f}, ‖A-BK‖₂ "
+              f"{student.info['spectral_norm']:.2f}, {student.info['nonzero_L']} non-zero gains")
+    elif args.command == "evaluate":
+        student = pipeline.FittedStudent.load(args.observer)
+        if args.test is not None:
+            config.test = args.test
+        result = pipeline.evaluate_student(student, config, purpose="test")
+        summary = result.score.summary()
+        pipeline.write_json(out / "evaluations" / f"{args.observer.stem}.json", summary)
+        print(f"{args.observer.name}: success {summary['successes']}/{summary['rollouts']}, "
+              f"error median {summary['error_median']:.3f}")
+    elif args.command == "sweep":
+        metrics = sweep.run_sweep(config, out, progress=progress)
+        path = report.write_report(out)
+        print(f"report: {path}")
+        for line in report.headline(metrics):
+            print(line)
+        print("wall-clock: " + ", ".join(f"{k} {v:.0f} s" for k, v in metrics["seconds"].items()))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except (P2TError, OSError) as error:
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"p2t: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("p2t: interrupted (collections resume where they stopped)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""The experiment's settings: one dataclass, written to (and read from) YAML in every run folder.
+
+Presets: ``"paper"`` reproduces the paper's sweep (10-150 training trajectories, 100 test rollouts);
+``"main"`` is the README's main job, the same pipeline reduced to fit in minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from envs.pixel_cartpole import PixelCartPoleConfig
+from p2t_torch.errors import OptionError
+
+VARIANTS = ("none", "spectral", "lyapunov")
+FORMS = ("unfolded", "folded")
+
+
+@dataclass
+class ExperimentConfig:
+    """Every choice of a run (defaults: the paper's setting on dm-control's cart-pole).
+
+    Attributes:
+        env: the pixel cart-pole (:class:`~envs.pixel_cartpole.PixelCartPoleConfig` as plain data).
+        sizes: numbers of training trajectories of the sweep.
+        variants: ``"none"`` (no constraint), ``"spectral"`` (``||A - B K||_2 <= 1``, the paper's) and
+            ``"lyapunov"`` (``||P^{1/2}(A - B K)P^{-1/2}||_2 <= 1`` with ``P`` from the fit's own Lyapunov equation).
+        form: ``"unfolded"`` (``x̂' = A x̂ + B u + L y' + d`` with the clipped torque fed back) or ``"folded"``
+            (``A`` holds ``A - B K``, the paper's stability section).
+        l1_grid, ridge: candidate L1 weights on ``L`` (chosen per size and variant on validation starts) and
+            the ridge on ``L`` that every fit adds.
+        validation, test: numbers of closed-loop starts used to choose the weights and to score.
+        horizon: samples per demonstration (151: 2.5 s at 60 Hz); test_horizon: states per test rollout (601: 10 s).
+        box_scale: the balance box, a scale of the paper's (see :mod:`envs.initial_states`).
+        workers: processes for collection and evaluation.
+        seed: base of every seed (training, validation and test starts are drawn from distinct seeds).
+        robustness: run the robustness table on the largest size's unconstrained observer.
+    """
+
+    env: dict = field(default_factory=lambda: PixelCartPoleConfig().to_dict())
+    sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    form: str = "unfolded"
+    l1_grid: list[float] = field(default_factory=lambda: [1e-4, 1e-3, 1e-2])
+    ridge: float = 1e-2
+    validation: int = 20
+    test: int = 100
+    horizon: int = 151
+    test_horizon: int = 601
+    box_scale: float = 0.6
+    workers: int = 2
+    seed: int = 0
+    robustness: bool = True
+
+    def __post_init__(self) -> None:
+        self.env_config()  # validates the env fields
+        for variant in self.variants:
+            if variant not in VARIANTS:
+                raise OptionError(f"variants: unknown variant {variant!r}; expected some of {list(VARIANTS)}")
+        if self.form not in FORMS:
+            raise OptionError(f"form: unknown option {self.form!r}; expected one of {list(FORMS)}")
+        if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
+            raise OptionError(f"sizes: expected positive whole numbers of trajectories, found {self.sizes!r}")
+        for name in ("validation", "test", "workers"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise OptionError(f"{name}: expected an int >= 1, found {getattr(self, name)!r}")
+        if self.test_horizon < 31 or self.horizon < 2:
+            raise OptionError("horizon: expected >= 2 samples; test_horizon: expected >= 31 states")
+
+    def env_config(self) -> PixelCartPoleConfig:
+        return PixelCartPoleConfig.from_dict(self.env)
+
+    @classmethod
+    def preset(cls, name: str) -> ExperimentConfig:
+        if name == "paper":
+            return cls()
+        if name == "main":
+            return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[1e-4, 1e-3])
+        if name == "tiny":  # CI: tiny frames, a handful of rollouts
+            env = PixelCartPoleConfig(height=24, width=32).to_dict()
+            return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[1e-3], test_horizon=61,
+                       horizon=31, workers=1, robustness=True)
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+
+    def save(self, path: Path) -> Path:
+        path.write_text(yaml.safe_dump(dataclasses.asdict(self), sort_keys=False))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, base: ExperimentConfig | None = None) -> ExperimentConfig:
+        """Read YAML; fields it leaves out keep ``base``'s values (default: the paper's)."""
+        path = Path(path)
+        if not path.is_file():
+            raise OptionError(f"config: no such file {str(path)!r}")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as error:
+            raise OptionError(f"config: {path} is not valid YAML ({str(error).splitlines()[0]})") from None
+        if not isinstance(data, dict):
+            raise OptionError(f"config: {path} must hold a mapping of settings")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise OptionError(f"config: unknown setting(s) {unknown} in {path}; expected some of {sorted(known)}")
+        merged = dataclasses.asdict(base or cls())
+        if "env" in data:
+            merged["env"] = {**merged["env"], **(data.pop("env") or {})}
+        merged.update(data)
+        return cls(**merged)

@@ -1,0 +1,74 @@
+"""PNG figures of a run: the data-efficiency sweep, heat maps of ``L``, a trajectory of beliefs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+STATE_NAMES = ("x", "θ", "ẋ", "θ̇")
+
+
+def sweep_plot(rows: list[dict], path: Path) -> Path:
+    """Success rate and stabilisation error (median, 5-95% band) against training trajectories (like Fig. 3)."""
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for variant in sorted({row["variant"] for row in rows}):
+        mine = sorted((row for row in rows if row["variant"] == variant), key=lambda row: row["size"])
+        sizes = [row["size"] for row in mine]
+        left.plot(sizes, [100 * row["test"]["success_rate"] for row in mine], marker="o", label=variant)
+        median = [row["test"]["error_median"] for row in mine]
+        right.plot(sizes, median, marker="o", label=variant)
+        low, high = ([row["test"][key] for row in mine] for key in ("error_p05", "error_p95"))
+        right.fill_between(sizes, low, high, alpha=0.2)
+    left.set(xlabel="training trajectories", ylabel="success (%)", ylim=(-5, 105), title="closed-loop success")
+    right.set(xlabel="training trajectories", ylabel="error", yscale="log", title="stabilisation error (5-95%)")
+    for axis in (left, right):
+        axis.set_xscale("log")
+        axis.grid(alpha=0.3)
+        axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+    return path
+
+
+def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.ndarray, path: Path,
+                  title: str) -> Path:
+    """Each row of ``L (4, H*W)`` as an image (row-major), with the cart-pole at rest outlined over it."""
+    height, width = image_shape
+    figure, axes = plt.subplots(1, 4, figsize=(15, 3.4))
+    for row, (axis, name) in enumerate(zip(axes, STATE_NAMES, strict=True)):
+        image = gain_l[row].reshape(height, width)
+        bound = float(np.abs(image).max()) or 1.0
+        shown = axis.imshow(image, cmap="RdBu_r", vmin=-bound, vmax=bound)
+        axis.contour(outline, levels=[127.5], colors="k", linewidths=0.6)
+        axis.set_title(f"L row {row} ({name})")
+        axis.axis("off")
+        figure.colorbar(shown, ax=axis, fraction=0.046)
+    figure.suptitle(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=80)
+    plt.close(figure)
+    return path
+
+
+def belief_frames(true_frames: np.ndarray, believed_frames: np.ndarray, times: np.ndarray, path: Path) -> Path:
+    """Row 1: what the camera saw; row 2: the cart-pole rendered at the observer's estimate."""
+    count = len(times)
+    figure, axes = plt.subplots(2, count, figsize=(2.2 * count, 3.6))
+    for column in range(count):
+        for row, frames in enumerate((true_frames, believed_frames)):
+            axes[row, column].imshow(frames[column], cmap="gray", vmin=0, vmax=255)
+            axes[row, column].set_xticks([])
+            axes[row, column].set_yticks([])
+        axes[0, column].set_title(f"t = {times[column]:.2f} s", fontsize=9)
+    axes[0, 0].set_ylabel("camera")
+    axes[1, 0].set_ylabel("belief")
+    figure.tight_layout()
+    figure.savefig(path, dpi=80)
+    plt.close(figure)
+    return path

@@ -1,0 +1,170 @@
+"""The data-efficiency sweep, the closed-loop analysis, heat maps and the robustness table of one run folder.
+
+Layout of a run folder::
+
+    config.yaml                 every setting
+    data/train.npz              teacher demonstrations (resumable collection)
+    observers/<variant>_<size>.pt   the selected observer of each cell
+    metrics.json                sweep, validation, analysis, robustness, timings
+    plots/*.png                 sweep, heat maps, beliefs
+    report.md                   the short report (see :mod:`train.report`)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from envs.image_ops import CameraShift, Occlusion, PixelNoise
+from envs.pixel_cartpole import PixelCartPole
+from p2t_torch.errors import OptionError
+from train.config import ExperimentConfig
+from train.pipeline import (
+    FittedStudent,
+    collect_training_data,
+    evaluate_student,
+    fit_student,
+    linear_analysis,
+    load_training_data,
+    teacher_gain,
+    write_json,
+)
+from train.plots import belief_frames, gain_heatmaps, sweep_plot
+
+ROBUSTNESS = (("occlusion 5%", (Occlusion(0.05),)), ("occlusion 10%", (Occlusion(0.10),)),
+              ("occlusion 20%", (Occlusion(0.20),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
+              ("camera shift 1 px", (CameraShift(0, 1),)), ("camera shift 2 px", (CameraShift(0, 2),)))
+
+
+class Timer:
+    """Wall-clock seconds per phase."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    def add(self, phase: str, started: float) -> None:
+        self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - started
+
+
+def prepare_run(config: ExperimentConfig, out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plots").mkdir(exist_ok=True)
+    config.save(out / "config.yaml")
+    return out
+
+
+def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, gain, timer: Timer,
+                    reuse: dict | None = None) -> tuple[FittedStudent, dict]:
+    """Pick ``l1`` on the validation starts (success, then lower median error), then score on the test starts."""
+    candidates = []
+    for l1 in config.l1_grid:
+        started = time.perf_counter()
+        student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form, gain=gain)
+        timer.add("fitting", started)
+        key = (l1, tuple(np.asarray(student.observer.A.detach()).ravel()))
+        started = time.perf_counter()
+        if reuse is not None and key in reuse:  # the same fit as another variant's (certified a posteriori)
+            validation = reuse[key]
+        else:
+            validation = evaluate_student(student, config, purpose="validation").score.summary()
+            if reuse is not None:
+                reuse[key] = validation
+        timer.add("evaluation", started)
+        candidates.append((validation["success_rate"], -validation["error_median"], l1, student, validation))
+    rate, _, l1, student, validation = max(candidates, key=lambda c: (c[0], c[1]))
+    started = time.perf_counter()
+    test = evaluate_student(student, config, purpose="test")
+    timer.add("evaluation", started)
+    row = {**student.info, "validation": validation, "test": test.score.summary(),
+           "candidates": [{"l1": c[2], **c[4]} for c in candidates]}
+    return student, row
+
+
+def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dict:
+    """Collect (or reuse) the data, run every (size, variant) cell, the analysis, plots and robustness."""
+    prepare_run(config, out)
+    timer = Timer()
+    started = time.perf_counter()
+    demos = collect_training_data(config, out / "data" / "train.npz", progress=progress)
+    timer.add("collection", started)
+    demos = load_training_data(out / "data" / "train.npz", config)
+    env = config.env_config()
+    gain = teacher_gain(env)
+    rows, students = [], {}
+    cells = [(size, variant) for size in config.sizes for variant in config.variants]
+    reuse: dict = {}
+    for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
+        student, row = choose_and_test(config, demos, size, variant, gain, timer, reuse)
+        row["analysis"] = linear_analysis(student, demos, env)
+        student.save(out / "observers" / f"{variant}_{size}.pt")
+        rows.append(row)
+        students[(size, variant)] = student
+    metrics = {"sweep": rows, "prediction": prediction_agreement(rows)}
+    sweep_plot(rows, out / "plots" / "sweep.png")
+    largest = max(config.sizes)
+    # the observer shown and stress-tested: the largest size's best variant on the validation starts
+    validation = {(r["size"], r["variant"]): r["validation"]["success_rate"] for r in rows}
+    best_variant = max(config.variants, key=lambda v: validation[(largest, v)])
+    best = students[(largest, best_variant)]
+    figures(best, demos, config, out, f"{best_variant}, {largest} trajectories")
+    if config.robustness:
+        started = time.perf_counter()
+        metrics["robustness"] = robustness(best, config, out, best_variant, progress)
+        timer.add("robustness", started)
+    metrics["seconds"] = timer.seconds
+    metrics["best"] = {"size": largest, "variant": best_variant}
+    write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def prediction_agreement(rows: list[dict]) -> dict:
+    """How often ``closed-loop radius < 1`` of the linear analysis agrees with a test success rate >= 50%."""
+    agree = [(row["analysis"]["closed_loop_radius"] < 1.0) == (row["test"]["success_rate"] >= 0.5) for row in rows]
+    return {"cells": len(rows), "agree": int(sum(agree))}
+
+
+def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, title: str) -> None:
+    """Heat maps of ``L`` over the cart-pole at rest, and one test rollout's camera vs belief frames."""
+    env = config.env_config()
+    cart = PixelCartPole(env, seed=0)
+    outline = cart.reset(np.zeros(4))
+    gain_heatmaps(student.observer.L.detach().numpy(), student.image_shape, outline,
+                  out / "plots" / "heatmaps.png", f"L of the {title} observer (outline: cart-pole at rest)")
+    loop = evaluate_student(student, dataclasses.replace(config, test=1, workers=1), record_images=True)
+    steps = int(loop.steps[0])
+    indices = np.linspace(0, min(steps, 120) - 1, 6).astype(int)
+    believed = np.stack([cart.reset(loop.estimates[0, k]) for k in indices])
+    belief_frames(loop.images[0, indices], believed, indices * env.dt, out / "plots" / "beliefs.png")
+
+
+def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, variant: str, progress: bool) -> list[dict]:
+    """Test success under image disturbances (the student unchanged), and with dm-control's default look
+    (data collected, fitted and tested in that look, since a clean-look observer cannot read it)."""
+    env = config.env_config()
+    results = []
+    base = evaluate_student(student, config, purpose="test").score.summary()
+    results.append({"condition": "none (clean look)", **base})
+    for name, ops in tqdm(ROBUSTNESS, desc="robustness", unit="case", disable=not progress):
+        disturbed = env.replace(image_ops=tuple(env.image_ops) + ops)
+        summary = evaluate_student(student, config, env=disturbed).score.summary()
+        results.append({"condition": name, **summary})
+    default_env = env.replace(look="default")
+    default_config = dataclasses.replace(config, env=default_env.to_dict())
+    demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
+    refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"], ridge=config.ridge,
+                        form=config.form, gain=student.gain)
+    summary = evaluate_student(refit, default_config).score.summary()
+    results.append({"condition": "default dm-control look (refitted)", **summary})
+    return results
+
+
+def load_metrics(out: Path) -> dict:
+    path = out / "metrics.json"
+    if not path.is_file():
+        raise OptionError(f"run: no metrics.json in {str(out)!r}; run `p2t sweep --out {out}` first")
+    return json.loads(path.read_text())
