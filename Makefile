@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test bench system-deps
+.PHONY: demo synthetic-demo test bench system-deps
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
@@ -23,7 +23,11 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri; \
 	fi
 
+# The main job: the pixels-to-torques sweep on dm-control's cart-pole, reduced to minutes (see README).
 demo: $(STAMP)
+	$(BIN)/p2t sweep --preset main --out runs/main
+
+synthetic-demo: $(STAMP)
 	$(BIN)/python -m train.demo
 
 test: $(STAMP)
@@ -32,3 +36,6 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py
+	$(BIN)/python benchmarks/render_speed.py
+	$(BIN)/python benchmarks/collect_speed.py
+	$(BIN)/python benchmarks/policy_latency.py

@@ -44,7 +44,7 @@ class ExperimentConfig:
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     form: str = "unfolded"
-    l1_grid: list[float] = field(default_factory=lambda: [1e-4, 1e-3, 1e-2])
+    l1_grid: list[float] = field(default_factory=lambda: [0.0, 1e-5, 1e-4, 1e-3])
     ridge: float = 1e-2
     validation: int = 20
     test: int = 100
@@ -78,10 +78,10 @@ class ExperimentConfig:
         if name == "paper":
             return cls()
         if name == "main":
-            return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[1e-4, 1e-3])
+            return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[0.0, 1e-4])
         if name == "tiny":  # CI: tiny frames, a handful of rollouts
             env = PixelCartPoleConfig(height=24, width=32).to_dict()
-            return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[1e-3], test_horizon=61,
+            return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
                        horizon=31, workers=1, robustness=True)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 

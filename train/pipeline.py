@@ -122,13 +122,14 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double()
     constraint_gain = None if folded else gain
     started = time.perf_counter()
-    options = dict(l1=l1, ridge=ridge, tol=1e-2)
+    options = dict(l1=l1, ridge=ridge)
+    tolerance = dict(tol=1e-2)  # iterative solves only (the closed form takes no tolerance)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stopped iteration is reported in fit_report
         if variant == "spectral":
-            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options)
+            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance)
         else:
-            observer.fit(states, inputs, images, **options)
+            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}))
         refits = 0
         while variant == "lyapunov" and refits < 3:
             dynamics = observer.internal_dynamics(None if folded else gain)
@@ -138,7 +139,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             scaled = dynamics * (0.99 / radius)
             weight = solve_discrete_lyapunov(scaled, torch.eye(4, dtype=scaled.dtype))
             observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, weight=0.5 * (weight + weight.mT),
-                         **options)
+                         **options, **tolerance)
             refits += 1
     report = observer.fit_report
     certificate = certify(observer, None if folded else gain)

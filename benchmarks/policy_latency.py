@@ -1,0 +1,91 @@
+"""Policy latency on the CPU: the student (125x160 image in, torque out) against the LQG teacher's step.
+
+One call of ``step`` for a batch of 1 and of 1,000 closed loops, for the student module, its exported
+TorchScript file, and the teacher (Kalman update + LQR on two encoder readings). Median of repeated calls.
+
+Run: ``python benchmarks/policy_latency.py``; writes its table into ``BENCHMARKS.md``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import torch  # noqa: E402
+
+from benchmarks.report import write_section  # noqa: E402
+from p2t_torch import LinearObserver, OutputFeedbackPolicy  # noqa: E402
+
+SECTION = "## Policy latency (`benchmarks/policy_latency.py`)"
+PIXELS = 125 * 160
+
+
+def median_seconds(step, argument: torch.Tensor, repeats: int) -> float:
+    for _ in range(min(repeats, 20)):
+        step(argument)
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        step(argument)
+        times.append(time.perf_counter() - started)
+    return sorted(times)[len(times) // 2]
+
+
+def student(dtype: torch.dtype) -> OutputFeedbackPolicy:
+    observer = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).to(dtype)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for parameter in observer.parameters():
+            parameter.copy_(0.01 * torch.randn(parameter.shape, generator=generator, dtype=dtype))
+    gain = torch.tensor([[-1.0, 20.0, -2.0, 4.0]], dtype=dtype)
+    return OutputFeedbackPolicy(observer, gain, limit=10.0)
+
+
+def main() -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from envs.teachers import lqg_teacher
+
+    rows = []
+    for batch in (1, 1000):
+        repeats = 2000 if batch == 1 else 100
+        for dtype in (torch.float32, torch.float64):
+            policy = student(dtype)
+            images = torch.rand(batch, PIXELS, dtype=dtype)
+            policy.reset(torch.zeros(batch, 4, dtype=dtype))
+            with torch.no_grad():
+                rows.append((f"student module ({str(dtype)[6:]})", batch, median_seconds(policy.step, images, repeats)))
+            with tempfile.TemporaryDirectory() as folder:
+                exported = torch.jit.load(str(policy.export(Path(folder) / "policy.pt")))
+            exported.reset(torch.zeros(batch, 4, dtype=dtype))
+            with torch.no_grad():
+                rows.append((f"student exported TorchScript ({str(dtype)[6:]})", batch,
+                             median_seconds(exported.step, images, repeats)))
+        teacher = lqg_teacher()
+        teacher.reset(torch.zeros(batch, 4, dtype=torch.float64))
+        readings = torch.zeros(batch, 2, dtype=torch.float64)
+        with torch.no_grad():
+            rows.append(("teacher LQG (float64, 2 encoders)", batch, median_seconds(teacher.step, readings, repeats)))
+    lines = [SECTION, "",
+             f"Run `python benchmarks/policy_latency.py` on {datetime.date.today().isoformat()}: {platform.machine()}, "
+             f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads. Student: "
+             "unfolded `OutputFeedbackPolicy` (125x160 = 20,000 pixels, clipped torque); one `step` call for the "
+             "whole batch; median of repeated calls.", "",
+             "| policy | batch | µs per call | µs per closed loop | vs teacher (same batch) |", "|---|---|---|---|---|"]
+    teacher_time = {batch: seconds for name, batch, seconds in rows if name.startswith("teacher")}
+    for name, batch, seconds in rows:
+        lines.append(f"| {name} | {batch} | {seconds * 1e6:,.1f} | {seconds * 1e6 / batch:,.2f} | "
+                     f"{teacher_time[batch] / seconds:.2f}x faster |")
+    table = "\n".join(lines) + "\n"
+    print(table)
+    write_section(SECTION, table)
+
+
+if __name__ == "__main__":
+    main()

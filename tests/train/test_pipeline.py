@@ -1,0 +1,65 @@
+"""Pipeline pieces by hand: the linear closed-loop analysis, seeds, config files."""
+
+import numpy as np
+import pytest
+import torch
+
+from envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from envs.demonstrations import Demonstrations
+from envs.pixel_cartpole import PixelCartPoleConfig
+from p2t_torch import LinearObserver
+from p2t_torch.control import linearize
+from p2t_torch.errors import OptionError
+from train.config import ExperimentConfig
+from train.pipeline import FittedStudent, linear_analysis, starts_and_seeds, teacher_gain
+
+
+def fake_demos(batch=3, horizon=6, height=4, width=5, seed=0):
+    rng = np.random.default_rng(seed)
+    states = rng.normal(size=(batch, horizon, 4))
+    return Demonstrations(estimates=states, true_states=states, commanded=rng.normal(size=(batch, horizon - 1, 1)),
+                          applied=rng.normal(size=(batch, horizon - 1, 1)),
+                          saturated=np.zeros((batch, horizon - 1), bool),
+                          images=rng.integers(0, 256, size=(batch, horizon, height, width), dtype=np.uint8),
+                          seeds=np.arange(batch))
+
+
+def test_without_pixel_gains_the_loop_is_plant_and_observer_apart():
+    env = PixelCartPoleConfig(height=4, width=5)
+    gain = teacher_gain(env)
+    observer = LinearObserver(state_dim=4, obs_dim=20, input_dim=1).double()
+    with torch.no_grad():
+        observer.A.copy_(0.5 * torch.eye(4, dtype=torch.float64))  # L stays 0
+    student = FittedStudent(observer=observer, gain=gain, image_shape=(4, 5), info={"size": 3})
+    analysis = linear_analysis(student, fake_demos(), env)
+    a, b = linearize(discrete_cartpole(CartPoleParameters.dm_control(), env.dt, env.substeps),
+                     torch.zeros(4, dtype=torch.float64), torch.zeros(1, dtype=torch.float64))
+    plant = float(torch.linalg.eigvals(a).abs().max())
+    internal = float(torch.linalg.eigvals(0.5 * torch.eye(4, dtype=torch.float64) - observer.B.detach() @ gain)
+                     .abs().max())
+    # block triangular: the plant's eigenvalues and the observer's own, the error dynamics are the plant's
+    assert analysis["closed_loop_radius"] == pytest.approx(max(plant, internal), rel=1e-9)
+    assert analysis["error_radius"] == pytest.approx(plant, rel=1e-9)
+    assert plant > 1.0  # the upright cart-pole is unstable on its own
+
+
+def test_starts_are_distinct_per_purpose_and_seeded():
+    config = ExperimentConfig.preset("tiny")
+    train, train_seeds = starts_and_seeds(config, "train", 5)
+    test, test_seeds = starts_and_seeds(config, "test", 5)
+    assert not np.array_equal(train, test) and not set(train_seeds) & set(test_seeds)
+    np.testing.assert_array_equal(train, starts_and_seeds(config, "train", 5)[0])
+
+
+def test_config_checks_and_yaml_round_trip(tmp_path):
+    config = ExperimentConfig.preset("main")
+    assert ExperimentConfig.load(config.save(tmp_path / "c.yaml")) == config
+    with pytest.raises(OptionError, match="variants: unknown variant 'soft'"):
+        ExperimentConfig(variants=["soft"])
+    with pytest.raises(OptionError, match="form: unknown option 'half'"):
+        ExperimentConfig(form="half")
+    with pytest.raises(OptionError, match="preset: unknown preset 'huge'"):
+        ExperimentConfig.preset("huge")
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    with pytest.raises(OptionError, match="must hold a mapping"):
+        ExperimentConfig.load(tmp_path / "list.yaml")
