@@ -77,7 +77,8 @@ def main() -> None:
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads. Student: "
              "unfolded `OutputFeedbackPolicy` (125x160 = 20,000 pixels, clipped torque); one `step` call for the "
              "whole batch; median of repeated calls.", "",
-             "| policy | batch | µs per call | µs per closed loop | time vs teacher (same batch) |", "|---|---|---|---|---|"]
+             "| policy | batch | µs per call | µs per closed loop | time vs teacher (same batch) |",
+             "|---|---|---|---|---|"]
     teacher_time = {batch: seconds for name, batch, seconds in rows if name.startswith("teacher")}
     for name, batch, seconds in rows:
         lines.append(f"| {name} | {batch} | {seconds * 1e6:,.1f} | {seconds * 1e6 / batch:,.2f} | "

@@ -18,6 +18,7 @@ import torch
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
 from p2t_torch.synthetic import image_like_demonstrations, known_observer_system, simulate_known_observer
+from train.plots import gain_heatmaps
 
 
 def relative_error(estimate: torch.Tensor, truth: torch.Tensor) -> float:
@@ -33,27 +34,6 @@ def recovery_demo() -> None:
     print(f"   solve {report.seconds * 1e3:.1f} ms, objective {report.objective:.2e}")
     for name in "ABLd":
         print(f"   relative error of {name}: {relative_error(getattr(observer, name), getattr(system, name)):.1e}")
-
-
-def heatmaps(observer: LinearObserver, height: int, width: int, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = ["x", "θ", "ẋ", "θ̇"]
-    figure, axes = plt.subplots(1, 4, figsize=(14, 3))
-    for row, (axis, name) in enumerate(zip(axes, names, strict=True)):
-        gain = observer.L.detach()[row].reshape(height, width).numpy()  # flattened row-major
-        bound = float(abs(gain).max()) or 1.0
-        image = axis.imshow(gain, cmap="RdBu_r", vmin=-bound, vmax=bound)
-        axis.set_title(f"L row {row}: {name}")
-        axis.axis("off")
-        figure.colorbar(image, ax=axis, fraction=0.046)
-    figure.suptitle(title)
-    figure.tight_layout()
-    figure.savefig(path, dpi=80)
-    plt.close(figure)
 
 
 def image_demo(out: Path, height: int = 50, width: int = 64, trajectories: int = 20) -> None:
@@ -84,7 +64,8 @@ def image_demo(out: Path, height: int = 50, width: int = 64, trajectories: int =
         print(f"   {label:<26}{report.solver:<8}{report.seconds:>7.2f}s{report.iterations:>7}{report.objective:>11.4f}"
               f"{nonzero:>8}{report.spectral_norm:>8.3f}{report.spectral_radius:>8.3f}{rmse:>14.4f}")
         slug = label.split(" ")[0] + ("_ball" if "<=" in label else "_lyap" if "Lyap" in label else "")
-        heatmaps(observer, height, width, out / f"gains_{slug}.png", f"L of the fit '{label}' (red +, blue -)")
+        gain_heatmaps(observer.L.detach().numpy(), (height, width), None, out / f"gains_{slug}.png",
+                      f"L of the fit '{label}' (red +, blue -)")
     certificate = certify(unconstrained)
     print(f"   certificate of the unconstrained fit: rho {certificate.spectral_radius:.3f}, "
           f"||A||2 {certificate.spectral_norm:.3f}, Lyapunov-weighted norm "

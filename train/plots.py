@@ -36,16 +36,18 @@ def sweep_plot(rows: list[dict], path: Path) -> Path:
     return path
 
 
-def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.ndarray, path: Path,
+def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.ndarray | None, path: Path,
                   title: str) -> Path:
-    """Each row of ``L (4, H*W)`` as an image (row-major), with the cart-pole at rest outlined over it."""
+    """Each row of ``L (4, H*W)`` as an image (row-major), with a frame ``outline (H, W)`` (the cart-pole
+    at rest) contoured over it when given."""
     height, width = image_shape
     figure, axes = plt.subplots(1, 4, figsize=(15, 3.4))
     for row, (axis, name) in enumerate(zip(axes, STATE_NAMES, strict=True)):
         image = gain_l[row].reshape(height, width)
         bound = float(np.abs(image).max()) or 1.0
         shown = axis.imshow(image, cmap="RdBu_r", vmin=-bound, vmax=bound)
-        axis.contour(outline, levels=[127.5], colors="k", linewidths=0.6)
+        if outline is not None:
+            axis.contour(outline, levels=[127.5], colors="k", linewidths=0.6)
         axis.set_title(f"L row {row} ({name})")
         axis.axis("off")
         figure.colorbar(shown, ax=axis, fraction=0.046)
