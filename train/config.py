@@ -12,6 +12,7 @@ from pathlib import Path
 
 import yaml
 
+from envs.image_ops import GaussianBlur
 from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch.errors import OptionError
 
@@ -24,7 +25,10 @@ class ExperimentConfig:
     """Every choice of a run (defaults: the paper's setting on dm-control's cart-pole).
 
     Attributes:
-        env: the pixel cart-pole (:class:`~envs.pixel_cartpole.PixelCartPoleConfig` as plain data).
+        env: the pixel cart-pole (:class:`~envs.pixel_cartpole.PixelCartPoleConfig` as plain data); by default
+            the frames are Gaussian-blurred (9x9, σ = 2 px) before the student sees them, which lets a
+            linear observer read pixel positions it never saw lit in training (measured: 93% → 100% test
+            success at 40 trajectories on the main job's 30 test starts; see ``BENCHMARKS.md``).
         sizes: numbers of training trajectories of the sweep.
         variants: ``"none"`` (no constraint), ``"spectral"`` (``||A - B K||_2 <= 1``, the paper's) and
             ``"lyapunov"`` (``||P^{1/2}(A - B K)P^{-1/2}||_2 <= 1`` with ``P`` from the fit's own Lyapunov equation).
@@ -40,7 +44,7 @@ class ExperimentConfig:
         robustness: run the robustness table on the largest size's unconstrained observer.
     """
 
-    env: dict = field(default_factory=lambda: PixelCartPoleConfig().to_dict())
+    env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     form: str = "unfolded"
@@ -80,7 +84,7 @@ class ExperimentConfig:
         if name == "main":
             return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[0.0, 1e-4])
         if name == "tiny":  # CI: tiny frames, a handful of rollouts
-            env = PixelCartPoleConfig(height=24, width=32).to_dict()
+            env = PixelCartPoleConfig(height=24, width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
             return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
                        horizon=31, workers=1, robustness=True)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")

@@ -150,7 +150,7 @@ def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, vari
     base = evaluate_student(student, config, purpose="test").score.summary()
     results.append({"condition": "none (clean look)", **base})
     for name, ops in tqdm(ROBUSTNESS, desc="robustness", unit="case", disable=not progress):
-        disturbed = env.replace(image_ops=tuple(env.image_ops) + ops)
+        disturbed = env.replace(image_ops=ops + tuple(env.image_ops))  # on the camera's image, then preprocessing
         summary = evaluate_student(student, config, env=disturbed).score.summary()
         results.append({"condition": name, **summary})
     default_env = env.replace(look="default")
