@@ -19,9 +19,10 @@ def sweep_plot(rows: list[dict], path: Path) -> Path:
     for variant in sorted({row["variant"] for row in rows}):
         mine = sorted((row for row in rows if row["variant"] == variant), key=lambda row: row["size"])
         sizes = [row["size"] for row in mine]
-        left.plot(sizes, [100 * row["test"]["success_rate"] for row in mine], marker="o", label=variant)
+        style = dict(marker="o", label=variant, linestyle="--" if variant == "lyapunov" else "-")  # often == none
+        left.plot(sizes, [100 * row["test"]["success_rate"] for row in mine], **style)
         median = [row["test"]["error_median"] for row in mine]
-        right.plot(sizes, median, marker="o", label=variant)
+        right.plot(sizes, median, **style)
         low, high = ([row["test"][key] for row in mine] for key in ("error_p05", "error_p95"))
         right.fill_between(sizes, low, high, alpha=0.2)
     left.set(xlabel="training trajectories", ylabel="success (%)", ylim=(-5, 105), title="closed-loop success")
@@ -38,16 +39,17 @@ def sweep_plot(rows: list[dict], path: Path) -> Path:
 
 def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.ndarray | None, path: Path,
                   title: str) -> Path:
-    """Each row of ``L (4, H*W)`` as an image (row-major), with a frame ``outline (H, W)`` (the cart-pole
-    at rest) contoured over it when given."""
+    """Each row of ``L (4, H*W)`` as an image (row-major), cropped to where gains are non-zero, with a frame
+    ``outline (H, W)`` (the cart-pole at rest) contoured over it when given."""
     height, width = image_shape
+    window = _support_window(gain_l.reshape(-1, height, width))
     figure, axes = plt.subplots(1, 4, figsize=(15, 3.4))
     for row, (axis, name) in enumerate(zip(axes, STATE_NAMES, strict=True)):
-        image = gain_l[row].reshape(height, width)
+        image = gain_l[row].reshape(height, width)[window]
         bound = float(np.abs(image).max()) or 1.0
         shown = axis.imshow(image, cmap="RdBu_r", vmin=-bound, vmax=bound)
         if outline is not None:
-            axis.contour(outline, levels=[127.5], colors="k", linewidths=0.6)
+            axis.contour(outline[window], levels=[0.5 * float(outline.max())], colors="k", linewidths=0.6)
         axis.set_title(f"L row {row} ({name})")
         axis.axis("off")
         figure.colorbar(shown, ax=axis, fraction=0.046)
@@ -56,6 +58,16 @@ def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.
     figure.savefig(path, dpi=80)
     plt.close(figure)
     return path
+
+
+def _support_window(gains: np.ndarray, margin: int = 4) -> tuple[slice, slice]:
+    """Rows and columns around the non-zero gains (the whole frame when all are zero)."""
+    rows, columns = np.nonzero(np.abs(gains).max(axis=0))
+    if rows.size == 0:
+        return slice(None), slice(None)
+    height, width = gains.shape[1:]
+    return (slice(max(rows.min() - margin, 0), min(rows.max() + margin + 1, height)),
+            slice(max(columns.min() - margin, 0), min(columns.max() + margin + 1, width)))
 
 
 def belief_frames(true_frames: np.ndarray, believed_frames: np.ndarray, times: np.ndarray, path: Path) -> Path:
