@@ -63,3 +63,17 @@ def test_config_checks_and_yaml_round_trip(tmp_path):
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     with pytest.raises(OptionError, match="must hold a mapping"):
         ExperimentConfig.load(tmp_path / "list.yaml")
+
+
+@pytest.mark.parametrize("form", ["folded", "unfolded"])
+def test_fit_student_forms_and_constraint(form):
+    from train.pipeline import fit_student
+
+    demos = fake_demos(batch=4, horizon=12)
+    gain = teacher_gain(PixelCartPoleConfig(height=4, width=5))
+    student = fit_student(demos, size=3, variant="spectral", l1=1e-3, ridge=1e-2, form=form, gain=gain)
+    assert student.observer.folded == (form == "folded")
+    assert student.info["spectral_norm"] <= 1.0 + 1e-6
+    assert (student.policy().limit == 10.0) == (form == "unfolded")
+    with pytest.raises(OptionError, match="5 trajectories requested, the data hold 4"):
+        fit_student(demos, size=5, variant="none", l1=0.0, ridge=1e-2, form=form, gain=gain)
