@@ -34,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="p2t", description="Pixels-to-torques experiments on dm-control's cart-pole.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    def common(sub: argparse.ArgumentParser, out_default: str = "runs/main") -> None:
-        sub.add_argument("--out", type=Path, default=Path(out_default), help="run folder (default: %(default)s)")
+    def common(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument("--out", type=Path, help="run folder (default: runs/<preset>)")
         sub.add_argument("--preset", default="paper", choices=["paper", "main", "tiny"],
                          help="settings to start from (default: %(default)s, the paper's)")
         sub.add_argument("--config", type=Path, help="YAML file of settings over the preset's")
@@ -112,6 +112,7 @@ def run(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.out = args.out or Path("runs") / args.preset
     try:
         return run(args)
     except (P2TError, OSError) as error:
