@@ -243,20 +243,21 @@ class LinearObserver(nn.Module):
         ridge = check_nonnegative(ridge, "ridge")
         gain = self._check_constraint(max_norm, gain, weight)
         check_finite(states, "states")
-        check_finite(observations, "observations")
         if inputs is not None:
             check_finite(inputs, "inputs")
         work = dict(dtype=torch.float64, device=observations.device)
         future_images = observations[:, 1:]
-        # A pixel varies somewhere iff its max differs from its min; reducing over time first is ~5x faster
-        # than an elementwise comparison (values are finite here, so NaN cannot hide a change).
-        kept = future_images.amax(dim=1).amax(dim=0) != future_images.amin(dim=1).amin(dim=0)
+        kept = varying_pixels(future_images)
+        if kept is None or not bool(torch.isfinite(observations[:, 0]).all()):
+            check_finite(observations, "observations")  # raises, naming the first bad index
         n, m = self.state_dim, self.input_dim
+        kept_index = kept.nonzero().squeeze(1)
         problem = ObserverProblem(
             states=states[:, :-1].reshape(-1, n).to(**work),
             inputs=(inputs.reshape(-1, m).to(**work) if inputs is not None
                     else torch.zeros(batch * (horizon - 1), 0, **work)),
-            pixels=future_images[:, :, kept].reshape(batch * (horizon - 1), -1).to(**work),
+            pixels=torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
+            .reshape(batch * (horizon - 1), -1).to(**work),
             targets=states[:, 1:].reshape(-1, n).to(**work),
             l1=l1, ridge=ridge,
             max_norm=float(max_norm) if max_norm is not None else None,
@@ -264,3 +265,16 @@ class LinearObserver(nn.Module):
             weight=weight.to(**work) if weight is not None else None,
         )
         return problem, kept
+
+
+def varying_pixels(images: torch.Tensor) -> torch.Tensor | None:
+    """Mask ``(p,)`` of the pixels of ``images (B, T, p)`` that change anywhere; ``None`` if any is NaN/Inf.
+
+    One pass each for the max and the min, reduced over time first (~5x faster than comparing every
+    frame with the first); NaN and Inf propagate into the extremes, so finiteness costs no extra pass.
+    """
+    highest = images.amax(dim=1).amax(dim=0)
+    lowest = images.amin(dim=1).amin(dim=0)
+    if not (bool(torch.isfinite(highest).all()) and bool(torch.isfinite(lowest).all())):
+        return None
+    return highest != lowest

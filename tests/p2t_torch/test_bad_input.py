@@ -48,11 +48,12 @@ def test_wrong_shapes(observer, data, which, bad, message):
 
 
 @pytest.mark.parametrize("which,name", [(0, "states"), (1, "inputs"), (2, "observations")])
-@pytest.mark.parametrize("value", [math.nan, math.inf])
-def test_non_finite_values_name_the_array(observer, data, which, name, value):
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("step", [0, 2])  # the first image is checked apart from the pixel scan of the others
+def test_non_finite_values_name_the_array(observer, data, which, name, value, step):
     args = [t.clone() for t in data]
-    args[which][1, 2, 0] = value
-    message = rf"{name}: 1 non-finite value\(s\) \(NaN or Inf\), first at index \(1, 2, 0\)"
+    args[which][1, step, 0] = value
+    message = rf"{name}: 1 non-finite value\(s\) \(NaN or Inf\), first at index \(1, {step}, 0\)"
     with pytest.raises(NonFiniteError, match=message):
         observer.fit(*args)
 
