@@ -1,6 +1,8 @@
 """Fit speed: our solvers against cvxpy (SCS, Clarabel) on the same problem, then ours at the paper's sizes.
 
-Every case runs in its own subprocess so that its peak memory (max RSS) is its own. Data are the
+Every case runs in its own subprocess so that its peak memory (max RSS) is its own. Each process first
+fits a tiny problem with the same solver (lazy set-up of torch, cvxpy and the backends is nobody's solve
+time), then times the case three times and reports the best (once only when a run takes over 5 s). Data are the
 sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly collinear pixels, like renders),
 with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
 ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
@@ -31,14 +33,17 @@ import torch
 from p2t_torch import LinearObserver
 from p2t_torch.synthetic import image_like_demonstrations
 case = json.loads(sys.argv[1])
-torch.manual_seed(0)
-estimates, images = image_like_demonstrations(num_trajectories=case["trajectories"], horizon=151,
-                                              height=case["height"], width=case["width"], seed=0)
-images = images.float()  # pixels stored as float32; the solve runs in float64 on the kept pixels
-observer = LinearObserver(state_dim=4, obs_dim=case["height"] * case["width"])
 options = dict(case["options"])
-with warnings.catch_warnings(record=True) as caught:
-    warnings.simplefilter("always")
+
+
+def data(trajectories, height, width):
+    estimates, images = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
+                                                  width=width, seed=0)
+    return estimates, images.float()  # pixels stored as float32; the solve runs in float64 on the kept pixels
+
+
+def fit_once(estimates, images):
+    observer = LinearObserver(state_dim=estimates.shape[-1], obs_dim=images.shape[-1])
     if case.get("all_pixels"):  # cvxpy as a user would pose it directly: every pixel, none dropped
         import dataclasses
         from p2t_torch.linalg import spectral_norm
@@ -49,17 +54,29 @@ with warnings.catch_warnings(record=True) as caught:
                                              max_norm=options["max_norm"], gain=None, weight=None)
         problem = dataclasses.replace(problem, pixels=images[:, 1:].reshape(problem.num_samples, -1).double())
         solution = solve_cvxpy(problem, backend="SCS", tol=options["tol"])
-        report = dict(solver="cvxpy-scs (all pixels)", objective=objective(problem, solution),
-                      iterations=solution.iterations, seconds=time.perf_counter() - start,
-                      spectral_norm=float(spectral_norm(solution.A)), gap=None,
-                      kept_pixels=problem.pixels.shape[1])
-    else:
-        observer.fit(estimates, None, images, solver=case["solver"], **options)
-        report = observer.fit_report.as_dict()
+        return observer, dict(solver="cvxpy-scs (all pixels)", objective=objective(problem, solution),
+                              iterations=solution.iterations, seconds=time.perf_counter() - start,
+                              spectral_norm=float(spectral_norm(solution.A)), gap=None,
+                              kept_pixels=problem.pixels.shape[1])
+    observer.fit(estimates, None, images, solver=case["solver"], **options)
+    return observer, observer.fit_report.as_dict()
+
+
+torch.manual_seed(0)
+fit_once(*data(2, 6, 8))  # warm-up on a tiny problem: lazy library set-up is not part of any solver's time
+estimates, images = data(case["trajectories"], case["height"], case["width"])
+runs = []
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    while len(runs) < case["repeats"] and sum(r["seconds"] for r in runs) < case["repeat_below_s"]:
+        observer, report = fit_once(estimates, images)
+        runs.append(report)
+report = min(runs, key=lambda r: r["seconds"])
+report["runs"] = len(runs)
 if not case.get("all_pixels"):
     report["nonzero_L"] = int((observer.L.detach() != 0).sum())
 notable = ("inaccurate", "stopped")
-report["warnings"] = [str(w.message)[:120] for w in caught if any(word in str(w.message) for word in notable)]
+report["warnings"] = sorted({str(w.message)[:120] for w in caught if any(word in str(w.message) for word in notable)})
 report["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print("RESULT " + json.dumps(report))
 """
@@ -82,9 +99,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes only, to check the script")
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per case")
+    parser.add_argument("--compare-only", action="store_true", help="skip the paper-size cases")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per case (the best is reported)")
+    parser.add_argument("--repeat-below", type=float, default=5.0,
+                        help="stop repeating once a case's runs add up to this many seconds")
     parser.add_argument("--output", type=Path, default=ROOT / "BENCHMARKS.md")
     args = parser.parse_args()
     stability = {"l1": 1e-3, "max_norm": 1.0}
+    timing = {"repeats": args.repeats, "repeat_below_s": args.repeat_below}
     comparisons = [(20, 25, 40), (20, 50, 80)] if not args.quick else [(4, 10, 12)]
     rows = []
     for trajectories, height, width in comparisons:
@@ -95,7 +117,7 @@ def main() -> None:
                                 ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
                                 ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-4})):
             case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
-                        options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all")
+                        options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", **timing)
             result = run_case(case, args.timeout)
             print(f"{trajectories}x150 samples, {height}x{width} px, {solver}: {result}", flush=True)
             group.append((case, result))
@@ -107,14 +129,17 @@ def main() -> None:
              (80, {"solver": "admm", "options": stability})]
     if args.quick:
         paper = paper[:1]
+    if args.compare_only:
+        paper = []
     group = []
     for trajectories, spec in paper:
         height, width = (125, 160) if not args.quick else (20, 24)
-        case = dict(trajectories=trajectories, height=height, width=width, **spec)
+        case = dict(trajectories=trajectories, height=height, width=width, **spec, **timing)
         result = run_case(case, args.timeout)
         print(f"paper size {trajectories}x150, {height}x{width}: {spec['solver']}: {result}", flush=True)
         group.append((case, result))
-    rows.append(("paper", group))
+    if group:
+        rows.append(("paper", group))
     write_markdown(rows, args.output, quick=args.quick)
 
 
@@ -123,7 +148,7 @@ def _format(case: dict, result: dict, reference: float | None, default_scs: floa
     options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items())
     size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
     if "error" in result:
-        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | |"
+        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | | |"
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
     speedup = "" if not default_scs else f"{default_scs / result['seconds']:.0f}x"
     speedup_fastest = "" if not fastest_scs else f"{fastest_scs / result['seconds']:.0f}x"
@@ -132,7 +157,7 @@ def _format(case: dict, result: dict, reference: float | None, default_scs: floa
     return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.3f} | "
             f"{speedup} | {speedup_fastest} | {result['objective']:.6f} | {relative} | {gap} | "
             f"{result['spectral_norm']:.6f} | "
-            f"{result['peak_rss_mib']:.0f} | {result['iterations']} {note} |")
+            f"{result['peak_rss_mib']:.0f} | {result.get('runs', 1)} | {result['iterations']} {note} |")
 
 
 def scs_baselines(group) -> tuple[float | None, float | None]:
@@ -153,7 +178,9 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
              f"{datetime.date.today().isoformat()}: {platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
              "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
-             "(column *gap*, default `tol = 1e-3`). *vs best* is the objective relative to the lowest of the row "
+             "(column *gap*, default `tol = 1e-3`). Every solver gets the same protocol: a warm-up fit of a tiny "
+             "problem in the same process, then the best of three timed runs (one when a run exceeds 5 s; column "
+             "*runs*). *vs best* is the objective relative to the lowest of the row "
              "group. Speed-ups are SCS's time over this row's: *vs SCS default* against SCS at its default "
              "`eps = 1e-4`, *vs fastest equal SCS* against the fastest SCS run whose objective is within 1e-3 of the "
              "best (the fair baseline at equal objective). SCS is given the kept pixels (as "
@@ -161,8 +188,8 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
              "problem in cvxpy. Peak memory is the whole process's max RSS "
              "(about 500 MiB of it is Python + torch).", "",
              "| samples x pixels | solver | problem | time (s) | vs SCS default | vs fastest equal SCS | objective | "
-             "vs best | gap | spectral norm | peak MiB | iterations |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "vs best | gap | spectral norm | peak MiB | runs | iterations |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, group in rows:
         valid = [r["objective"] for _, r in group if "objective" in r]
         reference = min(valid) if valid and kind == "compare" else None
