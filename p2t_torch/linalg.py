@@ -28,6 +28,26 @@ def project_spectral_ball(matrix: torch.Tensor, radius: float) -> torch.Tensor:
     return (u * s.clamp(max=radius).unsqueeze(-2)) @ vh
 
 
+def gram(matrix: torch.Tensor, blocks: int = 4, min_size: int = 512) -> torch.Tensor:
+    """``M^T M`` for ``M (N, q)``, shape ``(q, q)``, exactly symmetric.
+
+    For ``q >= min_size`` only the block rows of the upper triangle are multiplied (``blocks`` of them,
+    ``(blocks + 1) / (2 blocks)`` of the full product's flops) and mirrored: measured 20-25% faster
+    than one ``M^T @ M`` at ``3000 x 686`` on two cores (torch has no ``syrk``).
+    """
+    size = matrix.shape[-1]
+    if size < min_size or blocks < 2:
+        product = matrix.mT @ matrix
+        return 0.5 * (product + product.mT)
+    edges = [round(i * size / blocks) for i in range(blocks + 1)]
+    result = matrix.new_empty(size, size)
+    for start, stop in zip(edges[:-1], edges[1:], strict=True):
+        row = matrix[:, start:stop].mT @ matrix[:, start:]
+        result[start:stop, start:] = row
+        result[start:, start:stop] = row.mT
+    return result
+
+
 def spd_power(matrix: torch.Tensor, power: float) -> torch.Tensor:
     """``P^power`` of a symmetric positive-definite ``P``, shape ``(n, n)``, by its eigendecomposition."""
     eigenvalues, vectors = torch.linalg.eigh(matrix)

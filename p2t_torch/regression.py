@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.linalg import orthonormal_range, psd_solve
+from p2t_torch.linalg import gram, orthonormal_range, psd_solve
 
 
 @dataclass
@@ -120,11 +120,11 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
     t_on_basis = basis.mT @ targets  # U^T T (r, c)
     num_samples, num_penalised = penalised.shape
     if num_penalised <= num_samples:
-        gram = penalised.mT @ penalised - y_on_basis.mT @ y_on_basis  # Y^T Π Y
+        gram_matrix = gram(penalised) - y_on_basis.mT @ y_on_basis  # Y^T Π Y
         rhs = penalised.mT @ targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
-        coef_penalised = psd_solve(gram, rhs, ridge)
+        coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     else:
-        outer = penalised @ penalised.mT  # Y Y^T (N, N)
+        outer = gram(penalised.mT)  # Y Y^T (N, N)
         outer_u = outer @ basis
         kernel = (outer - basis @ outer_u.mT - outer_u @ basis.mT
                   + basis @ (basis.mT @ outer_u) @ basis.mT)  # Π Y Y^T Π

@@ -27,6 +27,7 @@ import warnings
 
 import torch
 
+from p2t_torch.linalg import gram
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.fista import solve_ball_only
@@ -50,7 +51,7 @@ class _PixelSolve:
             system = 2.0 * reduced.gram_ll
         else:
             basis, pixels = reduced.basis, reduced.pixels
-            outer = pixels @ pixels.mT
+            outer = gram(pixels.mT)
             outer_u = outer @ basis
             system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
                             + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
@@ -131,7 +132,7 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
         return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)
     pixels = problem.pixels
-    tiny = 1e-6 * float(pixels.square().sum()) / max(pixels.shape[1], 1) + 1e-12
+    tiny = 1e-6 * reduced.pixels_sq_sum() / max(pixels.shape[1], 1) + 1e-12
     n, k_state = problem.state_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
     start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)

@@ -23,7 +23,7 @@ import math
 
 import torch
 
-from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
+from p2t_torch.linalg import gram, orthonormal_range, project_spectral_ball, spd_power
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import ones_column
 
@@ -96,8 +96,14 @@ class ReducedProblem:
         num_samples, width = self.pixels.shape
         self.gram_ll = None
         if width <= max(num_samples, gram_limit):
-            self.gram_ll = self.pixels.mT @ self.pixels - self.pixels_on_basis.mT @ self.pixels_on_basis
+            self.gram_ll = gram(self.pixels) - self.pixels_on_basis.mT @ self.pixels_on_basis
         self.state_dim = n
+
+    def pixels_sq_sum(self) -> float:
+        """``||Y||_F^2``, from the Gram's trace when there is one (no pass over ``Y``)."""
+        if self.gram_ll is not None:
+            return float(self.gram_ll.diagonal().sum()) + float(self.pixels_on_basis.square().sum())
+        return float(self.pixels.square().sum())
 
     def dynamics(self, s: torch.Tensor) -> torch.Tensor:
         """``M = P^{-1/2} S P^{1/2}`` (an empty ``(n, 0)`` block when unconstrained)."""

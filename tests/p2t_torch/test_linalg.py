@@ -5,6 +5,7 @@ import torch
 
 from p2t_torch.errors import SolverError
 from p2t_torch.linalg import (
+    gram,
     orthonormal_range,
     project_spectral_ball,
     psd_solve,
@@ -63,3 +64,19 @@ def test_spd_power_and_range():
         spd_power(-p, 0.5)
     z = torch.tensor([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]], dtype=torch.float64)
     assert orthonormal_range(z).shape == (3, 1)
+
+
+@pytest.mark.parametrize("columns,blocks", [(7, 4), (600, 4), (600, 3), (601, 5)])
+def test_blocked_gram_matches_numpy(columns, blocks):
+    generator = np.random.default_rng(columns + blocks)
+    matrix = generator.standard_normal((50, columns))
+    expected = matrix.T @ matrix
+    result = gram(torch.from_numpy(matrix), blocks=blocks).numpy()
+    np.testing.assert_allclose(result, expected, rtol=1e-12, atol=1e-10)
+    assert np.array_equal(result, result.T)
+
+
+def test_gram_of_a_transposed_view_is_the_outer_product():
+    matrix = torch.arange(12.0, dtype=torch.float64).reshape(3, 4)
+    assert torch.equal(gram(matrix.mT, min_size=2, blocks=2), matrix @ matrix.mT)
+    assert torch.equal(gram(matrix), matrix.mT @ matrix)
