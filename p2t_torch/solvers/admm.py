@@ -38,14 +38,14 @@ class _PixelSolve:
     """``v ↦ v (2 Y^T Π Y + τ I)^{-1}`` for rows ``v (c, q)``: the inverse of the Gram, or Woodbury via ``N x N``.
 
     Solves go through the Cholesky factor until it has served ``inverse_after`` of them; then the
-    inverse is formed once (``cholesky_inverse``, about as costly as a dozen solves): ADMM applies it
-    to only ``n`` rows per step, where one multithreaded matrix product beats the triangular solves by
-    several times. Short-lived factors (``ρ`` is adapted every few steps early on) never pay for the
-    inverse. (It stays float64: with ``ρ`` far below the Gram's largest eigenvalue, a float32
-    inverse was measured to stall the iteration.)
+    inverse is formed once (``cholesky_inverse``) and applied by one multithreaded matrix product.
+    ADMM forms it at once (``inverse_after=0``): each ``ρ`` now serves at least ``check_every`` steps, and
+    at 686 pixels a triangular solve of 4 rows took 0.55 ms against 0.1 ms for the product (the inverse
+    costs 4.8 ms). The warm start, used once, never forms it (``None``). (It stays float64: with ``ρ``
+    far below the Gram's largest eigenvalue, a float32 inverse was measured to stall the iteration.)
     """
 
-    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None = 12):
+    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None = 0):
         self.reduced, self.tau, self.inverse_after, self.uses = reduced, tau, inverse_after, 0
         if reduced.gram_ll is not None:
             system = 2.0 * reduced.gram_ll
@@ -85,7 +85,7 @@ class _ThetaStep:
     the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
     """
 
-    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None = 12):
+    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None = 0):
         self.reduced, self.rho = reduced, rho
         self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, inverse_after)
         if reduced.constrained:
