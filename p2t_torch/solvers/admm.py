@@ -97,18 +97,19 @@ class _ThetaStep:
             self.left_values, self.left_vectors = torch.linalg.eigh(inverse_weight)
             scaled = metric.sqrt_weight @ schur @ metric.sqrt_weight
             self.right_values, self.right_vectors = torch.linalg.eigh(0.5 * (scaled + scaled.mT))
+            self.scale = 2.0 * self.left_values.unsqueeze(1) * self.right_values.unsqueeze(0) + rho
+        self.twice_cross_l = 2.0 * reduced.cross_l
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         reduced, rho = self.reduced, self.rho
-        base_l = self.solve_pixels(2.0 * reduced.cross_l + rho * b)  # L0 (n, q)
+        base_l = self.solve_pixels(torch.add(self.twice_cross_l, b, alpha=rho))  # L0 (n, q)
         if not reduced.constrained:
             return a, base_l
         metric = reduced.metric
         offset = 2.0 * (base_l @ reduced.gram_lm - reduced.cross_m)  # g0 (n, n)
         rhs = rho * a - metric.pull_back(offset)
         rotated = self.left_vectors.mT @ rhs @ self.right_vectors
-        scale = 2.0 * self.left_values.unsqueeze(1) * self.right_values.unsqueeze(0) + rho
-        s = self.left_vectors @ (rotated / scale) @ self.right_vectors.mT
+        s = self.left_vectors @ (rotated / self.scale) @ self.right_vectors.mT
         gain_l = base_l - metric.to_dynamics(s) @ self.coupling.mT
         return s, gain_l
 
@@ -148,7 +149,7 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     while gap > tol * max(primal, floor) and iteration < max_iter:
         iteration += 1
         theta = theta_step(*(p - w for p, w in zip(psi, dual, strict=True)))
-        relaxed = tuple(relaxation * t + (1.0 - relaxation) * p for t, p in zip(theta, psi, strict=True))
+        relaxed = tuple(torch.lerp(p, t, relaxation) for t, p in zip(theta, psi, strict=True))  # α θ + (1-α) ψ
         previous = psi
         psi = reduced.prox(*(r + w for r, w in zip(relaxed, dual, strict=True)), 1.0 / rho)
         dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))

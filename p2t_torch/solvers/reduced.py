@@ -39,18 +39,20 @@ class Metric:
     def of(cls, problem: ObserverProblem) -> Metric:
         if problem.weight is None:
             eye = torch.eye(problem.state_dim, dtype=problem.states.dtype, device=problem.states.device)
-            return cls(eye, eye)
+            return cls(eye, eye, identity=True)
         return cls(spd_power(problem.weight, 0.5), spd_power(problem.weight, -0.5))
 
+    identity: bool = False  # P = I: every map below is the identity
+
     def to_dynamics(self, s: torch.Tensor) -> torch.Tensor:
-        return self.inv_sqrt_weight @ s @ self.sqrt_weight
+        return s if self.identity else self.inv_sqrt_weight @ s @ self.sqrt_weight
 
     def to_scaled(self, m: torch.Tensor) -> torch.Tensor:
-        return self.sqrt_weight @ m @ self.inv_sqrt_weight
+        return m if self.identity else self.sqrt_weight @ m @ self.inv_sqrt_weight
 
     def pull_back(self, grad_m: torch.Tensor) -> torch.Tensor:
         """Gradient in ``S`` from the gradient in ``M``: ``P^{-1/2} G P^{1/2}``."""
-        return self.inv_sqrt_weight @ grad_m @ self.sqrt_weight
+        return grad_m if self.identity else self.inv_sqrt_weight @ grad_m @ self.sqrt_weight
 
 
 def free_regressors(problem: ObserverProblem) -> torch.Tensor:
@@ -63,8 +65,8 @@ def free_regressors(problem: ObserverProblem) -> torch.Tensor:
 
 
 def soft_threshold(values: torch.Tensor, threshold: float) -> torch.Tensor:
-    """``sign(v) max(|v| - threshold, 0)``: the prox of ``threshold ||.||_1``."""
-    return values.sign() * (values.abs() - threshold).clamp(min=0)
+    """``sign(v) max(|v| - threshold, 0)``: the prox of ``threshold ||.||_1`` (one fused kernel)."""
+    return torch.nn.functional.softshrink(values, threshold)
 
 
 class ReducedProblem:
