@@ -7,7 +7,7 @@ sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly colli
 with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
 ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
 
-Run: ``python benchmarks/fit_speed.py [--quick]``; writes the table into ``BENCHMARKS.md``.
+Run: ``python benchmarks/fit_speed.py [--quick] [--compare-only]``; writes the table into ``BENCHMARKS.md``.
 """
 
 from __future__ import annotations
