@@ -1,8 +1,11 @@
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from p2t_torch import LinearObserver
+from p2t_torch.observers.linear import varying_pixels
 from p2t_torch.synthetic import simulate_known_observer
 
 
@@ -98,3 +101,28 @@ def test_gradient_training_runs_from_construction(sketch_data):
         losses.append(float(loss))
     assert losses[-1] < 0.5 * losses[0]
     assert float(torch.linalg.matrix_norm(observer.A.detach(), ord=2)) <= 1.0 + 1e-6
+
+
+@pytest.mark.parametrize("chunk_bytes", [1, 2 << 20])  # one trajectory per chunk, and all at once
+def test_varying_pixels_matches_numpy_max_and_min(chunk_bytes):
+    generator = torch.Generator().manual_seed(3)
+    images = torch.zeros(4, 6, 9)
+    images[..., 1] = torch.rand(4, 6, generator=generator)  # varies everywhere
+    images[..., 2] = torch.arange(4.0)[:, None]  # constant in each trajectory, not across them
+    images[2, 3, 3] = 1e-40  # a subnormal step from 0 is still a change
+    images[..., 4] = 0.7  # constant and nonzero
+    images[..., 5] = 3e38  # a difference that overflows float32 ...
+    images[1, 2, 5] = -3e38  # ... falls back to the exact max and min
+    images[..., 6] = -2.5
+    images[3, 5, 6] = -2.5000002  # the last frame of the last trajectory
+    frames = images.numpy().reshape(-1, 9)
+    expected = frames.max(axis=0) != frames.min(axis=0)
+    np.testing.assert_array_equal(varying_pixels(images, chunk_bytes=chunk_bytes).numpy(), expected)
+    assert expected.tolist() == [False, True, True, True, False, True, True, False, False]
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_varying_pixels_sees_non_finite_values(value):
+    images = torch.zeros(3, 4, 5)
+    images[2, 1, 4] = value
+    assert varying_pixels(images, chunk_bytes=1) is None
