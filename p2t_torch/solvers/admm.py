@@ -34,19 +34,31 @@ from p2t_torch.solvers.fista import solve_ball_only
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
+def uses_before_inverse(size: int) -> int:
+    """Solves with one ``ρ`` after which forming the explicit inverse of a ``size²`` system pays.
+
+    Two triangular solves with the Cholesky factor cost a little more than one product with the
+    inverse; forming the inverse costs ~``size³``. Measured here (4 rows, in isolation): at 2,509 px,
+    2.1 vs 1.65 ms per solve and 124 ms for the inverse, a break-even of ~275 solves (``size² / 25000``);
+    at 686 px, 0.22 vs 0.08 ms and 4.2 ms, but inside ADMM forming it at once was fastest (68 vs 76 ms
+    a fit), so up to 1,024 it is formed at once. A count, not a timing: fits stay bit-reproducible.
+    """
+    return 0 if size <= 1024 else size * size // 25000
+
+
 class _PixelSolve:
     """``v ↦ v (2 Y^T Π Y + τ I)^{-1}`` for rows ``v (c, q)``: the inverse of the Gram, or Woodbury via ``N x N``.
 
-    Solves go through the Cholesky factor until it has served ``inverse_after`` of them; then the
-    inverse is formed once (``cholesky_inverse``) and applied by one multithreaded matrix product.
-    ADMM forms it at once (``inverse_after=0``): each ``ρ`` now serves at least ``check_every`` steps, and
-    at 686 pixels a triangular solve of 4 rows took 0.55 ms against 0.1 ms for the product (the inverse
-    costs 4.8 ms). The warm start, used once, never forms it (``None``). (It stays float64: with ``ρ``
-    far below the Gram's largest eigenvalue, a float32 inverse was measured to stall the iteration.)
+    Solves go through the Cholesky factor (two triangular solves) until it has served
+    ``inverse_after`` of them (default :func:`uses_before_inverse`); then the inverse is formed once
+    (``cholesky_inverse``) and applied by one multithreaded matrix product. ``None`` never forms it.
+    Early ``ρ`` of ADMM's residual balancing serve ~10 steps each, so they never pay for an inverse.
+    (It stays float64: with ``ρ`` far below the Gram's largest eigenvalue, a float32 inverse was
+    measured to stall the iteration.)
     """
 
-    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None = 0):
-        self.reduced, self.tau, self.inverse_after, self.uses = reduced, tau, inverse_after, 0
+    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None | str = "auto"):
+        self.reduced, self.tau, self.uses = reduced, tau, 0
         if reduced.gram_ll is not None:
             system = 2.0 * reduced.gram_ll
         else:
@@ -56,6 +68,7 @@ class _PixelSolve:
             system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
                             + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
         system.diagonal().add_(tau)
+        self.inverse_after = uses_before_inverse(system.shape[0]) if inverse_after == "auto" else inverse_after
         self.factor = torch.linalg.cholesky(system)
         self.inverse: torch.Tensor | None = None
 
@@ -66,7 +79,9 @@ class _PixelSolve:
             self.inverse = torch.cholesky_inverse(self.factor)
         if self.inverse is not None:
             return rows @ self.inverse
-        return torch.cholesky_solve(rows.mT, self.factor).mT
+        # system^{-1} = F^{-T} F^{-1}; two triangular solves beat cholesky_solve (2.1 vs 15.8 ms at 2,509)
+        lower = torch.linalg.solve_triangular(self.factor, rows.mT, upper=False)
+        return torch.linalg.solve_triangular(self.factor.mT, lower, upper=True).mT
 
     def __call__(self, rows: torch.Tensor) -> torch.Tensor:
         if self.reduced.gram_ll is not None:
@@ -85,7 +100,7 @@ class _ThetaStep:
     the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
     """
 
-    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None = 0):
+    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None | str = "auto"):
         self.reduced, self.rho = reduced, rho
         self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, inverse_after)
         if reduced.constrained:

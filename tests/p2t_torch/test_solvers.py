@@ -105,3 +105,27 @@ def test_auto_resolves_and_fits_are_deterministic(noisy_small_problem):
     assert first.fit_report.solver == "admm"
     for name in "ABLd":
         assert torch.equal(getattr(first, name), getattr(second, name))
+
+
+@pytest.mark.parametrize("samples,width", [(40, 12), (12, 40)])  # the pixel Gram, and Woodbury via N x N
+@pytest.mark.parametrize("inverse_after", [None, 0, 2])  # triangular solves only, inverse at once, switch
+def test_pixel_solve_matches_numpy(samples, width, inverse_after):
+    from p2t_torch.regression import ObserverProblem
+    from p2t_torch.solvers.admm import _PixelSolve
+    from p2t_torch.solvers.reduced import ReducedProblem
+
+    generator = torch.Generator().manual_seed(5)
+    draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
+    problem = ObserverProblem(states=draw(samples, 2), inputs=draw(samples, 0), pixels=draw(samples, width),
+                              targets=draw(samples, 2), l1=0.1)
+    reduced = ReducedProblem(problem, gram_limit=0 if samples < width else 4096)
+    assert (reduced.gram_ll is None) == (samples < width)
+    free = np.hstack([problem.states.numpy(), np.ones((samples, 1))])  # unconstrained: [x, 1] are projected out
+    projected = problem.pixels.numpy() - free @ np.linalg.lstsq(free, problem.pixels.numpy(), rcond=None)[0]
+    system = 2.0 * projected.T @ projected + 0.3 * np.eye(width)
+    solve = _PixelSolve(reduced, 0.3, inverse_after)
+    for _ in range(4):
+        rows = draw(3, width)
+        expected = np.linalg.solve(system, rows.numpy().T).T
+        np.testing.assert_allclose(solve(rows).numpy(), expected, rtol=1e-9, atol=1e-11)
+    assert (solve.inverse is not None) == (inverse_after is not None)  # 4 uses > 2
