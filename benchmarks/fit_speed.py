@@ -2,7 +2,8 @@
 
 Every case runs in its own subprocess so that its peak memory (max RSS) is its own. Each process first
 fits a tiny problem with the same solver (lazy set-up of torch, cvxpy and the backends is nobody's solve
-time), then times the case three times and reports the best (once only when a run takes over 5 s). Data are the
+time), then fits the case once untimed (first touch of its memory), then times it three times and
+reports the best. A case whose runs take over 5 s runs once: its first fit is the timed one. Data are the
 sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly collinear pixels, like renders),
 with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
 ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
@@ -68,6 +69,11 @@ estimates, images = data(case["trajectories"], case["height"], case["width"])
 runs = []
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
+    # The first fit of this problem is a warm-up (first touch of its memory, kernels for its shapes),
+    # unless it is long enough for that not to matter: then it is the one timed run.
+    observer, first = fit_once(estimates, images)
+    if first["seconds"] > case["repeat_below_s"]:
+        runs.append(first)
     while len(runs) < case["repeats"] and sum(r["seconds"] for r in runs) < case["repeat_below_s"]:
         observer, report = fit_once(estimates, images)
         runs.append(report)
@@ -115,7 +121,8 @@ def main() -> None:
         # objective is the fair baseline "at equal objective".
         for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-3}),
                                 ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
-                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-4})):
+                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-3}),
+                                ("cvxpy-scs-all", {"tol": 1e-4})):
             case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
                         options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", **timing)
             result = run_case(case, args.timeout)
@@ -143,33 +150,38 @@ def main() -> None:
     write_markdown(rows, args.output, quick=args.quick)
 
 
-def _format(case: dict, result: dict, reference: float | None, default_scs: float | None,
-            fastest_scs: float | None) -> str:
+def _format(case: dict, result: dict, reference: float | None, baselines: tuple) -> str:
     options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items())
     size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
     if "error" in result:
-        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | | |"
+        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | | | |"
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
-    speedup = "" if not default_scs else f"{default_scs / result['seconds']:.0f}x"
-    speedup_fastest = "" if not fastest_scs else f"{fastest_scs / result['seconds']:.0f}x"
+    speedups = " | ".join("" if not base else f"{base / result['seconds']:.0f}x" for base in baselines)
     gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
     note = "; ".join(result.get("warnings", []))[:80]
     return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.3f} | "
-            f"{speedup} | {speedup_fastest} | {result['objective']:.6f} | {relative} | {gap} | "
+            f"{speedups} | {result['objective']:.6f} | {relative} | {gap} | "
             f"{result['spectral_norm']:.6f} | "
             f"{result['peak_rss_mib']:.0f} | {result.get('runs', 1)} | {result['iterations']} {note} |")
 
 
-def scs_baselines(group) -> tuple[float | None, float | None]:
-    """SCS's time at its default eps (1e-4), and its fastest time within 1e-3 of the group's best objective."""
+SCS_DEFAULT_EPS = 1e-4
+
+
+def scs_baselines(group) -> tuple[float | None, float | None, float | None]:
+    """SCS's times: at its default eps on the kept pixels, at its default eps on every pixel, and its
+    fastest run (kept or every pixel, any eps) within 1e-3 of the group's best objective."""
     valid = [r["objective"] for _, r in group if "objective" in r]
     if not valid:
-        return None, None
+        return None, None, None
     best = min(valid)
-    scs = [(c["options"].get("tol"), r) for c, r in group if c["solver"] == "cvxpy-scs" and "seconds" in r]
-    default = next((r["seconds"] for tol, r in scs if tol == 1e-4), None)
-    equal = [r["seconds"] for _, r in scs if (r["objective"] - best) <= 1e-3 * abs(best)]
-    return default, min(equal) if equal else None
+    scs = [(c["solver"], c["options"].get("tol"), r) for c, r in group
+           if c["solver"] in ("cvxpy-scs", "cvxpy-scs-all") and "seconds" in r]
+    default = next((r["seconds"] for solver, tol, r in scs if solver == "cvxpy-scs" and tol == SCS_DEFAULT_EPS), None)
+    every = next((r["seconds"] for solver, tol, r in scs if solver == "cvxpy-scs-all" and tol == SCS_DEFAULT_EPS),
+                 None)
+    equal = [r["seconds"] for _, _, r in scs if (r["objective"] - best) <= 1e-3 * abs(best)]
+    return default, every, min(equal) if equal else None
 
 
 def write_markdown(rows, output: Path, quick: bool) -> None:
@@ -179,23 +191,22 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
              f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
              "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
              "(column *gap*, default `tol = 1e-3`). Every solver gets the same protocol: a warm-up fit of a tiny "
-             "problem in the same process, then the best of three timed runs (one when a run exceeds 5 s; column "
-             "*runs*). *vs best* is the objective relative to the lowest of the row "
-             "group. Speed-ups are SCS's time over this row's: *vs SCS default* against SCS at its default "
-             "`eps = 1e-4`, *vs fastest equal SCS* against the fastest SCS run whose objective is within 1e-3 of the "
-             "best (the fair baseline at equal objective). SCS is given the kept pixels (as "
-             "`fit(solver='cvxpy-scs')` does); *cvxpy-scs-all* gives it every pixel, as a user would write the "
-             "problem in cvxpy. Peak memory is the whole process's max RSS "
-             "(about 500 MiB of it is Python + torch).", "",
-             "| samples x pixels | solver | problem | time (s) | vs SCS default | vs fastest equal SCS | objective | "
-             "vs best | gap | spectral norm | peak MiB | runs | iterations |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "problem in the same process, one untimed fit of the case, then the best of three timed runs (one, "
+             "the first fit, when a run exceeds 5 s; column *runs*). *vs best* is the objective relative to the "
+             "lowest of the row group. Speed-ups are SCS's time over this row's, against SCS at its default "
+             "`eps = 1e-4` given the kept pixels (*vs SCS kept*, as `fit(solver='cvxpy-scs')` poses it) and given "
+             "every pixel (*vs SCS all*, *cvxpy-scs-all*: the problem as a user writes it in cvxpy), and against "
+             "the fastest SCS run of either kind whose objective is within 1e-3 of the best (*vs fastest equal "
+             "SCS*). Peak memory is the whole process's max RSS (about 500 MiB of it is Python + torch).", "",
+             "| samples x pixels | solver | problem | time (s) | vs SCS kept | vs SCS all | vs fastest equal SCS | "
+             "objective | vs best | gap | spectral norm | peak MiB | runs | iterations |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind, group in rows:
         valid = [r["objective"] for _, r in group if "objective" in r]
         reference = min(valid) if valid and kind == "compare" else None
-        default_scs, fastest_scs = scs_baselines(group) if kind == "compare" else (None, None)
+        baselines = scs_baselines(group) if kind == "compare" else (None, None, None)
         for case, result in group:
-            lines.append(_format(case, result, reference, default_scs, fastest_scs))
+            lines.append(_format(case, result, reference, baselines))
     write_section(SECTION, "\n".join(lines) + "\n", output)
 
 

@@ -1,4 +1,5 @@
-"""The fit-speed table's baselines: SCS at its default eps, and the fastest SCS run at equal objective."""
+"""The fit-speed table's baselines: SCS at its default eps (kept pixels, every pixel), and its fastest run
+at equal objective."""
 
 import pytest
 
@@ -12,33 +13,39 @@ def _case(solver, tol=None):
     return {"solver": solver, "options": options}
 
 
-def _group(loose_objective):
+def _group(loose_objective, loose_all_objective=1.002):
     return [
         (_case("admm"), {"objective": 1.0002, "seconds": 0.01}),
         (_case("cvxpy-scs", 1e-3), {"objective": loose_objective, "seconds": 2.0}),
         (_case("cvxpy-scs", 1e-4), {"objective": 1.00001, "seconds": 5.0}),
         (_case("cvxpy-scs", 1e-5), {"objective": 1.0, "seconds": 8.0}),
         (_case("cvxpy-clarabel", 1e-8), {"objective": 1.0, "seconds": 1.0}),  # not SCS: never a baseline
+        (_case("cvxpy-scs-all", 1e-3), {"objective": loose_all_objective, "seconds": 3.0}),
+        (_case("cvxpy-scs-all", 1e-4), {"objective": 1.00001, "seconds": 7.0}),
     ]
 
 
 def test_fastest_equal_scs_is_the_loose_run_inside_the_band():
-    assert scs_baselines(_group(loose_objective=1.0009)) == (5.0, 2.0)
+    assert scs_baselines(_group(loose_objective=1.0009)) == (5.0, 7.0, 2.0)
 
 
 def test_a_loose_run_outside_the_band_does_not_count():
-    assert scs_baselines(_group(loose_objective=1.0011)) == (5.0, 5.0)
+    assert scs_baselines(_group(loose_objective=1.0011)) == (5.0, 7.0, 5.0)
+
+
+def test_runs_on_every_pixel_count_for_the_fastest_equal_baseline():
+    assert scs_baselines(_group(loose_objective=1.0011, loose_all_objective=1.0005)) == (5.0, 7.0, 3.0)
 
 
 def test_failed_runs_are_ignored():
     group = [(_case("cvxpy-scs", 1e-4), {"error": "timeout after 900 s"}), (_case("admm"), {"objective": 2.0,
                                                                                           "seconds": 0.1})]
-    assert scs_baselines(group) == (None, None)
-    assert scs_baselines([]) == (None, None)
+    assert scs_baselines(group) == (None, None, None)
+    assert scs_baselines([]) == (None, None, None)
 
 
 @pytest.mark.parametrize("best", [0.5, 3.0])
 def test_band_is_relative_to_the_best_objective(best):
     group = [(_case("cvxpy-scs", 1e-3), {"objective": best * (1 + 9e-4), "seconds": 1.0}),
              (_case("cvxpy-scs", 1e-4), {"objective": best, "seconds": 4.0})]
-    assert scs_baselines(group) == (4.0, 1.0)
+    assert scs_baselines(group) == (4.0, None, 1.0)
