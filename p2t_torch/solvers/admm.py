@@ -113,6 +113,7 @@ class _ThetaStep:
             scaled = metric.sqrt_weight @ schur @ metric.sqrt_weight
             self.right_values, self.right_vectors = torch.linalg.eigh(0.5 * (scaled + scaled.mT))
             self.scale = 2.0 * self.left_values.unsqueeze(1) * self.right_values.unsqueeze(0) + rho
+            self.twice_cross_m = 2.0 * reduced.cross_m
         self.twice_cross_l = 2.0 * reduced.cross_l
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,6 +122,10 @@ class _ThetaStep:
         if not reduced.constrained:
             return a, base_l
         metric = reduced.metric
+        if metric.identity:  # P = I: fused products, and the left eigenbasis is the identity
+            rhs = torch.addmm(torch.add(self.twice_cross_m, a, alpha=rho), base_l, reduced.gram_lm, alpha=-2.0)
+            s = ((rhs @ self.right_vectors) / self.scale) @ self.right_vectors.mT
+            return s, torch.addmm(base_l, s, self.coupling.mT, alpha=-1.0)
         offset = 2.0 * (base_l @ reduced.gram_lm - reduced.cross_m)  # g0 (n, n)
         rhs = rho * a - metric.pull_back(offset)
         rotated = self.left_vectors.mT @ rhs @ self.right_vectors
