@@ -85,15 +85,17 @@ class ReducedProblem:
         self.basis = orthonormal_range(free_regressors(problem))  # U (N, r)
         project = lambda v: v - self.basis @ (self.basis.mT @ v)  # noqa: E731 - Π v
         self.pixels = problem.pixels  # Y (N, q)
-        self.pixels_on_basis = self.basis.mT @ self.pixels  # U^T Y (r, q)
         targets = project(problem.targets)  # Π T
         self.targets_sq_rows = targets.square().sum(dim=0)  # ||Π T_i||^2 per state component (n,)
         self.targets_sq = float(self.targets_sq_rows.sum())
-        self.cross_l = (self.pixels.mT @ targets).mT  # (Y^T Π T)^T (n, q)
         n = problem.state_dim
         self.states = project(problem.states) if self.constrained else problem.states.new_zeros(problem.num_samples, 0)
+        k = self.states.shape[1]
+        products = self.pixels.mT @ torch.cat([targets, self.states, self.basis], dim=1)  # one pass over Y
+        self.cross_l = products[:, :n].mT.contiguous()  # (Y^T Π T)^T (n, q)
+        self.gram_lm = products[:, n:n + k].contiguous()  # Y^T Π X (q, n)
+        self.pixels_on_basis = products[:, n + k:].mT.contiguous()  # U^T Y (r, q)
         self.gram_mm = self.states.mT @ self.states  # X^T Π X (n, n)
-        self.gram_lm = self.pixels.mT @ self.states  # Y^T Π X (q, n)
         self.cross_m = (self.states.mT @ targets).mT  # (n, n) or (n, 0)
         num_samples, width = self.pixels.shape
         self.gram_ll = None
