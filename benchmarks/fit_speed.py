@@ -3,7 +3,9 @@
 Every case runs in its own subprocess so that its peak memory (max RSS) is its own. Each process first
 fits a tiny problem with the same solver (lazy set-up of torch, cvxpy and the backends is nobody's solve
 time), then fits the case once untimed (first touch of its memory), then times it three times and
-reports the best. A case whose runs take over 5 s runs once: its first fit is the timed one. Data are the
+reports the best. A case whose runs take over 5 s runs once: its first fit is the timed one. The
+comparison cases run in two whole passes, one after the other, and each reports its better pass: on
+this shared 2-core host the same fit measured 86-135 ms within an hour. Data are the
 sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly collinear pixels, like renders),
 with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
 ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
@@ -109,26 +111,32 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per case (the best is reported)")
     parser.add_argument("--repeat-below", type=float, default=5.0,
                         help="stop repeating once a case's runs add up to this many seconds")
+    parser.add_argument("--passes", type=int, default=2,
+                        help="passes over the comparison cases (each case reports its best pass)")
     parser.add_argument("--output", type=Path, default=ROOT / "BENCHMARKS.md")
     args = parser.parse_args()
     stability = {"l1": 1e-3, "max_norm": 1.0}
     timing = {"repeats": args.repeats, "repeat_below_s": args.repeat_below}
     comparisons = [(20, 25, 40), (20, 50, 80)] if not args.quick else [(4, 10, 12)]
-    rows = []
+    groups = []
     for trajectories, height, width in comparisons:
-        group = []
         # SCS at its default eps (1e-4), looser and tighter: the fastest SCS run within 1e-3 of the best
         # objective is the fair baseline "at equal objective".
-        for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-3}),
-                                ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
-                                ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-3}),
-                                ("cvxpy-scs-all", {"tol": 1e-4})):
-            case = dict(trajectories=trajectories, height=height, width=width, solver=solver,
-                        options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", **timing)
-            result = run_case(case, args.timeout)
-            print(f"{trajectories}x150 samples, {height}x{width} px, {solver}: {result}", flush=True)
-            group.append((case, result))
-        rows.append(("compare", group))
+        groups.append([dict(trajectories=trajectories, height=height, width=width, solver=solver,
+                            options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", **timing)
+                       for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-3}),
+                                               ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
+                                               ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-3}),
+                                               ("cvxpy-scs-all", {"tol": 1e-4}))])
+    results = [[{} for _ in group] for group in groups]
+    for sweep in range(args.passes):  # whole passes in turn: every case meets the host's slow and quick spells
+        for group, best in zip(groups, results, strict=True):
+            for index, case in enumerate(group):
+                result = run_case(case, args.timeout)
+                print(f"pass {sweep + 1}: {case['trajectories']}x150 samples, {case['height']}x{case['width']} px, "
+                      f"{case['solver']}: {result}", flush=True)
+                best[index] = faster(best[index], result)
+    rows = [("compare", list(zip(group, best, strict=True))) for group, best in zip(groups, results, strict=True)]
     paper = [(20, {"solver": "admm", "options": stability}),
              (20, {"solver": "fista", "options": stability}),
              (80, {"solver": "lstsq", "options": {"ridge": 1e-3}}),
@@ -148,6 +156,15 @@ def main() -> None:
     if group:
         rows.append(("paper", group))
     write_markdown(rows, args.output, quick=args.quick)
+
+
+def faster(best: dict, result: dict) -> dict:
+    """The quicker of two results of one case; a failed run (``error``) never replaces a good one."""
+    if not best or ("error" in best and "error" not in result):
+        return result
+    if "error" in result:
+        return best
+    return result if result["seconds"] < best["seconds"] else best
 
 
 def _format(case: dict, result: dict, reference: float | None, baselines: tuple) -> str:

@@ -49,3 +49,13 @@ def test_band_is_relative_to_the_best_objective(best):
     group = [(_case("cvxpy-scs", 1e-3), {"objective": best * (1 + 9e-4), "seconds": 1.0}),
              (_case("cvxpy-scs", 1e-4), {"objective": best, "seconds": 4.0})]
     assert scs_baselines(group) == (4.0, None, 1.0)
+
+
+def test_faster_keeps_the_quicker_good_run():
+    from benchmarks.fit_speed import faster
+
+    slow, quick, failed = {"seconds": 2.0}, {"seconds": 1.0}, {"error": "timeout after 900 s"}
+    assert faster({}, slow) is slow
+    assert faster(slow, quick) is quick and faster(quick, slow) is quick
+    assert faster(quick, failed) is quick and faster(failed, quick) is quick
+    assert faster({}, failed) is failed
