@@ -52,7 +52,7 @@ class _PixelSolve:
     Solves go through the Cholesky factor (two triangular solves) until it has served
     ``inverse_after`` of them (default :func:`uses_before_inverse`); then the inverse is formed once
     (``cholesky_inverse``) and applied by one multithreaded matrix product. ``None`` never forms it.
-    Early ``ρ`` of ADMM's residual balancing serve ~10 steps each, so they never pay for an inverse.
+    Above 1,024 px the early ``ρ`` of ADMM's residual balancing (~10 steps each) never pay for one.
     (It stays float64: with ``ρ`` far below the Gram's largest eigenvalue, a float32 inverse was
     measured to stall the iteration.)
     """
