@@ -48,6 +48,37 @@ def gram(matrix: torch.Tensor, blocks: int = 4, min_size: int = 512) -> torch.Te
     return result
 
 
+def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16) -> torch.Tensor:
+    """Exact ``Q^T Q`` of ``uint8`` codes ``Q (N, q)``, as float64 ``(q, q)``.
+
+    With ``S = Q - 128`` (int8: the same bytes with the top bit flipped), ``Q^T Q = S^T S + 128 (s 1^T +
+    1 s^T) + 128^2 N`` where ``s`` holds the column sums of ``S``. ``S^T S`` is one int8 product with int32
+    accumulation, exact while a block has at most ``2^31 / 128^2`` rows; blocks are summed in float64,
+    exact for any realistic ``N`` (integers below ``2^53``). On a CPU with int8 matrix units (VNNI/AMX)
+    it is ~14x faster than the float64 Gram (0.9 vs 12.9 ms at 3,000 x 686). Where ``torch._int_mm`` is
+    not available (other devices, other builds) the float64 product of the codes gives the same, exact,
+    result.
+    """
+    if codes.dtype != torch.uint8 or codes.ndim != 2:
+        raise SolverError(f"codes: expected a uint8 matrix, found {codes.dtype} of shape {tuple(codes.shape)}")
+    if not 0 < rows_per_block <= (1 << 31) // (128 * 128) - 1:
+        raise SolverError(f"rows_per_block: expected 1..{(1 << 31) // (128 * 128) - 1}, found {rows_per_block}")
+    num_rows, size = codes.shape
+    int_mm = getattr(torch, "_int_mm", None)
+    if codes.device.type != "cpu" or int_mm is None or size == 0:
+        return gram(codes.to(torch.float64))
+    result, sums = None, None
+    for start in range(0, num_rows, rows_per_block):
+        signed = (codes[start:start + rows_per_block] ^ 128).view(torch.int8)  # Q - 128
+        block = int_mm(signed.mT, signed).to(torch.float64)
+        ones = signed.new_ones(1, signed.shape[0])  # column sums as a product: 15x faster than sum(dim=0)
+        block_sums = int_mm(ones, signed).to(torch.float64)
+        result = block if result is None else result.add_(block)
+        sums = block_sums if sums is None else sums.add_(block_sums)
+    result.add_(sums, alpha=128.0).add_(sums.mT, alpha=128.0)
+    return result.add_(128.0 * 128.0 * num_rows)
+
+
 def spd_power(matrix: torch.Tensor, power: float) -> torch.Tensor:
     """``P^power`` of a symmetric positive-definite ``P``, shape ``(n, n)``, by its eigendecomposition."""
     eigenvalues, vectors = torch.linalg.eigh(matrix)

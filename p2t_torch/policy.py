@@ -11,6 +11,7 @@ from torch import nn
 
 from p2t_torch.errors import OptionError
 from p2t_torch.observers.linear import LinearObserver
+from p2t_torch.pixels import check_pixels
 from p2t_torch.validation import check_finite, check_shape
 
 
@@ -67,10 +68,15 @@ class OutputFeedbackPolicy(nn.Module):
 
     @torch.jit.export
     def step(self, image: torch.Tensor) -> torch.Tensor:
-        """Read the newest images ``y_{k+1}``, shape ``(B, p)`` flattened; return the torques ``u_{k+1} (B, m)``."""
+        """Read the newest images ``y_{k+1}``, shape ``(B, p)`` flattened; return the torques ``u_{k+1} (B, m)``.
+
+        Images are intensities, or ``uint8`` codes read as ``code / 255`` (as in :mod:`p2t_torch.pixels`).
+        """
         if not torch.jit.is_scripting():
             check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
-        estimate = self.estimate @ self.A.t() + image.to(self.A) @ self.L.t() + self.d
+            check_pixels(image, "image")
+        intensities = image.to(self.A) / 255.0 if image.dtype == torch.uint8 else image.to(self.A)
+        estimate = self.estimate @ self.A.t() + intensities @ self.L.t() + self.d
         if not self.folded:
             estimate = estimate + self.last_control @ self.B.t()
         self.estimate = estimate

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.linalg import gram, orthonormal_range, psd_solve
+from p2t_torch.linalg import orthonormal_range, psd_solve
+from p2t_torch.pixels import pixel_gram
 
 
 @dataclass
@@ -33,6 +34,8 @@ class ObserverProblem:
         max_norm: radius ``r`` of the spectral-norm constraint, or ``None``.
         gain: ``K``, shape ``(m, n)``, with ``u = -K x``; ``None`` means ``K = 0``.
         weight: ``P``, positive definite ``(n, n)``, or ``None`` for ``P = I``.
+        pixel_codes: the ``uint8`` codes of ``pixels`` (``pixels = pixel_codes / 255``) when the images
+            came as ``uint8``, shape ``(N, q)``: pixel Grams are then formed exactly in integers.
     """
 
     states: torch.Tensor
@@ -44,6 +47,11 @@ class ObserverProblem:
     max_norm: float | None = None
     gain: torch.Tensor | None = None
     weight: torch.Tensor | None = None
+    pixel_codes: torch.Tensor | None = None
+
+    def pixel_gram(self, *, outer: bool = False) -> torch.Tensor:
+        """``Y^T Y (q, q)``, or ``Y Y^T (N, N)`` with ``outer``; exact integer products from ``pixel_codes``."""
+        return pixel_gram(self.pixels, self.pixel_codes, outer=outer)
 
     @property
     def state_dim(self) -> int:
@@ -100,7 +108,7 @@ class PartialRidgeFit:
 
 
 def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: torch.Tensor,
-                        ridge: float = 0.0) -> PartialRidgeFit:
+                        ridge: float = 0.0, codes: torch.Tensor | None = None) -> PartialRidgeFit:
     """Exact ``min_{a,b} ||T - Z a - Y b||_F^2 + ridge ||b||_F^2`` with ``Z`` free and ``Y`` penalised.
 
     The free regressors are projected out first (Frisch-Waugh-Lovell, ``Π = I - U U^T`` with ``U`` an
@@ -114,17 +122,18 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
         penalised: ``Y``, shape ``(N, p)``.
         targets: ``T``, shape ``(N, c)``.
         ridge: ``>= 0``.
+        codes: ``uint8`` codes of ``Y`` (``Y = codes / 255``), for exact integer Grams; or ``None``.
     """
     basis = orthonormal_range(free)  # U (N, r)
     y_on_basis = basis.mT @ penalised  # U^T Y (r, p)
     t_on_basis = basis.mT @ targets  # U^T T (r, c)
     num_samples, num_penalised = penalised.shape
     if num_penalised <= num_samples:
-        gram_matrix = gram(penalised) - y_on_basis.mT @ y_on_basis  # Y^T Π Y
+        gram_matrix = pixel_gram(penalised, codes) - y_on_basis.mT @ y_on_basis  # Y^T Π Y
         rhs = penalised.mT @ targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     else:
-        outer = gram(penalised.mT)  # Y Y^T (N, N)
+        outer = pixel_gram(penalised, codes, outer=True)  # Y Y^T (N, N)
         outer_u = outer @ basis
         kernel = (outer - basis @ outer_u.mT - outer_u @ basis.mT
                   + basis @ (basis.mT @ outer_u) @ basis.mT)  # Π Y Y^T Π

@@ -16,6 +16,7 @@ from p2t_torch.linalg import (
     weighted_spectral_norm,
 )
 from p2t_torch.observers.report import FitReport
+from p2t_torch.pixels import as_intensities, check_pixels
 from p2t_torch.regression import ObserverProblem, objective
 from p2t_torch.solvers import resolve_solver, solve
 from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
@@ -60,12 +61,13 @@ class LinearObserver(nn.Module):
         Args:
             x: estimates ``x̂_k``, shape ``(B, n)``.
             u: controls ``u_k``, shape ``(B, m)``, or ``None`` in the folded form.
-            y_next: images ``y_{k+1}``, flattened, shape ``(B, p)``.
+            y_next: images ``y_{k+1}``, flattened, shape ``(B, p)``: intensities, or ``uint8`` codes
+                (read as ``code / 255``, see :mod:`p2t_torch.pixels`).
 
         Returns:
             ``x̂_{k+1}``, shape ``(B, n)``.
         """
-        x_next = x @ self.A.t() + y_next @ self.L.t() + self.d
+        x_next = x @ self.A.t() + as_intensities(y_next, self.L.dtype) @ self.L.t() + self.d
         if u is not None:
             x_next = x_next + u @ self.B.t()
         return x_next
@@ -106,6 +108,8 @@ class LinearObserver(nn.Module):
             states: the teacher's estimates ``x̂_1..x̂_T``, shape ``(B, T, n)``, ``T >= 2``.
             inputs: its controls ``u_1..u_{T-1}``, shape ``(B, T-1, m)``; ``None`` iff ``input_dim = 0``.
             observations: images ``y_1..y_T`` flattened, shape ``(B, T, p)``; ``y_1`` is not used.
+                Floating intensities, or ``uint8`` codes read as ``code / 255``: a quarter of float32's
+                memory, and the pixel Gram is then formed exactly in integer arithmetic (faster).
             l1: weight of the L1 penalty on ``L``.
             ridge: weight of the squared Frobenius penalty on ``L``.
             max_norm: radius of the spectral-norm constraint on the policy's internal dynamics.
@@ -190,7 +194,7 @@ class LinearObserver(nn.Module):
 
     def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
         check_shape(observations, (None, None, self.obs_dim), name)
-        check_floating(observations, name)
+        check_pixels(observations, name)
         batch, horizon, _ = observations.shape
         if horizon < 2:
             raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
@@ -252,12 +256,14 @@ class LinearObserver(nn.Module):
             check_finite(observations, "observations")  # raises, naming the first bad index
         n, m = self.state_dim, self.input_dim
         kept_index = kept.nonzero().squeeze(1)
+        kept_images = torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
+        kept_images = kept_images.reshape(batch * (horizon - 1), -1)
         problem = ObserverProblem(
             states=states[:, :-1].reshape(-1, n).to(**work),
             inputs=(inputs.reshape(-1, m).to(**work) if inputs is not None
                     else torch.zeros(batch * (horizon - 1), 0, **work)),
-            pixels=torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
-            .reshape(batch * (horizon - 1), -1).to(**work),
+            pixels=as_intensities(kept_images, torch.float64),
+            pixel_codes=kept_images if kept_images.dtype == torch.uint8 else None,
             targets=states[:, 1:].reshape(-1, n).to(**work),
             l1=l1, ridge=ridge,
             max_norm=float(max_norm) if max_norm is not None else None,
@@ -275,7 +281,7 @@ def varying_pixels(images: torch.Tensor, chunk_bytes: int = 1 << 20) -> torch.Te
     difference stays in cache: about 1.5x faster than a max pass and a min pass. ``x - y = 0`` exactly
     iff ``x = y`` in IEEE arithmetic, and NaN/Inf carry into ``spread``, so finiteness costs nothing.
     Only when ``spread`` is not finite (a NaN/Inf, or a difference that overflows) are the exact max
-    and min taken.
+    and min taken. On ``uint8`` codes the difference wraps modulo 256, which is still 0 iff ``x = y``.
     """
     batch, horizon, width = images.shape
     reference = images[0, 0]

@@ -27,7 +27,6 @@ import warnings
 
 import torch
 
-from p2t_torch.linalg import gram
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.fista import solve_ball_only
@@ -62,8 +61,8 @@ class _PixelSolve:
         if reduced.gram_ll is not None:
             system = 2.0 * reduced.gram_ll
         else:
-            basis, pixels = reduced.basis, reduced.pixels
-            outer = gram(pixels.mT)
+            basis = reduced.basis
+            outer = reduced.problem.pixel_gram(outer=True)
             outer_u = outer @ basis
             system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
                             + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π

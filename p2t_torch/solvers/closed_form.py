@@ -21,7 +21,7 @@ def solve_closed_form(problem: ObserverProblem) -> ObserverSolution:
         raise OptionError("solver 'lstsq' solves only l1=0 without max_norm; use 'fista' or 'cvxpy'")
     n, m = problem.state_dim, problem.input_dim
     free = torch.cat([problem.states, problem.inputs, ones_column(problem.states)], dim=1)
-    fit = partial_ridge_lstsq(free, problem.pixels, problem.targets, problem.ridge)
+    fit = partial_ridge_lstsq(free, problem.pixels, problem.targets, problem.ridge, codes=problem.pixel_codes)
     return ObserverSolution(A=fit.free[:n].mT, B=fit.free[n:n + m].mT, L=fit.penalised.mT, d=fit.free[n + m])
 
 

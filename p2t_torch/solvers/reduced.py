@@ -23,7 +23,7 @@ import math
 
 import torch
 
-from p2t_torch.linalg import gram, orthonormal_range, project_spectral_ball, spd_power
+from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import ones_column
 
@@ -100,7 +100,7 @@ class ReducedProblem:
         num_samples, width = self.pixels.shape
         self.gram_ll = None
         if width <= max(num_samples, gram_limit):
-            self.gram_ll = gram(self.pixels) - self.pixels_on_basis.mT @ self.pixels_on_basis
+            self.gram_ll = problem.pixel_gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
         self.state_dim = n
 
     def pixels_sq_sum(self) -> float:

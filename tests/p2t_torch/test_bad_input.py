@@ -108,12 +108,14 @@ def test_folded_observer_refuses_inputs_and_gain(data):
         folded.fit(states, None, images, max_norm=1.0, gain=torch.zeros(1, 2))
 
 
-def test_inputs_required_and_integer_images_refused(observer, data):
+def test_inputs_required_and_integer_images_other_than_uint8_refused(observer, data):
     states, _, images = data
     with pytest.raises(OptionError, match=r"inputs: required, shape \(3, 9, 1\)"):
         observer.fit(states, None, images)
-    with pytest.raises(ShapeError, match="expected a floating-point tensor, found dtype torch.uint8"):
-        observer.fit(states, data[1], (images * 255).to(torch.uint8))
+    for dtype in (torch.int64, torch.int16, torch.bool):
+        with pytest.raises(ShapeError, match=f"observations: expected floating-point intensities or uint8 codes "
+                                             rf"\(read as code / 255\), found dtype {dtype}"):
+            observer.fit(states, data[1], (images * 255).to(dtype))
 
 
 def test_bad_constructor_sizes():

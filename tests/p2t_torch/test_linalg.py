@@ -6,6 +6,7 @@ import torch
 from p2t_torch.errors import SolverError
 from p2t_torch.linalg import (
     gram,
+    integer_gram,
     orthonormal_range,
     project_spectral_ball,
     psd_solve,
@@ -80,3 +81,23 @@ def test_gram_of_a_transposed_view_is_the_outer_product():
     matrix = torch.arange(12.0, dtype=torch.float64).reshape(3, 4)
     assert torch.equal(gram(matrix.mT, min_size=2, blocks=2), matrix @ matrix.mT)
     assert torch.equal(gram(matrix), matrix.mT @ matrix)
+
+
+@pytest.mark.parametrize("rows,columns,rows_per_block",
+                         [(1, 1, 1 << 16), (300, 37, 1 << 16), (300, 37, 7), (40, 3, 40)])
+def test_integer_gram_is_exact(rows, columns, rows_per_block):
+    generator = np.random.default_rng(rows + columns)
+    codes = generator.integers(0, 256, size=(rows, columns), dtype=np.uint8)
+    codes[: rows // 2, 0] = 255  # the extremes of the code range: S = Q - 128 spans -128..127
+    codes[rows // 2:, -1] = 0
+    expected = codes.astype(np.int64).T @ codes.astype(np.int64)  # independent: numpy, int64
+    result = integer_gram(torch.from_numpy(codes), rows_per_block=rows_per_block)
+    assert result.dtype == torch.float64
+    np.testing.assert_array_equal(result.numpy(), expected.astype(np.float64))
+
+
+def test_integer_gram_refuses_other_dtypes():
+    with pytest.raises(SolverError, match="codes: expected a uint8 matrix, found torch.int16"):
+        integer_gram(torch.zeros(3, 2, dtype=torch.int16))
+    with pytest.raises(SolverError, match="rows_per_block: expected 1..131071, found 131072"):
+        integer_gram(torch.zeros(3, 2, dtype=torch.uint8), rows_per_block=131072)

@@ -126,3 +126,36 @@ def test_varying_pixels_sees_non_finite_values(value):
     images = torch.zeros(3, 4, 5)
     images[2, 1, 4] = value
     assert varying_pixels(images, chunk_bytes=1) is None
+
+
+def test_varying_pixels_of_uint8_codes_matches_numpy():
+    generator = torch.Generator().manual_seed(5)
+    codes = torch.randint(0, 256, (3, 5, 8), generator=generator, dtype=torch.uint8)
+    codes[..., 2] = 200  # constant
+    codes[..., 3] = 0
+    codes[2, 4, 3] = 255  # 255 - 0 wraps nowhere near 0 ...
+    codes[..., 4] = 1
+    codes[0, 0, 4] = 0  # ... and neither does 1 - 0 against the reference frame
+    frames = codes.numpy().reshape(-1, 8)
+    expected = frames.max(axis=0) != frames.min(axis=0)
+    for chunk_bytes in (1, 1 << 20):
+        np.testing.assert_array_equal(varying_pixels(codes, chunk_bytes=chunk_bytes).numpy(), expected)
+    assert not expected[2] and expected[3] and expected[4]
+
+
+@pytest.mark.parametrize("options", [dict(solver="lstsq", ridge=1e-3), dict(l1=1e-3, max_norm=1.0)])
+def test_uint8_images_fit_as_code_over_255(sketch_data, options):
+    estimates, images = sketch_data
+    codes = (images * 255).round().to(torch.uint8)
+    intensities = codes.double() / 255
+    from_codes = LinearObserver(state_dim=4, obs_dim=codes.shape[-1]).double().fit(estimates, None, codes, **options)
+    from_floats = LinearObserver(state_dim=4, obs_dim=codes.shape[-1]).double().fit(estimates, None, intensities,
+                                                                                    **options)
+    report, reference = from_codes.fit_report, from_floats.fit_report
+    assert report.kept_pixels == reference.kept_pixels
+    assert report.objective == pytest.approx(reference.objective, rel=1e-9)
+    for name in ("A", "L", "d"):
+        torch.testing.assert_close(getattr(from_codes, name), getattr(from_floats, name), rtol=1e-6, atol=1e-9)
+    x0 = estimates[:, 0]
+    torch.testing.assert_close(from_codes.rollout(x0, None, codes), from_codes.rollout(x0, None, intensities),
+                               rtol=0, atol=0)

@@ -85,3 +85,19 @@ def test_limited_policy_exports(known_system, known_data, tmp_path):
     states, _, images, _ = known_data
     torch.testing.assert_close(loaded.reset(states[:, 0]), policy.reset(states[:, 0]))
     torch.testing.assert_close(loaded.step(images[:, 1]), policy.step(images[:, 1]))
+
+
+def test_policy_reads_uint8_images_as_code_over_255(known_system, known_data, tmp_path):
+    observer = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(*known_data[:3])
+    policy = OutputFeedbackPolicy(observer, known_system.K)
+    loaded = torch.jit.load(str(policy.export(tmp_path / "p.pt")))
+    states = known_data[0]
+    codes = torch.arange(states.shape[0] * 40).reshape(-1, 40).remainder(256).to(torch.uint8)
+    policy.reset(states[:, 0])
+    expected = policy.step(codes.double() / 255)
+    for runner in (policy, loaded):
+        runner.reset(states[:, 0])
+        torch.testing.assert_close(runner.step(codes), expected, rtol=0, atol=1e-15)
+    policy.reset(states[:, 0])
+    with pytest.raises(ShapeError, match="image: expected floating-point intensities or uint8 codes"):
+        policy.step(codes.to(torch.int32))

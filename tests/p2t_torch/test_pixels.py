@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+import torch
+
+from envs.rendering import to_float
+from p2t_torch.errors import ShapeError
+from p2t_torch.pixels import as_intensities, check_pixels, pixel_gram
+
+
+def test_uint8_codes_read_as_the_renderers_floats():
+    codes = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    expected = torch.from_numpy(to_float(codes))  # the environment's own uint8 -> float32 conversion
+    assert torch.equal(as_intensities(torch.from_numpy(codes), torch.float32), expected)
+    floats = torch.rand(3, 4, dtype=torch.float64)
+    assert torch.equal(as_intensities(floats, torch.float64), floats)
+    assert as_intensities(torch.tensor([255], dtype=torch.uint8), torch.float64).item() == 1.0
+
+
+@pytest.mark.parametrize("outer", [False, True])
+def test_pixel_gram_from_codes_matches_the_float_product(outer):
+    generator = torch.Generator().manual_seed(1)
+    codes = torch.randint(0, 256, (30, 12), generator=generator, dtype=torch.uint8)
+    pixels = codes.double() / 255
+    expected = pixels @ pixels.mT if outer else pixels.mT @ pixels
+    result = pixel_gram(pixels, codes, outer=outer)
+    torch.testing.assert_close(result, expected, rtol=1e-14, atol=1e-13)
+    torch.testing.assert_close(pixel_gram(pixels, outer=outer), expected, rtol=1e-14, atol=1e-13)
+
+
+def test_pixel_checks_name_the_argument():
+    with pytest.raises(ShapeError, match="frames: expected floating-point intensities or uint8 codes"):
+        check_pixels(torch.zeros(2, dtype=torch.int8), "frames")
+    with pytest.raises(ShapeError, match=r"codes: expected the pixels' shape \(3, 2\), found \(2, 3\)"):
+        pixel_gram(torch.zeros(3, 2, dtype=torch.float64), torch.zeros(2, 3, dtype=torch.uint8))
