@@ -7,8 +7,10 @@ reports the best. A case whose runs take over 5 s runs once: its first fit is th
 comparison cases run in two whole passes, one after the other, and each reports its better pass: on
 this shared 2-core host the same fit measured 86-135 ms within an hour. Data are the
 sketched cart-pole images of ``p2t_torch.synthetic`` (sparse, wide, nearly collinear pixels, like renders),
-with 150 samples per trajectory; fits are in the folded form (``u = -K x̂`` inside ``A``) with
-``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
+quantised to 8-bit frames (``uint8``, as the renderer and ``Demonstrations.observation_codes`` deliver them,
+read as ``code / 255``), with 150 samples per trajectory; every solver reads the same frames, and one
+ADMM row reads float32 copies of them (no exact integer Gram). Fits are in the folded form (``u = -K x̂``
+inside ``A``) with ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
 
 Run: ``python benchmarks/fit_speed.py [--quick] [--compare-only]``; writes the table into ``BENCHMARKS.md``.
 """
@@ -42,7 +44,10 @@ options = dict(case["options"])
 def data(trajectories, height, width):
     estimates, images = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
                                                   width=width, seed=0)
-    return estimates, images.float()  # pixels stored as float32; the solve runs in float64 on the kept pixels
+    codes = (images * 255).round().to(torch.uint8)  # 8-bit frames, as a camera or the renderer delivers them
+    if case.get("storage", "uint8") == "float32":  # the same frames as float32 intensities
+        return estimates, codes.float() / 255
+    return estimates, codes
 
 
 def fit_once(estimates, images):
@@ -50,12 +55,14 @@ def fit_once(estimates, images):
     if case.get("all_pixels"):  # cvxpy as a user would pose it directly: every pixel, none dropped
         import dataclasses
         from p2t_torch.linalg import spectral_norm
+        from p2t_torch.pixels import as_intensities
         from p2t_torch.regression import objective
         from p2t_torch.solvers.conic import solve_cvxpy
         start = time.perf_counter()
         problem, _ = observer._build_problem(estimates, None, images, l1=options["l1"], ridge=0.0,
                                              max_norm=options["max_norm"], gain=None, weight=None)
-        problem = dataclasses.replace(problem, pixels=images[:, 1:].reshape(problem.num_samples, -1).double())
+        every_pixel = images[:, 1:].reshape(problem.num_samples, -1)
+        problem = dataclasses.replace(problem, pixels=as_intensities(every_pixel, torch.float64), pixel_codes=None)
         solution = solve_cvxpy(problem, backend="SCS", tol=options["tol"])
         return observer, dict(solver="cvxpy-scs (all pixels)", objective=objective(problem, solution),
                               iterations=solution.iterations, seconds=time.perf_counter() - start,
@@ -122,19 +129,22 @@ def main() -> None:
     for trajectories, height, width in comparisons:
         # SCS at its default eps (1e-4), looser and tighter: the fastest SCS run within 1e-3 of the best
         # objective is the fair baseline "at equal objective".
+        # Every solver reads the same 8-bit frames; "admm" once more from float32 copies of them.
         groups.append([dict(trajectories=trajectories, height=height, width=width, solver=solver,
-                            options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", **timing)
-                       for solver, options in (("admm", {}), ("fista", {}), ("cvxpy-scs", {"tol": 1e-3}),
-                                               ("cvxpy-scs", {"tol": 1e-4}), ("cvxpy-scs", {"tol": 1e-5}),
-                                               ("cvxpy-clarabel", {"tol": 1e-8}), ("cvxpy-scs-all", {"tol": 1e-3}),
-                                               ("cvxpy-scs-all", {"tol": 1e-4}))])
+                            options={**stability, **options}, all_pixels=solver == "cvxpy-scs-all", storage=storage,
+                            **timing)
+                       for solver, options, storage in (
+                           ("admm", {}, "uint8"), ("admm", {}, "float32"), ("fista", {}, "uint8"),
+                           ("cvxpy-scs", {"tol": 1e-3}, "uint8"), ("cvxpy-scs", {"tol": 1e-4}, "uint8"),
+                           ("cvxpy-scs", {"tol": 1e-5}, "uint8"), ("cvxpy-clarabel", {"tol": 1e-8}, "uint8"),
+                           ("cvxpy-scs-all", {"tol": 1e-3}, "uint8"), ("cvxpy-scs-all", {"tol": 1e-4}, "uint8"))])
     results = [[{} for _ in group] for group in groups]
     for sweep in range(args.passes):  # whole passes in turn: every case meets the host's slow and quick spells
         for group, best in zip(groups, results, strict=True):
             for index, case in enumerate(group):
                 result = run_case(case, args.timeout)
                 print(f"pass {sweep + 1}: {case['trajectories']}x150 samples, {case['height']}x{case['width']} px, "
-                      f"{case['solver']}: {result}", flush=True)
+                      f"{label(case)}: {result}", flush=True)
                 best[index] = faster(best[index], result)
     rows = [("compare", list(zip(group, best, strict=True))) for group, best in zip(groups, results, strict=True)]
     paper = [(20, {"solver": "admm", "options": stability}),
@@ -167,16 +177,22 @@ def faster(best: dict, result: dict) -> dict:
     return result if result["seconds"] < best["seconds"] else best
 
 
+def label(case: dict) -> str:
+    """The solver column: the solver, and the frames' storage when it is not the default uint8."""
+    storage = case.get("storage", "uint8")
+    return case["solver"] if storage == "uint8" else f"{case['solver']} ({storage} frames)"
+
+
 def _format(case: dict, result: dict, reference: float | None, baselines: tuple) -> str:
     options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items())
     size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
     if "error" in result:
-        return f"| {size} | {case['solver']} | {options} | {result['error']} | | | | | | | | | |"
+        return f"| {size} | {label(case)} | {options} | {result['error']} | | | | | | | | | |"
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
     speedups = " | ".join("" if not base else f"{base / result['seconds']:.0f}x" for base in baselines)
     gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
     note = "; ".join(result.get("warnings", []))[:80]
-    return (f"| {size} ({result['kept_pixels']} vary) | {case['solver']} | {options} | {result['seconds']:.3f} | "
+    return (f"| {size} ({result['kept_pixels']} vary) | {label(case)} | {options} | {result['seconds']:.3f} | "
             f"{speedups} | {result['objective']:.6f} | {relative} | {gap} | "
             f"{result['spectral_norm']:.6f} | "
             f"{result['peak_rss_mib']:.0f} | {result.get('runs', 1)} | {result['iterations']} {note} |")
@@ -205,7 +221,9 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
     lines = [SECTION, "",
              f"Run `python benchmarks/fit_speed.py{' --quick' if quick else ''}` on "
              f"{datetime.date.today().isoformat()}: {platform.processor() or platform.machine()}, "
-             f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images, folded form "
+             f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images as 8-bit "
+             "frames (uint8, read as `code / 255`; "
+             "one ADMM row reads float32 copies of the same frames), folded form "
              "(`A` holds `A - B K`); time includes assembly; ours stop at a certified relative duality gap "
              "(column *gap*, default `tol = 1e-3`). Every solver gets the same protocol: a warm-up fit of a tiny "
              "problem in the same process, one untimed fit of the case, then the best of three timed runs (one, "

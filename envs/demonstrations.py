@@ -66,6 +66,15 @@ class Demonstrations:
     def __len__(self) -> int:
         return self.estimates.shape[0]
 
+    def observation_codes(self) -> np.ndarray:
+        """Frames as they were rendered, flattened row-major: ``(B, T, H * W)`` uint8 (a view, no copy).
+
+        ``LinearObserver.fit`` reads uint8 as ``code / 255``: the same intensities as :meth:`observations`
+        in a quarter of float32's memory, with the pixel Gram formed exactly in integers.
+        """
+        batch, horizon = self.images.shape[:2]
+        return self.images.reshape(batch, horizon, -1)
+
     def observations(self) -> np.ndarray:
         """Frames as floats in ``[0, 1]``, flattened row-major: ``(B, T, H * W)`` float32."""
         batch, horizon = self.images.shape[:2]

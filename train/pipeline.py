@@ -116,7 +116,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
     data = demos.select(range(size))
     states = torch.from_numpy(data.estimates)
-    images = torch.from_numpy(data.observations()).double()
+    images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
     folded = form == "folded"
     inputs = None if folded else torch.from_numpy(data.commanded)
     observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double()

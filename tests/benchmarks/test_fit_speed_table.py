@@ -59,3 +59,11 @@ def test_faster_keeps_the_quicker_good_run():
     assert faster(slow, quick) is quick and faster(quick, slow) is quick
     assert faster(quick, failed) is quick and faster(failed, quick) is quick
     assert faster({}, failed) is failed
+
+
+def test_label_names_the_storage_only_when_it_is_not_uint8():
+    from benchmarks.fit_speed import label
+
+    assert label({"solver": "admm"}) == "admm"
+    assert label({"solver": "admm", "storage": "uint8"}) == "admm"
+    assert label({"solver": "admm", "storage": "float32"}) == "admm (float32 frames)"

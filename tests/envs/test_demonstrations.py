@@ -25,6 +25,9 @@ def test_round_trip_is_exact(tmp_path):
         assert np.array_equal(getattr(loaded, name), getattr(demos, name)), name
     assert loaded.config == demos.config
     assert loaded.observations().shape == (3, 5, 48) and float(loaded.observations().max()) <= 1.0
+    codes = loaded.observation_codes()
+    assert codes.shape == (3, 5, 48) and codes.dtype == np.uint8 and np.shares_memory(codes, loaded.images)
+    np.testing.assert_array_equal(codes / np.float32(255), loaded.observations())
     assert not list(tmp_path.glob(".*.tmp"))  # the temporary file was renamed away
 
 
