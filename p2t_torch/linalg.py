@@ -67,6 +67,15 @@ def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16) -> torch.Te
     int_mm = getattr(torch, "_int_mm", None)
     if codes.device.type != "cpu" or int_mm is None or size == 0:
         return gram(codes.to(torch.float64))
+    try:
+        return _integer_gram_int8(codes, rows_per_block, int_mm)
+    except (RuntimeError, NotImplementedError):  # a build without a CPU int8 kernel: the exact float64 route
+        return gram(codes.to(torch.float64))
+
+
+def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int, int_mm) -> torch.Tensor:
+    """:func:`integer_gram` through int8 products, ``rows_per_block`` rows at a time."""
+    num_rows = codes.shape[0]
     result, sums = None, None
     for start in range(0, num_rows, rows_per_block):
         signed = (codes[start:start + rows_per_block] ^ 128).view(torch.int8)  # Q - 128

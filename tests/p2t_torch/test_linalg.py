@@ -101,3 +101,14 @@ def test_integer_gram_refuses_other_dtypes():
         integer_gram(torch.zeros(3, 2, dtype=torch.int16))
     with pytest.raises(SolverError, match="rows_per_block: expected 1..131071, found 131072"):
         integer_gram(torch.zeros(3, 2, dtype=torch.uint8), rows_per_block=131072)
+
+
+def test_integer_gram_falls_back_to_float64_without_an_int8_kernel(monkeypatch):
+    codes = torch.from_numpy(np.random.default_rng(2).integers(0, 256, size=(50, 6), dtype=np.uint8))
+    expected = integer_gram(codes)
+
+    def unsupported(*args):
+        raise RuntimeError("_int_mm: not implemented for this CPU")
+
+    monkeypatch.setattr(torch, "_int_mm", unsupported)
+    assert torch.equal(integer_gram(codes), expected)
