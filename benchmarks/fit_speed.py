@@ -42,9 +42,9 @@ options = dict(case["options"])
 
 
 def data(trajectories, height, width):
-    estimates, images = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
-                                                  width=width, seed=0)
-    codes = (images * 255).round().to(torch.uint8)  # 8-bit frames, as a camera or the renderer delivers them
+    # 8-bit frames, as a camera or the renderer delivers them
+    estimates, codes = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
+                                                 width=width, seed=0, frames_dtype=torch.uint8)
     if case.get("storage", "uint8") == "float32":  # the same frames as float32 intensities
         return estimates, codes.float() / 255
     return estimates, codes

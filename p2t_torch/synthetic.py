@@ -120,11 +120,17 @@ def sketch_cartpole(positions: torch.Tensor, angles: torch.Tensor, *, height: in
 
 
 def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150, height: int = 125,
-                              width: int = 160, seed: int = 0, dtype: torch.dtype = torch.float64):
+                              width: int = 160, seed: int = 0, dtype: torch.dtype = torch.float64,
+                              frames_dtype: torch.dtype | None = None):
     """Stable closed-loop cart-pole-like state trajectories and sketches of them: sparse, wide data.
 
     States ``(x, θ, ẋ, θ̇)`` follow a damped linear oscillator per coordinate with process noise, from
     the paper's initial box; the "teacher estimates" are the states seen through a first-order lag.
+
+    Args:
+        frames_dtype: the images' dtype, default ``dtype``; ``torch.uint8`` gives 8-bit frames
+            ``round(255 y)`` as a camera delivers them (filled one trajectory at a time, so no
+            full-size float copy is ever held).
 
     Returns:
         ``(estimates (B, T, 4), images (B, T, height * width))``, images flattened row-major.
@@ -147,8 +153,10 @@ def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150,
     estimates = true_states.clone()
     for k in range(1, horizon):
         estimates[:, k] = 0.2 * estimates[:, k - 1] + 0.8 * true_states[:, k]
-    images = torch.empty(num_trajectories, horizon, height * width, dtype=dtype)
+    frames_dtype = dtype if frames_dtype is None else frames_dtype
+    images = torch.empty(num_trajectories, horizon, height * width, dtype=frames_dtype)
     for b in range(num_trajectories):  # one trajectory at a time keeps the intermediates small
         frames = sketch_cartpole(true_states[b, :, 0], true_states[b, :, 1], height=height, width=width)
-        images[b] = frames.reshape(horizon, height * width)
+        frames = frames.reshape(horizon, height * width)
+        images[b] = frames.mul(255).round_() if frames_dtype == torch.uint8 else frames
     return estimates, images

@@ -32,3 +32,14 @@ def test_pixel_checks_name_the_argument():
         check_pixels(torch.zeros(2, dtype=torch.int8), "frames")
     with pytest.raises(ShapeError, match=r"codes: expected the pixels' shape \(3, 2\), found \(2, 3\)"):
         pixel_gram(torch.zeros(3, 2, dtype=torch.float64), torch.zeros(2, 3, dtype=torch.uint8))
+
+
+def test_synthetic_uint8_frames_are_the_rounded_sketches():
+    from p2t_torch.synthetic import image_like_demonstrations
+
+    settings = dict(num_trajectories=3, horizon=12, height=10, width=14, seed=4)
+    estimates, floats = image_like_demonstrations(**settings)
+    same_estimates, codes = image_like_demonstrations(**settings, frames_dtype=torch.uint8)
+    assert codes.dtype == torch.uint8 and torch.equal(same_estimates, estimates)
+    assert torch.equal(codes, (floats * 255).round().to(torch.uint8))
+    assert 0 < int((codes > 0).sum()) < codes.numel() // 2  # sparse, and not empty
