@@ -75,6 +75,7 @@ class OutputFeedbackPolicy(nn.Module):
         if not torch.jit.is_scripting():
             check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
             check_pixels(image, "image")
+        # pixels.as_intensities inline: TorchScript needs it here, and .to(self.A) also moves the device
         intensities = image.to(self.A) / 255.0 if image.dtype == torch.uint8 else image.to(self.A)
         estimate = self.estimate @ self.A.t() + intensities @ self.L.t() + self.d
         if not self.folded:
