@@ -29,23 +29,37 @@ def project_spectral_ball(matrix: torch.Tensor, radius: float) -> torch.Tensor:
 
 
 def gram(matrix: torch.Tensor, blocks: int = 4, min_size: int = 512) -> torch.Tensor:
-    """``M^T M`` for ``M (N, q)``, shape ``(q, q)``, exactly symmetric.
+    """``M^T M`` for ``M (N, q)``, shape ``(q, q)``, exactly symmetric by construction.
 
     For ``q >= min_size`` only the block rows of the upper triangle are multiplied (``blocks`` of them,
     ``(blocks + 1) / (2 blocks)`` of the full product's flops) and mirrored: measured 20-25% faster
-    than one ``M^T @ M`` at ``3000 x 686`` on two cores (torch has no ``syrk``).
+    than one ``M^T @ M`` at ``3000 x 686`` on two cores (torch has no ``syrk``). A BLAS product
+    ``X^T X`` is not bit-symmetric on every kernel, so each diagonal block is symmetrised as
+    ``(D + D^T) / 2`` (IEEE addition commutes: the result equals its transpose exactly) and every
+    off-diagonal block is copied to its mirror.
     """
     size = matrix.shape[-1]
     if size < min_size or blocks < 2:
-        product = matrix.mT @ matrix
-        return 0.5 * (product + product.mT)
+        return _symmetrised(_product(matrix.mT, matrix))
     edges = [round(i * size / blocks) for i in range(blocks + 1)]
     result = matrix.new_empty(size, size)
     for start, stop in zip(edges[:-1], edges[1:], strict=True):
-        row = matrix[:, start:stop].mT @ matrix[:, start:]
-        result[start:stop, start:] = row
-        result[start:, start:stop] = row.mT
+        row = _product(matrix[:, start:stop].mT, matrix[:, start:])
+        width = stop - start
+        result[start:stop, start:stop] = _symmetrised(row[:, :width])
+        result[start:stop, stop:] = row[:, width:]
+        result[stop:, start:stop] = row[:, width:].mT
     return result
+
+
+def _product(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """The BLAS product behind :func:`gram` (a seam: tests stand in a kernel that is not bit-symmetric)."""
+    return left @ right
+
+
+def _symmetrised(square: torch.Tensor) -> torch.Tensor:
+    """``(S + S^T) / 2``: exactly symmetric, whatever rounding made ``S``."""
+    return 0.5 * (square + square.mT)
 
 
 def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16) -> torch.Tensor:

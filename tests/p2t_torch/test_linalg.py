@@ -77,6 +77,23 @@ def test_blocked_gram_matches_numpy(columns, blocks):
     assert np.array_equal(result, result.T)
 
 
+@pytest.mark.parametrize("columns,blocks", [(7, 4), (600, 4), (601, 5)])
+def test_gram_is_symmetric_even_when_the_kernel_is_not(monkeypatch, columns, blocks):
+    # Some BLAS kernels (seen on an AVX2-only EPYC) give X^T X with a last-bit asymmetry: stand one in.
+    import p2t_torch.linalg as linalg
+
+    def lopsided(left, right):
+        product = left @ right
+        return product + 1e-9 * torch.triu(torch.ones_like(product), diagonal=1) if product.shape[0] > 1 else product
+
+    monkeypatch.setattr(linalg, "_product", lopsided)
+    matrix = torch.from_numpy(np.random.default_rng(3).standard_normal((40, columns)))
+    result = gram(matrix, blocks=blocks)
+    assert torch.equal(result, result.mT)
+    torch.testing.assert_close(result, matrix.mT @ matrix, rtol=0, atol=1e-8)
+    torch.linalg.cholesky(result[:5, :5] + torch.eye(5, dtype=result.dtype))  # what Cholesky reads is symmetric
+
+
 def test_gram_of_a_transposed_view_is_the_outer_product():
     matrix = torch.arange(12.0, dtype=torch.float64).reshape(3, 4)
     assert torch.equal(gram(matrix.mT, min_size=2, blocks=2), matrix @ matrix.mT)
