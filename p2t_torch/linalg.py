@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from p2t_torch.errors import SolverError
+from p2t_torch.gram_path import resolve_gram_path
 
 
 def spectral_norm(matrix: torch.Tensor) -> torch.Tensor:
@@ -62,40 +63,56 @@ def _symmetrised(square: torch.Tensor) -> torch.Tensor:
     return 0.5 * (square + square.mT)
 
 
-def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16) -> torch.Tensor:
-    """Exact ``Q^T Q`` of ``uint8`` codes ``Q (N, q)``, as float64 ``(q, q)``.
+def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16, path: str = "auto") -> torch.Tensor:
+    """Exact ``Q^T Q`` of ``uint8`` codes ``Q (N, q)``, as float64 ``(q, q)``, on the faster path of this CPU.
 
-    With ``S = Q - 128`` (int8: the same bytes with the top bit flipped), ``Q^T Q = S^T S + 128 (s 1^T +
-    1 s^T) + 128^2 N`` where ``s`` holds the column sums of ``S``. ``S^T S`` is one int8 product with int32
-    accumulation, exact while a block has at most ``2^31 / 128^2`` rows; blocks are summed in float64,
-    exact for any realistic ``N`` (integers below ``2^53``). On a CPU with int8 matrix units (VNNI/AMX)
-    it is ~14x faster than the float64 Gram (0.9 vs 12.9 ms at 3,000 x 686). Where ``torch._int_mm`` is
-    not available (other devices, other builds) the float64 product of the codes gives the same, exact,
-    result.
+    Two paths give the same exact integers (:mod:`p2t_torch.gram_path` chooses; ``path`` forces one):
+
+    - ``"int8"``: with ``S = Q - 128`` (int8: the same bytes with the top bit flipped),
+      ``Q^T Q = S^T S + 128 (s 1^T + 1 s^T) + 128^2 N`` where ``s`` holds the column sums of ``S``;
+      ``S^T S`` is one int8 product with int32 accumulation, exact while a block has at most
+      ``2^31 / 128^2`` rows (``rows_per_block``); blocks are summed in float64.
+    - ``"float64"``: the codes as float64 through :func:`gram`, a bounded block of rows at a time: every
+      product and partial sum is an integer below ``2^53``, so it is exact whatever the BLAS kernel.
+
+    Args:
+        codes: shape ``(N, q)``, ``uint8``.
+        rows_per_block: rows per int8 product, ``1 .. 131071``.
+        path: ``"auto"`` (``P2T_INTEGER_GRAM``, else calibrated once per process), ``"int8"``, ``"float64"``.
     """
     if codes.dtype != torch.uint8 or codes.ndim != 2:
         raise SolverError(f"codes: expected a uint8 matrix, found {codes.dtype} of shape {tuple(codes.shape)}")
     if not 0 < rows_per_block <= (1 << 31) // (128 * 128) - 1:
         raise SolverError(f"rows_per_block: expected 1..{(1 << 31) // (128 * 128) - 1}, found {rows_per_block}")
+    chosen = resolve_gram_path(path, codes.device)
+    if chosen.name == "int8" and codes.numel() > 0:
+        try:
+            return _integer_gram_int8(codes, rows_per_block)
+        except (RuntimeError, NotImplementedError):  # a build without a CPU int8 kernel: the exact float64 route
+            pass
+    return _integer_gram_float64(codes)
+
+
+def _integer_gram_float64(codes: torch.Tensor, block_bytes: int = 64 << 20) -> torch.Tensor:
+    """:func:`integer_gram` by float64 products of row blocks (at most ``block_bytes`` of float64 at a time)."""
     num_rows, size = codes.shape
-    int_mm = getattr(torch, "_int_mm", None)
-    if codes.device.type != "cpu" or int_mm is None or size == 0:
-        return gram(codes.to(torch.float64))
-    try:
-        return _integer_gram_int8(codes, rows_per_block, int_mm)
-    except (RuntimeError, NotImplementedError):  # a build without a CPU int8 kernel: the exact float64 route
-        return gram(codes.to(torch.float64))
+    rows = max(256, block_bytes // max(8 * size, 1))
+    result = None
+    for start in range(0, num_rows, rows):
+        block = gram(codes[start:start + rows].to(torch.float64))
+        result = block if result is None else result.add_(block)
+    return result if result is not None else codes.new_zeros(size, size, dtype=torch.float64)
 
 
-def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int, int_mm) -> torch.Tensor:
+def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int) -> torch.Tensor:
     """:func:`integer_gram` through int8 products, ``rows_per_block`` rows at a time."""
     num_rows = codes.shape[0]
     result, sums = None, None
     for start in range(0, num_rows, rows_per_block):
         signed = (codes[start:start + rows_per_block] ^ 128).view(torch.int8)  # Q - 128
-        block = int_mm(signed.mT, signed).to(torch.float64)
+        block = torch._int_mm(signed.mT, signed).to(torch.float64)
         ones = signed.new_ones(1, signed.shape[0])  # column sums as a product: 15x faster than sum(dim=0)
-        block_sums = int_mm(ones, signed).to(torch.float64)
+        block_sums = torch._int_mm(ones, signed).to(torch.float64)
         result = block if result is None else result.add_(block)
         sums = block_sums if sums is None else sums.add_(block_sums)
     result.add_(sums, alpha=128.0).add_(sums.mT, alpha=128.0)

@@ -1,7 +1,8 @@
 """8-bit pixels: ``uint8`` observations are the intensities ``code / 255``, as torchvision reads them.
 
 Cameras and renderers deliver ``uint8`` frames; passing them as they are costs a quarter of the memory
-of float32 and lets the fit form the pixel Gram exactly in integer arithmetic (:func:`pixel_gram`).
+of float32 and lets the fit form the pixel Gram exactly in integer arithmetic (:func:`pixel_gram`), on
+int8 matrix units where this CPU has fast ones (:mod:`p2t_torch.gram_path`).
 Every entry point that takes images (``fit``, ``forward``, ``rollout``, the policy's ``step``) reads a
 ``uint8`` tensor as ``code / 255`` and any floating tensor as the intensities themselves.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 import torch
 
 from p2t_torch.errors import ShapeError
+from p2t_torch.gram_path import GramPath, resolve_gram_path
 from p2t_torch.linalg import gram, integer_gram
 
 LEVELS = 255  # a uint8 code c is the intensity c / LEVELS
@@ -35,11 +37,18 @@ def pixel_gram(pixels: torch.Tensor, codes: torch.Tensor | None = None, *, outer
     """``Y^T Y (q, q)``, or ``Y Y^T (N, N)`` with ``outer``, of ``pixels = Y (N, q)``.
 
     When ``codes (N, q)`` uint8 are given (with ``Y = codes / 255``) the product is formed exactly in
-    integers (:func:`~p2t_torch.linalg.integer_gram`) and divided by ``255^2`` once: exact up to that one
-    rounding, and on CPUs with int8 matrix units ~14x faster than the float64 product.
+    integers (:func:`~p2t_torch.linalg.integer_gram`, int8 or float64 products, whichever this CPU runs
+    faster: :mod:`p2t_torch.gram_path`) and divided by ``255^2`` once: exact up to that one rounding.
     """
     if codes is None:
         return gram(pixels.mT if outer else pixels)
     if codes.shape != pixels.shape:
         raise ShapeError(f"codes: expected the pixels' shape {tuple(pixels.shape)}, found {tuple(codes.shape)}")
     return integer_gram(codes.mT if outer else codes).to(pixels.dtype).div_(LEVELS * LEVELS)
+
+
+def gram_path_of(codes: torch.Tensor | None) -> GramPath:
+    """The path :func:`pixel_gram` takes: from ``codes`` on this CPU, or float64 for floating frames."""
+    if codes is None:
+        return GramPath("float64", "floating-point frames: float64 product of the intensities")
+    return resolve_gram_path("auto", codes.device)

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
@@ -16,7 +17,7 @@ from p2t_torch.linalg import (
     weighted_spectral_norm,
 )
 from p2t_torch.observers.report import FitReport
-from p2t_torch.pixels import as_intensities, check_pixels
+from p2t_torch.pixels import as_intensities, check_pixels, gram_path_of
 from p2t_torch.regression import ObserverProblem, objective
 from p2t_torch.solvers import resolve_solver, solve
 from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
@@ -129,6 +130,9 @@ class LinearObserver(nn.Module):
                                             max_norm=max_norm, gain=gain, weight=weight)
         resolve_solver(solver, problem)  # refuse an unknown solver before any work
         solution, solver_name = solve(problem, solver, **solver_options)
+        gram_path = gram_path_of(problem.pixel_codes)
+        if solver_name.startswith("cvxpy"):
+            gram_path = GramPath("none", "cvxpy forms no pixel Gram")
         full_l = solution.L.new_zeros(self.state_dim, self.obs_dim)
         full_l[:, kept] = solution.L
         with torch.no_grad():
@@ -149,6 +153,8 @@ class LinearObserver(nn.Module):
             converged=solution.converged,
             num_samples=problem.num_samples,
             kept_pixels=int(kept.sum()),
+            gram_path=gram_path.name,
+            gram_path_reason=gram_path.reason,
         )
         return self
 

@@ -18,10 +18,13 @@ class FitReport:
         spectral_radius: ``rho(A - B K)``.
         weighted_norm: ``||P^{1/2}(A - B K)P^{-1/2}||_2`` when a ``weight`` was given, else ``None``.
         max_norm: the constraint's radius, or ``None``.
-        gap: FISTA's final duality-gap bound on the suboptimality, ``None`` for cvxpy.
+        gap: the iterative solver's final duality-gap bound on the suboptimality, ``None`` for cvxpy.
         converged: whether the solver met its tolerance.
         num_samples: regression rows (steps over all trajectories).
         kept_pixels: pixels that vary over the data; the others get ``L = 0`` and live in ``d``.
+        gram_path: how the pixel Gram was formed: ``"int8"`` (int8 products of uint8 codes) or
+            ``"float64"``; see :mod:`p2t_torch.gram_path`.
+        gram_path_reason: why that path (forced, calibrated with both timings, or float frames).
     """
 
     solver: str
@@ -36,6 +39,8 @@ class FitReport:
     converged: bool
     num_samples: int
     kept_pixels: int
+    gram_path: str = "float64"
+    gram_path_reason: str = ""
 
     def as_dict(self) -> dict:
         return asdict(self)

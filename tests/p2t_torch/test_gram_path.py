@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+import torch
+
+from p2t_torch import LinearObserver
+from p2t_torch.errors import OptionError
+from p2t_torch.gram_path import calibrated_path, choose_path, resolve_gram_path
+from p2t_torch.linalg import integer_gram
+from p2t_torch.pixels import pixel_gram
+
+
+def codes_of(rows, columns, seed=0):
+    return torch.from_numpy(np.random.default_rng(seed).integers(0, 256, size=(rows, columns), dtype=np.uint8))
+
+
+@pytest.mark.parametrize("path", ["int8", "float64"])
+@pytest.mark.parametrize("rows,columns", [(1, 1), (300, 37), (700, 5), (0, 4)])
+def test_each_forced_path_is_exact(path, rows, columns):
+    codes = codes_of(rows, columns)
+    expected = codes.numpy().astype(np.int64).T @ codes.numpy().astype(np.int64)  # independent: numpy int64
+    result = integer_gram(codes, path=path)
+    assert result.dtype == torch.float64
+    np.testing.assert_array_equal(result.numpy(), expected.astype(np.float64))
+
+
+def test_float64_path_in_row_blocks_is_exact():
+    from p2t_torch.linalg import _integer_gram_float64
+
+    codes = codes_of(1000, 9, seed=4)
+    expected = codes.numpy().astype(np.int64).T @ codes.numpy().astype(np.int64)
+    np.testing.assert_array_equal(_integer_gram_float64(codes, block_bytes=8 * 9 * 256).numpy(), expected)
+
+
+def test_environment_forces_a_path(monkeypatch):
+    monkeypatch.setenv("P2T_INTEGER_GRAM", "float64")
+    chosen = resolve_gram_path()
+    assert chosen.name == "float64" and "P2T_INTEGER_GRAM=float64" in chosen.reason
+    monkeypatch.setenv("P2T_INTEGER_GRAM", "int8")
+    assert resolve_gram_path().name == "int8"
+    assert resolve_gram_path("float64").name == "float64"  # an explicit path wins over the environment
+    assert resolve_gram_path(device="meta").name == "float64"
+    monkeypatch.setenv("P2T_INTEGER_GRAM", "fast")
+    with pytest.raises(OptionError, match="P2T_INTEGER_GRAM: expected one of .*found 'fast'"):
+        resolve_gram_path()
+    with pytest.raises(OptionError, match="path: expected one of"):
+        integer_gram(codes_of(3, 2), path="int4")
+
+
+def test_calibration_times_both_products_and_is_cached(monkeypatch):
+    monkeypatch.delenv("P2T_INTEGER_GRAM", raising=False)
+    chosen = resolve_gram_path()
+    assert chosen.name in ("int8", "float64")
+    assert "calibrated" in chosen.reason and "int8" in chosen.reason and "float64" in chosen.reason
+    assert calibrated_path(torch.get_num_threads()) is chosen  # once per process
+
+
+def test_choice_follows_the_measured_times():
+    # An AVX2-only EPYC: int8 10.6 s, float64 0.21 s at 3,000 x 2,000; a VNNI/AMX Xeon: 23 vs 119 ms.
+    assert choose_path(10.6, 0.21, "EPYC").name == "float64"
+    assert choose_path(0.023, 0.119, "Xeon").name == "int8"
+    assert choose_path(0.9, 1.0, "close").name == "float64"  # not clearly faster: the plain path
+    assert "int8 23.00 ms, float64 119.00 ms" in choose_path(0.023, 0.119, "Xeon").reason
+
+
+def test_a_failing_int8_kernel_calibrates_to_float64(monkeypatch):
+    def unsupported(*args):
+        raise RuntimeError("_int_mm: not implemented for this CPU")
+
+    monkeypatch.setattr(torch, "_int_mm", unsupported)
+    calibrated_path.cache_clear()
+    try:
+        chosen = calibrated_path(torch.get_num_threads())
+        assert chosen.name == "float64" and "torch._int_mm failed" in chosen.reason
+    finally:
+        calibrated_path.cache_clear()
+
+
+@pytest.mark.parametrize("outer", [False, True])
+def test_pixel_gram_is_the_same_on_both_paths(monkeypatch, outer):
+    codes = codes_of(120, 30, seed=5)
+    pixels = codes.double() / 255
+    results = []
+    for path in ("int8", "float64"):
+        monkeypatch.setenv("P2T_INTEGER_GRAM", path)
+        results.append(pixel_gram(pixels, codes, outer=outer))
+    assert torch.equal(results[0], results[1])  # exact integers on both paths, then one division
+
+
+def test_fit_report_names_the_path(monkeypatch):
+    generator = torch.Generator().manual_seed(0)
+    states = torch.randn(3, 20, 2, generator=generator, dtype=torch.float64)
+    images = torch.randint(0, 256, (3, 20, 15), generator=generator, dtype=torch.uint8)
+    fits = {}
+    for path in ("int8", "float64"):
+        monkeypatch.setenv("P2T_INTEGER_GRAM", path)
+        observer = LinearObserver(state_dim=2, obs_dim=15).double().fit(states, None, images, ridge=1e-3)
+        assert observer.fit_report.gram_path == path
+        assert "forced by P2T_INTEGER_GRAM" in observer.fit_report.gram_path_reason
+        fits[path] = observer.L.detach().clone()
+    torch.testing.assert_close(fits["int8"], fits["float64"], rtol=1e-12, atol=1e-12)
+    floats = LinearObserver(state_dim=2, obs_dim=15).fit(states, None, images.double() / 255, ridge=1e-3)
+    assert floats.fit_report.gram_path == "float64"
+    assert "floating-point frames" in floats.fit_report.gram_path_reason
