@@ -13,6 +13,9 @@ ADMM row reads float32 copies of them (no exact integer Gram). Fits are in the f
 inside ``A``) with ``l1 = 1e-3`` and ``||A||_2 <= 1``, as in the paper's stability section.
 
 Run: ``python benchmarks/fit_speed.py [--quick] [--compare-only]``; writes the table into ``BENCHMARKS.md``.
+``--cpu-paths`` writes another table instead: uint8 frames on each integer-Gram path (int8 products or exact
+float64, :mod:`p2t_torch.gram_path`) against float32 frames, 3,000 x 20,000 dense pixels, and a random
+sparse problem against SCS.
 """
 
 from __future__ import annotations
@@ -43,8 +46,14 @@ options = dict(case["options"])
 
 def data(trajectories, height, width):
     # 8-bit frames, as a camera or the renderer delivers them
-    estimates, codes = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
-                                                 width=width, seed=0, frames_dtype=torch.uint8)
+    kind = case.get("data", "sketch")
+    if kind == "random":  # a random sparse camera, every pixel varying
+        from p2t_torch.synthetic import random_sparse_demonstrations
+        estimates, codes = random_sparse_demonstrations(num_trajectories=trajectories, obs_dim=height * width)
+    else:  # sketched renders; "dense": with 4 grey levels of sensor noise, so every pixel varies
+        estimates, codes = image_like_demonstrations(num_trajectories=trajectories, horizon=151, height=height,
+                                                     width=width, seed=0, frames_dtype=torch.uint8,
+                                                     sensor_noise=4 if kind == "dense" else 0)
     if case.get("storage", "uint8") == "float32":  # the same frames as float32 intensities
         return estimates, codes.float() / 255
     return estimates, codes
@@ -98,7 +107,8 @@ print("RESULT " + json.dumps(report))
 
 
 def run_case(case: dict, timeout: float) -> dict:
-    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", str(os.cpu_count())))
+    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", str(os.cpu_count())),
+               **case.get("env", {}))
     try:
         done = subprocess.run([sys.executable, "-c", CASE_SCRIPT, json.dumps(case)], capture_output=True,
                               text=True, timeout=timeout, env=env, cwd=ROOT)
@@ -120,8 +130,14 @@ def main() -> None:
                         help="stop repeating once a case's runs add up to this many seconds")
     parser.add_argument("--passes", type=int, default=2,
                         help="passes over the comparison cases (each case reports its best pass)")
+    parser.add_argument("--cpu-paths", action="store_true",
+                        help="only the CPU-path and dense-pixel table (uint8 vs float32 frames, int8 vs float64 "
+                             "Gram, 3,000 x 20,000 dense pixels, a random sparse problem against SCS)")
     parser.add_argument("--output", type=Path, default=ROOT / "BENCHMARKS.md")
     args = parser.parse_args()
+    if args.cpu_paths:
+        cpu_paths(args)
+        return
     stability = {"l1": 1e-3, "max_norm": 1.0}
     timing = {"repeats": args.repeats, "repeat_below_s": args.repeat_below}
     comparisons = [(20, 25, 40), (20, 50, 80)] if not args.quick else [(4, 10, 12)]
@@ -166,6 +182,87 @@ def main() -> None:
     if group:
         rows.append(("paper", group))
     write_markdown(rows, args.output, quick=args.quick)
+
+
+PATHS_SECTION = "## CPU paths and dense pixels (`benchmarks/fit_speed.py --cpu-paths`)"
+
+
+def cpu_paths(args) -> None:
+    """uint8 frames on each Gram path against float32 frames of the same data, dense pixels, random vs SCS."""
+    timing = {"repeats": args.repeats, "repeat_below_s": args.repeat_below}
+    stability = {"l1": 1e-3, "max_norm": 1.0}
+    sizes = {"sketch": (20, 50, 80), "dense": (20, 125, 160), "random": (20, 40, 50)}
+    if args.quick:
+        sizes = {"sketch": (4, 10, 12), "dense": (4, 20, 24), "random": (4, 10, 12)}
+    frames = (("uint8", {}), ("uint8", {"P2T_INTEGER_GRAM": "int8"}), ("uint8", {"P2T_INTEGER_GRAM": "float64"}),
+              ("float32", {}))
+    groups = []
+    for kind, solver, options, storages in (
+            ("sketch", "lstsq", {"ridge": 1e-3}, frames), ("sketch", "admm", stability, frames),
+            ("dense", "lstsq", {"ridge": 1e-3}, frames), ("dense", "admm", stability, frames[:1]),
+            ("random", "admm", {"l1": 1e-3, "max_norm": 0.95}, frames[:1] + frames[3:]),
+            ("random", "cvxpy-scs", {"l1": 1e-3, "max_norm": 0.95, "tol": SCS_DEFAULT_EPS}, frames[:1])):
+        trajectories, height, width = sizes[kind]
+        group = []
+        for storage, env in storages:
+            case = dict(trajectories=trajectories, height=height, width=width, solver=solver, options=options,
+                        storage=storage, data=kind, env=env, **timing)
+            result = run_case(case, args.timeout)
+            print(f"{kind} {trajectories * 150}x{height * width} {solver} {storage} {env}: {result}", flush=True)
+            group.append((case, result))
+        groups.append(group)
+    import torch  # the host's facts, for the table's heading
+
+    lines = [PATHS_SECTION, "",
+             f"Run `python benchmarks/fit_speed.py --cpu-paths{' --quick' if args.quick else ''}` on "
+             f"{datetime.date.today().isoformat()}: {cpu_model()}, {os.cpu_count()} cores, torch CPU capability "
+             f"{torch.backends.cpu.get_cpu_capability()}, {os.environ.get('ONEDNN_MAX_CPU_ISA', 'no')} oneDNN ISA cap. "
+             "Folded form; same protocol as the table above (warm-up, then the best of three runs, one when a run "
+             "exceeds 5 s). *frames*: the images as uint8 codes (the Gram path auto-chosen, or forced with "
+             "`P2T_INTEGER_GRAM`) or as float32 copies of the same codes. *vs float32*: this row's time over the "
+             "float32 row of its group (below 1: the uint8 fit is faster). Data: *sketch* = sketched renders "
+             "(sparse; few pixels vary), *dense* = the same with 4 grey levels of sensor noise (every pixel varies), "
+             "*random* = `random_sparse_demonstrations` (a random sparse camera, every pixel varying), where "
+             "*vs SCS* is SCS's time (default eps, every pixel) over ours.", "",
+             "| data | samples x pixels (vary) | solver | problem | frames | Gram path (why) | time (s) | vs float32 | "
+             "vs SCS | objective | gap | iterations |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for group in groups:
+        float_row = next((r for c, r in group if c["storage"] == "float32" and "seconds" in r), None)
+        for case, result in group:
+            lines.append(_path_row(case, result, float_row, groups))
+    write_section(PATHS_SECTION, "\n".join(lines) + "\n", args.output)
+
+
+def _path_row(case: dict, result: dict, float_row: dict | None, groups) -> str:
+    size = f"{case['trajectories'] * 150} x {case['height'] * case['width']}"
+    options = ", ".join(f"{k}={v:g}" for k, v in case["options"].items())
+    forced = case["env"].get("P2T_INTEGER_GRAM")
+    frames = case["storage"] + (f" (forced {forced})" if forced else "")
+    if "error" in result:
+        return f"| {case['data']} | {size} | {case['solver']} | {options} | {frames} | | {result['error']} | | | | | |"
+    ratio = f"{result['seconds'] / float_row['seconds']:.2f}" if float_row and case["storage"] != "float32" else ""
+    scs = ""
+    if case["data"] == "random" and not case["solver"].startswith("cvxpy"):
+        scs_row = next((r for g in groups for c, r in g if c["data"] == "random" and c["solver"] == "cvxpy-scs"
+                        and "seconds" in r), None)
+        scs = f"{scs_row['seconds'] / result['seconds']:.0f}x" if scs_row else ""
+    gap = "" if result.get("gap") is None else f"{result['gap'] / result['objective']:.1e}"
+    why = f"{result.get('gram_path', '')}: {result.get('gram_path_reason', '')}".replace("|", "/")
+    return (f"| {case['data']} | {size} ({result['kept_pixels']}) | {case['solver']} | {options} | {frames} | {why} | "
+            f"{result['seconds']:.3f} | {ratio} | {scs} | {result['objective']:.7f} | {gap} | "
+            f"{result['iterations']} |")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def faster(best: dict, result: dict) -> dict:

@@ -82,10 +82,10 @@ def resolve_gram_path(path: str = "auto", device: torch.device | str = "cpu") ->
 
 @functools.cache
 def calibrated_path(threads: int) -> GramPath:
-    """Time one int8 and one float64 Gram of the same codes (best of 3 each) and keep the faster.
+    """Time one int8 and one float64 Gram of the same codes (best of 5 each, in turns) and keep the faster.
 
-    Cached per process and thread count; costs ~5 ms where int8 is fast and ~100 ms where it is slow
-    (the int8 timing stops early once it is 4x behind).
+    Cached per process and thread count; costs ~10 ms where int8 is fast and ~50 ms where it is slow
+    (the timing stops early once int8 is 4x behind).
     """
     rows, columns = CALIBRATION_SHAPE
     codes = torch.randint(0, 256, (rows, columns), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
@@ -95,8 +95,8 @@ def calibrated_path(threads: int) -> GramPath:
         torch._int_mm(signed.mT, signed)  # first call: kernel selection and any lazy set-up
     except (RuntimeError, NotImplementedError) as error:
         return GramPath("float64", f"torch._int_mm failed on this CPU: {str(error).splitlines()[0][:80]}")
-    float_time = _best_time(lambda: floats.mT @ floats, repeats=3)
-    int8_time = _best_time(lambda: torch._int_mm(signed.mT, signed), repeats=3, give_up_after=4.0 * float_time)
+    float_time, int8_time = _interleaved_best_times(lambda: floats.mT @ floats,
+                                                    lambda: torch._int_mm(signed.mT, signed))
     return choose_path(int8_time, float_time, f"calibrated at {rows}x{columns} codes, {threads} threads, CPU "
                                               f"capability {torch.backends.cpu.get_cpu_capability()}")
 
@@ -107,12 +107,15 @@ def choose_path(int8_seconds: float, float64_seconds: float, context: str) -> Gr
     return GramPath("int8" if int8_seconds < INT8_MARGIN * float64_seconds else "float64", facts)
 
 
-def _best_time(run, *, repeats: int, give_up_after: float = float("inf")) -> float:
-    best = float("inf")
+def _interleaved_best_times(first, second, repeats: int = 5) -> tuple[float, float]:
+    """Best of ``repeats`` timings of each, taken in turns (so a busy spell of the host hits both alike);
+    stops early once ``second`` is 4x behind ``first`` (a slow int8 kernel costs ~20 ms a call)."""
+    best = [float("inf"), float("inf")]
     for _ in range(repeats):
-        started = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - started)
-        if best > give_up_after:
+        for index, run in enumerate((first, second)):
+            started = time.perf_counter()
+            run()
+            best[index] = min(best[index], time.perf_counter() - started)
+        if best[1] > 4.0 * best[0]:
             break
-    return best
+    return best[0], best[1]

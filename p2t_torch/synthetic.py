@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import torch
 
+from p2t_torch.errors import OptionError
+
 
 @dataclass
 class KnownObserverSystem:
@@ -121,7 +123,7 @@ def sketch_cartpole(positions: torch.Tensor, angles: torch.Tensor, *, height: in
 
 def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150, height: int = 125,
                               width: int = 160, seed: int = 0, dtype: torch.dtype = torch.float64,
-                              frames_dtype: torch.dtype | None = None):
+                              frames_dtype: torch.dtype | None = None, sensor_noise: int = 0):
     """Stable closed-loop cart-pole-like state trajectories and sketches of them: sparse, wide data.
 
     States ``(x, θ, ẋ, θ̇)`` follow a damped linear oscillator per coordinate with process noise, from
@@ -131,10 +133,17 @@ def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150,
         frames_dtype: the images' dtype, default ``dtype``; ``torch.uint8`` gives 8-bit frames
             ``round(255 y)`` as a camera delivers them (filled one trajectory at a time, so no
             full-size float copy is ever held).
+        sensor_noise: ``k >= 0`` grey levels of a camera's sensor noise on 8-bit frames: each code gets a
+            black level ``2 k`` plus noise uniform on ``-k..k`` (seeded), so every pixel varies (dense
+            pixels, as a real camera gives); 0 leaves the frames as rendered. Needs ``torch.uint8`` frames.
 
     Returns:
         ``(estimates (B, T, 4), images (B, T, height * width))``, images flattened row-major.
     """
+    if sensor_noise and frames_dtype != torch.uint8:
+        raise OptionError(f"sensor_noise: needs frames_dtype=torch.uint8, found {frames_dtype}")
+    if not isinstance(sensor_noise, int) or not 0 <= sensor_noise <= 63:
+        raise OptionError(f"sensor_noise: expected an int in 0..63 grey levels, found {sensor_noise!r}")
     generator = torch.Generator().manual_seed(seed)
     randn = lambda *shape: torch.randn(*shape, generator=generator, dtype=dtype)  # noqa: E731
     dt = 1.0 / 60.0
@@ -158,5 +167,50 @@ def image_like_demonstrations(*, num_trajectories: int = 20, horizon: int = 150,
     for b in range(num_trajectories):  # one trajectory at a time keeps the intermediates small
         frames = sketch_cartpole(true_states[b, :, 0], true_states[b, :, 1], height=height, width=width)
         frames = frames.reshape(horizon, height * width)
-        images[b] = frames.mul(255).round_() if frames_dtype == torch.uint8 else frames
+        if frames_dtype != torch.uint8:
+            images[b] = frames
+            continue
+        codes = frames.mul(255).round_()
+        if sensor_noise:
+            noise = torch.randint(-sensor_noise, sensor_noise + 1, codes.shape, generator=generator)
+            codes = codes.add_(noise + 2 * sensor_noise).clamp_(0, 255)
+        images[b] = codes
     return estimates, images
+
+
+def random_sparse_demonstrations(*, num_trajectories: int = 20, horizon: int = 151, obs_dim: int = 2000,
+                                 state_dim: int = 4, density: float = 0.05, seed: int = 0):
+    """A random sparse camera on a stable linear plant, every pixel varying; 8-bit frames.
+
+    Plant ``x_{k+1} = F x_k + w_k`` (``rho(F) = 0.95``); pixel ``j`` sees ``clamp(c_j x + b_j + v, 0, 1)``
+    with ``b_j`` set so that it is lit in about ``density`` of the frames (so the frames are sparse, but
+    no pixel is constant); the teacher's estimates follow a stable observer
+    ``x̂_{k+1} = 0.5 F x̂_k + L y_{k+1}`` with a sparse ``L`` (10% of the pixels).
+
+    Returns:
+        ``(estimates (B, T, n) float64, frames (B, T, p) uint8)``.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    randn = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
+    f = randn(state_dim, state_dim)
+    f = 0.95 * f / torch.linalg.eigvals(f).abs().max()
+    x = randn(num_trajectories, state_dim)
+    states = [x]
+    for _ in range(horizon - 1):
+        x = x @ f.mT + 0.3 * randn(num_trajectories, state_dim)
+        states.append(x)
+    states = torch.stack(states, dim=1)  # (B, T, n)
+    camera = randn(state_dim, obs_dim)
+    signal = states @ camera  # (B, T, p), each pixel's drive ~ N(0, var_j)
+    spread = signal.flatten(0, 1).std(dim=0)
+    threshold = spread * float(torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(1.0 - density)))
+    lit = (signal - threshold + 0.2 * spread * randn(*signal.shape)) / (2.0 * spread)
+    frames = lit.clamp(0, 1).mul(255).round().to(torch.uint8)
+    mask = torch.rand(state_dim, obs_dim, generator=generator) < 0.1
+    gain_l = torch.where(mask, randn(state_dim, obs_dim), torch.zeros(state_dim, obs_dim, dtype=torch.float64))
+    gain_l = gain_l / (gain_l.abs().sum(dim=1, keepdim=True) + 1e-12)
+    images = frames.to(torch.float64) / 255
+    estimates = [states[:, 0] + 0.1 * randn(num_trajectories, state_dim)]
+    for k in range(horizon - 1):
+        estimates.append(estimates[-1] @ (0.5 * f).mT + images[:, k + 1] @ gain_l.mT)
+    return torch.stack(estimates, dim=1), frames

@@ -58,14 +58,7 @@ class _PixelSolve:
 
     def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None | str = "auto"):
         self.reduced, self.tau, self.uses = reduced, tau, 0
-        if reduced.gram_ll is not None:
-            system = 2.0 * reduced.gram_ll
-        else:
-            basis = reduced.basis
-            outer = reduced.problem.pixel_gram(outer=True)
-            outer_u = outer @ basis
-            system = 2.0 * (outer - basis @ outer_u.mT - outer_u @ basis.mT
-                            + basis @ (basis.mT @ outer_u) @ basis.mT)  # 2 Π Y Y^T Π
+        system = 2.0 * (reduced.gram_ll if reduced.gram_ll is not None else reduced.sample_kernel())
         system.diagonal().add_(tau)
         self.inverse_after = uses_before_inverse(system.shape[0]) if inverse_after == "auto" else inverse_after
         self.factor = torch.linalg.cholesky(system)
@@ -134,7 +127,7 @@ class _ThetaStep:
 
 
 def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
-               rho: float | None = None, relaxation: float = 1.8) -> ObserverSolution:
+               rho: float | None = None, relaxation: float = 1.8, polish: bool = True) -> ObserverSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
 
     The warm start θ0 is the θ-step from zero with a tiny penalty (``1e-6`` of the mean squared pixel):
@@ -145,6 +138,11 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     Args:
         rho: initial penalty; default ``l1 / mean|L_warm|`` (the soft threshold ``l1 / rho`` then sits at
             the typical size of a pixel gain), adapted by residual balancing.
+        polish: at checks where the support of ``L`` has settled (under 1% of it changed since the last
+            check), try the exact minimiser on that support and its signs
+            (:meth:`~p2t_torch.solvers.reduced.ReducedProblem.polish`); tries back off by 1.5x.
+            The reported point is the best feasible one seen and the gap is against the best dual
+            bound seen, both valid bounds on ``F*``.
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
@@ -167,6 +165,9 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     primal, gap = reduced.primal_and_gap(*psi)
     floor = reduced.floor()
     iteration, refactorisations = 0, 0
+    # Any feasible point bounds F* above and any dual point below: keep the best of each over all checks.
+    best, upper, lower = psi, primal, primal - gap
+    polish_at, polish_wait, last_support = 2 * check_every, 2 * check_every, None
     while gap > tol * max(primal, floor) and iteration < max_iter:
         iteration += 1
         theta = theta_step(*(p - w for p, w in zip(psi, dual, strict=True)))
@@ -176,6 +177,20 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
         dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))
         if iteration % check_every == 0 or iteration == max_iter:
             primal, gap = reduced.primal_and_gap(*psi, dual_from=theta)
+            candidates = [(psi, primal, gap)]
+            support = psi[1] != 0
+            if polish and iteration >= polish_at and last_support is not None and \
+                    int((support != last_support).sum()) <= 0.01 * max(int(support.sum()), 1):
+                polish_at, polish_wait = iteration + polish_wait, polish_wait * 3 // 2  # back off after each try
+                polished = reduced.polish(*psi)
+                if polished is not None:
+                    candidates.append((polished, *reduced.primal_and_gap(*polished)))
+            last_support = support
+            for point, value, point_gap in candidates:
+                lower = max(lower, value - point_gap)
+                if value < upper:
+                    best, upper = point, value
+            primal, gap = upper, max(upper - lower, 0.0)
             if refactorisations < 20:  # balance at every check: early ρ changes save the most steps
                 primal_residual = math.sqrt(sum(float((t - p).square().sum()) for t, p in zip(theta, psi, strict=True)))
                 dual_residual = rho * math.sqrt(sum(float((p - q).square().sum())
@@ -194,4 +209,4 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     if not converged:
         warnings.warn(f"admm: stopped after {iteration} iterations with relative duality gap "
                       f"{gap / max(primal, floor):.2e} > tol={tol:.1e}", RuntimeWarning, stacklevel=2)
-    return reduced.recover(*psi, iterations=iteration, gap=gap, converged=converged)
+    return reduced.recover(*best, iterations=iteration, gap=gap, converged=converged)
