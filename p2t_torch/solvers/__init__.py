@@ -47,7 +47,7 @@ def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[Ob
         raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
         return solve_fista(problem, **options), name
     if name == "admm":
-        allowed = {"tol", "max_iter", "check_every", "rho", "relaxation", "polish"}
+        allowed = {"tol", "max_iter", "check_every", "rho", "relaxation"}
         raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
         return solve_admm(problem, **options), name
     allowed = {"tol", "verbose"}

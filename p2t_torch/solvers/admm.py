@@ -127,7 +127,7 @@ class _ThetaStep:
 
 
 def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
-               rho: float | None = None, relaxation: float = 1.8, polish: bool = True) -> ObserverSolution:
+               rho: float | None = None, relaxation: float = 1.8) -> ObserverSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
 
     The warm start θ0 is the θ-step from zero with a tiny penalty (``1e-6`` of the mean squared pixel):
@@ -137,12 +137,8 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
 
     Args:
         rho: initial penalty; default ``l1 / mean|L_warm|`` (the soft threshold ``l1 / rho`` then sits at
-            the typical size of a pixel gain), adapted by residual balancing.
-        polish: at checks where the support of ``L`` has settled (under 1% of it changed since the last
-            check), try the exact minimiser on that support and its signs
-            (:meth:`~p2t_torch.solvers.reduced.ReducedProblem.polish`); tries back off by 1.5x.
-            The reported point is the best feasible one seen and the gap is against the best dual
-            bound seen, both valid bounds on ``F*``.
+            the typical size of a pixel gain), times ``sqrt(N / q)`` when there are more kept pixels ``q``
+            than samples ``N``; adapted by residual balancing.
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
@@ -158,7 +154,11 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)
     if rho is None:
         typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
-        rho = problem.l1 / max(typical, 1e-12)
+        # Wide problems (more kept pixels q than samples N) start lower, by sqrt(N / q). Measured over six
+        # wide problems (dense noisy frames, sketches, random sparse; q/N 2.3-23): 26% less time in all,
+        # five of six faster (510 -> 250 steps on 750 x 5,000 dense), one slower (1,120 -> 1,430 steps).
+        wide = math.sqrt(min(1.0, problem.num_samples / max(pixels.shape[1], 1)))
+        rho = wide * problem.l1 / max(typical, 1e-12)
     theta_step = _ThetaStep(reduced, rho)
     psi = reduced.prox(*start, 1.0 / rho)  # ψ0 = prox(θ0), as if θ0 were a first θ-step with w = 0
     dual = tuple(torch.zeros_like(v) for v in psi)
@@ -167,7 +167,6 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
     iteration, refactorisations = 0, 0
     # Any feasible point bounds F* above and any dual point below: keep the best of each over all checks.
     best, upper, lower = psi, primal, primal - gap
-    polish_at, polish_wait, last_support = 2 * check_every, 2 * check_every, None
     while gap > tol * max(primal, floor) and iteration < max_iter:
         iteration += 1
         theta = theta_step(*(p - w for p, w in zip(psi, dual, strict=True)))
@@ -177,19 +176,9 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
         dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))
         if iteration % check_every == 0 or iteration == max_iter:
             primal, gap = reduced.primal_and_gap(*psi, dual_from=theta)
-            candidates = [(psi, primal, gap)]
-            support = psi[1] != 0
-            if polish and iteration >= polish_at and last_support is not None and \
-                    int((support != last_support).sum()) <= 0.01 * max(int(support.sum()), 1):
-                polish_at, polish_wait = iteration + polish_wait, polish_wait * 3 // 2  # back off after each try
-                polished = reduced.polish(*psi)
-                if polished is not None:
-                    candidates.append((polished, *reduced.primal_and_gap(*polished)))
-            last_support = support
-            for point, value, point_gap in candidates:
-                lower = max(lower, value - point_gap)
-                if value < upper:
-                    best, upper = point, value
+            lower = max(lower, primal - gap)
+            if primal < upper:
+                best, upper = psi, primal
             primal, gap = upper, max(upper - lower, 0.0)
             if refactorisations < 20:  # balance at every check: early ρ changes save the most steps
                 primal_residual = math.sqrt(sum(float((t - p).square().sum()) for t, p in zip(theta, psi, strict=True)))

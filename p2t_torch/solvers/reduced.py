@@ -24,7 +24,6 @@ import math
 import torch
 
 from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
-from p2t_torch.pixels import pixel_gram
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import ones_column
 
@@ -217,97 +216,6 @@ class ReducedProblem:
                                                                     ord="nuc"))
             best = max(best, float((-alpha * slope - alpha * alpha * smooth).sum()) - ball)
         return primal, max(primal - best, 0.0)
-
-    def support_gram(self, columns: torch.Tensor) -> torch.Tensor:
-        """``Y_c^T Π Y_c`` on the pixel ``columns (c,)``: a slice of the Gram, or formed on those columns only."""
-        if self.gram_ll is not None:
-            return self.gram_ll[columns][:, columns]
-        codes = self.problem.pixel_codes
-        picked = pixel_gram(self.pixels[:, columns], codes[:, columns] if codes is not None else None)
-        on_basis = self.pixels_on_basis[:, columns]
-        return picked - on_basis.mT @ on_basis
-
-    def polish(self, s: torch.Tensor, gain_l: torch.Tensor, expansions: int = 4):
-        """The exact minimiser of ``F`` on a support and its signs (OSQP-style solution polishing).
-
-        Starts from the support and signs of ``L``; after each solve (:meth:`_solve_on_signs`), the
-        zero entries that violate optimality (``|∂F/∂L_ij| > l1``) join the support with the sign
-        ``-sign(∂F/∂L_ij)``, up to ``expansions`` times (the working-set step of Celer/glmnet). Once the
-        support is right, the result is the optimum, and its own residual certifies it to a gap near zero.
-
-        Returns:
-            ``(S, L)`` polished, or ``None`` when a support is larger than the sample count or a
-            system is singular.
-        """
-        signs = gain_l.sign()
-        polished = None
-        for _ in range(expansions + 1):
-            polished = self._solve_on_signs(s, signs)
-            if polished is None:
-                return None
-            grad_l = self._smooth_parts(*polished)[3]
-            violated = (polished[1] == 0) & (grad_l.abs() > self.l1 * (1.0 + 1e-6))
-            if not bool(violated.any()):
-                break
-            signs = torch.where(violated, -grad_l.sign(), polished[1].sign())
-        return polished
-
-    def _solve_on_signs(self, s: torch.Tensor, signs: torch.Tensor, rounds: int = 3):
-        """Minimise ``F`` with each ``L_ij`` held to sign ``signs_ij`` (0: held at zero); see :meth:`polish`.
-
-        Each row solves ``(Y_J^T Π Y_J + ridge I) l = Y_J^T Π (t_i - X m_i) - (l1 / 2) σ_i`` on its
-        support ``J_i`` (with the dynamics row ``m_i`` jointly when the ball is inactive, else held);
-        entries whose sign flips are dropped and the row solved again (``rounds`` times).
-        """
-        support = signs != 0
-        union = support.any(dim=0).nonzero().squeeze(1)
-        if union.numel() == 0 or int(support.sum(dim=1).max()) > self.problem.num_samples:
-            return None
-        gram_u = self.support_gram(union)
-        # Rendered pixels are often exactly collinear on a support: a tiny ridge keeps Cholesky definite.
-        jitter = 1e-10 * float(gram_u.diagonal().max()) + 1e-300
-        dynamics = self.dynamics(s)
-        k = dynamics.shape[1]
-        joint = self.constrained and float(torch.linalg.matrix_norm(s, ord=2)) < self.radius * (1.0 - 1e-9)
-        new_l, new_m = torch.zeros_like(signs), dynamics.clone()
-        for row in range(self.state_dim):
-            columns = support[row, union].nonzero().squeeze(1)  # positions in union
-            row_signs = signs[row, union[columns]]
-            for attempt in range(rounds + 1):
-                pixel_index = union[columns]
-                system = gram_u[columns][:, columns].clone()
-                system.diagonal().add_(self.ridge + jitter)
-                rhs = self.cross_l[row, pixel_index] - 0.5 * self.l1 * row_signs
-                coupling = self.gram_lm[pixel_index]  # Y_J^T Π X (c, k)
-                if joint:
-                    system = torch.cat([torch.cat([self.gram_mm, coupling.mT], dim=1),
-                                        torch.cat([coupling, system], dim=1)], dim=0)
-                    rhs = torch.cat([self.cross_m[row], rhs])
-                elif k:
-                    rhs = rhs - coupling @ dynamics[row]
-                if rhs.numel() == 0:
-                    break
-                factor, info = torch.linalg.cholesky_ex(system)
-                if int(info) != 0:
-                    return None
-                solution = torch.cholesky_solve(rhs.unsqueeze(1), factor).squeeze(1)
-                values = solution[k:] if joint else solution
-                flipped = values.sign() != row_signs
-                if attempt == rounds or not bool(flipped.any()):
-                    break
-                columns, row_signs = columns[~flipped], row_signs[~flipped]  # a flipped sign: drop it, again
-            if rhs.numel() == 0:
-                continue
-            kept = ~flipped  # after the last round, any still flipped are left at zero
-            new_l[row, union[columns[kept]]] = values[kept]
-            if joint:
-                new_m[row] = solution[:k]
-        if joint:
-            scaled = self.metric.to_scaled(new_m)
-            if float(torch.linalg.matrix_norm(scaled, ord=2)) > self.radius:
-                return None
-            return scaled, new_l
-        return s, new_l
 
     def floor(self) -> float:
         """An absolute scale for relative tests: ``1e-12 ||T||_F^2``."""
