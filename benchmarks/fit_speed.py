@@ -191,22 +191,26 @@ def cpu_paths(args) -> None:
     """uint8 frames on each Gram path against float32 frames of the same data, dense pixels, random vs SCS."""
     timing = {"repeats": args.repeats, "repeat_below_s": args.repeat_below}
     stability = {"l1": 1e-3, "max_norm": 1.0}
-    sizes = {"sketch": (20, 50, 80), "dense": (20, 125, 160), "random": (20, 40, 50)}
+    sizes = {"sketch": (20, 50, 80), "paper": (20, 125, 160), "paper80": (80, 125, 160), "dense": (20, 125, 160),
+             "random": (20, 40, 50)}
     if args.quick:
-        sizes = {"sketch": (4, 10, 12), "dense": (4, 20, 24), "random": (4, 10, 12)}
+        sizes = {"sketch": (4, 10, 12), "paper": (4, 20, 24), "paper80": (8, 20, 24), "dense": (4, 20, 24),
+                 "random": (4, 10, 12)}
     frames = (("uint8", {}), ("uint8", {"P2T_INTEGER_GRAM": "int8"}), ("uint8", {"P2T_INTEGER_GRAM": "float64"}),
               ("float32", {}))
     groups = []
     for kind, solver, options, storages in (
             ("sketch", "lstsq", {"ridge": 1e-3}, frames), ("sketch", "admm", stability, frames),
+            ("paper", "admm", stability, frames), ("paper80", "lstsq", {"ridge": 1e-3}, frames),
             ("dense", "lstsq", {"ridge": 1e-3}, frames), ("dense", "admm", stability, frames[:1]),
             ("random", "admm", {"l1": 1e-3, "max_norm": 0.95}, frames[:1] + frames[3:]),
-            ("random", "cvxpy-scs", {"l1": 1e-3, "max_norm": 0.95, "tol": SCS_DEFAULT_EPS}, frames[:1])):
+            *(("random", "cvxpy-scs", {"l1": 1e-3, "max_norm": 0.95, "tol": eps}, frames[:1])
+              for eps in (1e-4, 1e-5, 1e-6))):
         trajectories, height, width = sizes[kind]
         group = []
         for storage, env in storages:
             case = dict(trajectories=trajectories, height=height, width=width, solver=solver, options=options,
-                        storage=storage, data=kind, env=env, **timing)
+                        storage=storage, data=kind if kind in ("dense", "random") else "sketch", env=env, **timing)
             result = run_case(case, args.timeout)
             print(f"{kind} {trajectories * 150}x{height * width} {solver} {storage} {env}: {result}", flush=True)
             group.append((case, result))
@@ -223,7 +227,8 @@ def cpu_paths(args) -> None:
              "float32 row of its group (below 1: the uint8 fit is faster). Data: *sketch* = sketched renders "
              "(sparse; few pixels vary), *dense* = the same with 4 grey levels of sensor noise (every pixel varies), "
              "*random* = `random_sparse_demonstrations` (a random sparse camera, every pixel varying), where "
-             "*vs SCS* is SCS's time (default eps, every pixel) over ours.", "",
+             "*vs SCS* is the fastest SCS run (eps 1e-4, 1e-5, 1e-6) whose objective is within 1e-3 of the best, "
+             "over this row's time.", "",
              "| data | samples x pixels (vary) | solver | problem | frames | Gram path (why) | time (s) | vs float32 | "
              "vs SCS | objective | gap | iterations |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -244,9 +249,8 @@ def _path_row(case: dict, result: dict, float_row: dict | None, groups) -> str:
     ratio = f"{result['seconds'] / float_row['seconds']:.2f}" if float_row and case["storage"] != "float32" else ""
     scs = ""
     if case["data"] == "random" and not case["solver"].startswith("cvxpy"):
-        scs_row = next((r for g in groups for c, r in g if c["data"] == "random" and c["solver"] == "cvxpy-scs"
-                        and "seconds" in r), None)
-        scs = f"{scs_row['seconds'] / result['seconds']:.0f}x" if scs_row else ""
+        scs_time = scs_baselines([(c, r) for g in groups for c, r in g if c["data"] == "random"])[2]
+        scs = f"{scs_time / result['seconds']:.0f}x" if scs_time else ""
     gap = "" if result.get("gap") is None else f"{result['gap'] / result['objective']:.1e}"
     why = f"{result.get('gram_path', '')}: {result.get('gram_path_reason', '')}".replace("|", "/")
     return (f"| {case['data']} | {size} ({result['kept_pixels']}) | {case['solver']} | {options} | {frames} | {why} | "

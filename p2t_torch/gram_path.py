@@ -5,8 +5,9 @@ differ only in speed, and that depends on the CPU: with int8 matrix units (AVX-5
 int8 product was ~5x faster than the float64 one (3,000 x 2,000 codes: 23 vs 119 ms), while on an
 AVX2-only AMD EPYC ``torch._int_mm`` fell back to a kernel ~50x *slower* (10.6 vs 0.21 s). No CPU flag
 that torch exposes says which kernel ``torch._int_mm`` will get, so the choice is measured: the first
-use times both products on a ``1024 x 384`` block of codes, once per process, and picks int8 only
-when it is clearly faster (under 0.8x the float64 time).
+use checks that int8 products are exact here (:func:`int8_fault`: some kernels saturate) and times
+both products on a ``1024 x 384`` block of codes, once per process, and picks int8 only when it is
+exact and clearly faster (under 0.8x the float64 time).
 
 Forcing a path: ``P2T_INTEGER_GRAM=int8|float64|auto`` in the environment, or ``path=`` of
 :func:`~p2t_torch.linalg.integer_gram`. A fit's :class:`~p2t_torch.observers.report.FitReport` names the
@@ -75,9 +76,35 @@ def resolve_gram_path(path: str = "auto", device: torch.device | str = "cpu") ->
         return GramPath("float64", f"codes on {device.type}: int8 products are used on the CPU only")
     if getattr(torch, "_int_mm", None) is None:
         return GramPath("float64", "this torch build has no torch._int_mm")
+    inexact = int8_fault()
+    if inexact is not None:
+        return GramPath("float64", inexact + ("" if chosen == "auto" else f" (so {source.format(chosen)} is refused)"))
     if chosen == "int8":
         return GramPath("int8", "forced by " + source.format(chosen))
     return calibrated_path(torch.get_num_threads())
+
+
+@functools.cache
+def int8_fault() -> str | None:
+    """Why int8 products cannot give exact Grams here (``torch._int_mm`` fails or is wrong), else ``None``.
+
+    Checked once per process on codes that span the whole range (extremes included): some int8 kernels
+    without VNNI sum pairs of ``u8 x s8`` products in saturating int16 (seen with oneDNN capped to AVX2:
+    wrong Grams), so a fast kernel is not enough, it must be exact.
+    """
+    codes = torch.randint(0, 256, CALIBRATION_SHAPE, dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    codes[: CALIBRATION_SHAPE[0] // 2, : CALIBRATION_SHAPE[1] // 2] = 255
+    codes[CALIBRATION_SHAPE[0] // 2:, CALIBRATION_SHAPE[1] // 2:] = 0
+    signed = (codes ^ 128).view(torch.int8)
+    try:
+        product = torch._int_mm(signed.mT, signed)
+    except (RuntimeError, NotImplementedError) as error:
+        return f"torch._int_mm failed on this CPU: {str(error).splitlines()[0][:80]}"
+    expected = signed.to(torch.float64).mT @ signed.to(torch.float64)  # exact: integers below 2^53
+    if not torch.equal(product.to(torch.float64), expected):
+        wrong = int((product.to(torch.float64) != expected).sum())
+        return f"torch._int_mm is inexact on this CPU ({wrong} wrong entries of a {CALIBRATION_SHAPE[1]}^2 check)"
+    return None
 
 
 @functools.cache
@@ -91,10 +118,6 @@ def calibrated_path(threads: int) -> GramPath:
     codes = torch.randint(0, 256, (rows, columns), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
     signed = (codes ^ 128).view(torch.int8)
     floats = codes.to(torch.float64)
-    try:
-        torch._int_mm(signed.mT, signed)  # first call: kernel selection and any lazy set-up
-    except (RuntimeError, NotImplementedError) as error:
-        return GramPath("float64", f"torch._int_mm failed on this CPU: {str(error).splitlines()[0][:80]}")
     float_time, int8_time = _interleaved_best_times(lambda: floats.mT @ floats,
                                                     lambda: torch._int_mm(signed.mT, signed))
     return choose_path(int8_time, float_time, f"calibrated at {rows}x{columns} codes, {threads} threads, CPU "

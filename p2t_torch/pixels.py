@@ -16,6 +16,7 @@ from p2t_torch.gram_path import GramPath, resolve_gram_path
 from p2t_torch.linalg import gram, integer_gram
 
 LEVELS = 255  # a uint8 code c is the intensity c / LEVELS
+EXACT_ROUNDING_SIZE = 100_000  # K^2 u 255^2 < 0.1 below this: the rounded float64 Gram is exact
 
 
 def check_pixels(tensor: torch.Tensor, name: str) -> torch.Tensor:
@@ -36,15 +37,24 @@ def as_intensities(pixels: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
 def pixel_gram(pixels: torch.Tensor, codes: torch.Tensor | None = None, *, outer: bool = False) -> torch.Tensor:
     """``Y^T Y (q, q)``, or ``Y Y^T (N, N)`` with ``outer``, of ``pixels = Y (N, q)``.
 
-    When ``codes (N, q)`` uint8 are given (with ``Y = codes / 255``) the product is formed exactly in
-    integers (:func:`~p2t_torch.linalg.integer_gram`, int8 or float64 products, whichever this CPU runs
-    faster: :mod:`p2t_torch.gram_path`) and divided by ``255^2`` once: exact up to that one rounding.
+    When ``codes (N, q)`` uint8 are given (with ``Y = codes / 255``) the product is the exact integer
+    ``Q^T Q`` divided by ``255^2`` once, on the path this CPU runs faster (:mod:`p2t_torch.gram_path`):
+    int8 products (:func:`~p2t_torch.linalg.integer_gram`), or the float64 Gram of ``Y`` itself, scaled
+    by ``255^2`` and rounded to the integers it approximates. The rounding is exact while the inner
+    dimension ``K`` (``N``, or ``q`` with ``outer``) is at most :data:`EXACT_ROUNDING_SIZE`: the float64
+    error is below ``K^2 u`` in intensity units (``u = 2^-53``), under ``0.1 / 255^2``; beyond it the
+    integer products run on float64 codes in row blocks. Either way a uint8 fit costs what the float32
+    fit of the same frames costs, or less.
     """
     if codes is None:
         return gram(pixels.mT if outer else pixels)
     if codes.shape != pixels.shape:
         raise ShapeError(f"codes: expected the pixels' shape {tuple(pixels.shape)}, found {tuple(codes.shape)}")
-    return integer_gram(codes.mT if outer else codes).to(pixels.dtype).div_(LEVELS * LEVELS)
+    path = resolve_gram_path("auto", codes.device)
+    inner = codes.shape[1] if outer else codes.shape[0]
+    if path.name == "float64" and inner <= EXACT_ROUNDING_SIZE and pixels.dtype == torch.float64:
+        return gram(pixels.mT if outer else pixels).mul_(LEVELS * LEVELS).round_().div_(LEVELS * LEVELS)
+    return integer_gram(codes.mT if outer else codes, path=path.name).to(pixels.dtype).div_(LEVELS * LEVELS)
 
 
 def gram_path_of(codes: torch.Tensor | None) -> GramPath:

@@ -23,6 +23,7 @@ import math
 
 import torch
 
+from p2t_torch.errors import OptionError
 from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
 from p2t_torch.regression import ObserverProblem, ObserverSolution
 from p2t_torch.solvers.closed_form import ones_column
@@ -69,14 +70,31 @@ def soft_threshold(values: torch.Tensor, threshold: float) -> torch.Tensor:
     return torch.nn.functional.softshrink(values, threshold)
 
 
+def pixel_space_is_cheaper(num_samples: int, width: int, state_dim: int, steps: int = 200) -> bool:
+    """Whether a solve over ``q = width`` pixels and ``N`` samples costs less in pixel space.
+
+    Flops of set-up plus ``steps`` iterations (a typical ADMM run), ``n`` state components:
+    pixel space ``q^2 N + q^3 / 3`` (Gram, Cholesky) ``+ steps * 2 n q^2`` (two products with the
+    ``q x q`` factor); sample space ``N^2 q + N^3 / 3 + steps * 4 n N q`` (kernel, Cholesky, two passes
+    over ``Y`` and two ``N x N`` solves). Pixel space whenever ``q <= N``; for wide problems it is
+    kept only while ``q`` is below about ``2 N``.
+    """
+    q, big_n, n = float(width), float(num_samples), float(state_dim)
+    pixel = q * q * big_n + q ** 3 / 3 + steps * 2 * n * q * q
+    sample = big_n * big_n * q + big_n ** 3 / 3 + steps * 4 * n * big_n * q
+    return pixel <= sample
+
+
 class ReducedProblem:
     """``F(S, L)`` above, with the products that the solvers need.
 
-    Pixels ``Y`` stay as given (no projected copy); the Gram ``Y^T Π Y (q, q)`` is formed only when
-    ``q <= max(N, gram_limit)``, otherwise products go through ``Y`` (``N x q``) directly.
+    Pixels ``Y`` stay as given (no projected copy). In pixel space the Gram ``Y^T Π Y (q, q)`` is formed
+    and products go through it; in sample space (``space="sample"``) products go through ``Y (N x q)``
+    and solves through the kernel ``Π Y Y^T Π (N, N)`` (:meth:`sample_kernel`). ``"auto"`` picks the
+    cheaper by :func:`pixel_space_is_cheaper`.
     """
 
-    def __init__(self, problem: ObserverProblem, gram_limit: int = 4096):
+    def __init__(self, problem: ObserverProblem, space: str = "auto"):
         self.problem = problem
         self.metric = Metric.of(problem)
         self.constrained = problem.max_norm is not None
@@ -99,7 +117,9 @@ class ReducedProblem:
         self.cross_m = (self.states.mT @ targets).mT  # (n, n) or (n, 0)
         num_samples, width = self.pixels.shape
         self.gram_ll = None
-        if width <= max(num_samples, gram_limit):
+        if space not in ("auto", "pixel", "sample"):
+            raise OptionError(f"space: expected 'auto', 'pixel' or 'sample', found {space!r}")
+        if space == "pixel" or (space == "auto" and pixel_space_is_cheaper(num_samples, width, n)):
             self.gram_ll = problem.pixel_gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
         self.state_dim = n
         self._sample_kernel: torch.Tensor | None = None

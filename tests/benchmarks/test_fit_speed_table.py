@@ -67,3 +67,15 @@ def test_label_names_the_storage_only_when_it_is_not_uint8():
     assert label({"solver": "admm"}) == "admm"
     assert label({"solver": "admm", "storage": "uint8"}) == "admm"
     assert label({"solver": "admm", "storage": "float32"}) == "admm (float32 frames)"
+
+
+def test_cpu_paths_row_gives_the_ratio_to_float32_and_the_gram_path():
+    from benchmarks.fit_speed import _path_row
+
+    case = {"trajectories": 20, "height": 40, "width": 50, "solver": "lstsq", "options": {"ridge": 1e-3},
+            "storage": "uint8", "data": "dense", "env": {"P2T_INTEGER_GRAM": "float64"}}
+    result = {"seconds": 1.0, "kept_pixels": 2000, "objective": 0.5, "gap": None, "iterations": 0,
+              "gram_path": "float64", "gram_path_reason": "forced by P2T_INTEGER_GRAM=float64"}
+    row = _path_row(case, result, {"seconds": 2.0}, [])
+    assert "| uint8 (forced float64) | float64: forced by P2T_INTEGER_GRAM=float64 | 1.000 | 0.50 |" in row
+    assert "3000 x 2000 (2000)" in row

@@ -22,7 +22,9 @@ def test_teacher_holds_and_a_start_outside_the_limits_stops_at_once():
     assert result.images.shape == (3, 181, 12, 16)
     assert (result.states[2] == result.states[2, 0]).all()  # frozen after the stop
     again = run_closed_loop(lqg_teacher(), starts[:2], [0, 1], config=CONFIG, horizon=181, observe="encoders")
-    np.testing.assert_allclose(again.states, result.states[:2], rtol=0, atol=1e-12)  # seeded, batch-independent
+    # Seeded and batch-independent. Not to the last bit: a batch of 2 and one of 3 may take different BLAS
+    # kernels (seen with MKL capped to AVX2: 1e-15 a step, grown to 1e-11 over 181 closed-loop steps).
+    np.testing.assert_allclose(again.states, result.states[:2], rtol=0, atol=1e-8)
 
 
 def test_bad_arguments():

@@ -4,7 +4,7 @@ import torch
 
 from p2t_torch import LinearObserver
 from p2t_torch.errors import OptionError
-from p2t_torch.gram_path import calibrated_path, choose_path, resolve_gram_path
+from p2t_torch.gram_path import calibrated_path, choose_path, int8_fault, resolve_gram_path
 from p2t_torch.linalg import integer_gram
 from p2t_torch.pixels import pixel_gram
 
@@ -36,7 +36,7 @@ def test_environment_forces_a_path(monkeypatch):
     chosen = resolve_gram_path()
     assert chosen.name == "float64" and "P2T_INTEGER_GRAM=float64" in chosen.reason
     monkeypatch.setenv("P2T_INTEGER_GRAM", "int8")
-    assert resolve_gram_path().name == "int8"
+    assert resolve_gram_path().name == ("int8" if int8_fault() is None else "float64")
     assert resolve_gram_path("float64").name == "float64"  # an explicit path wins over the environment
     assert resolve_gram_path(device="meta").name == "float64"
     monkeypatch.setenv("P2T_INTEGER_GRAM", "fast")
@@ -48,10 +48,14 @@ def test_environment_forces_a_path(monkeypatch):
 
 def test_calibration_times_both_products_and_is_cached(monkeypatch):
     monkeypatch.delenv("P2T_INTEGER_GRAM", raising=False)
-    chosen = resolve_gram_path()
+    chosen = calibrated_path(torch.get_num_threads())
     assert chosen.name in ("int8", "float64")
     assert "calibrated" in chosen.reason and "int8" in chosen.reason and "float64" in chosen.reason
     assert calibrated_path(torch.get_num_threads()) is chosen  # once per process
+    if int8_fault() is None:  # an exact int8 kernel: the calibration decides
+        assert resolve_gram_path() is chosen
+    else:  # an inexact one is never used, whatever the timings say
+        assert resolve_gram_path().name == "float64"
 
 
 def test_choice_follows_the_measured_times():
@@ -62,17 +66,38 @@ def test_choice_follows_the_measured_times():
     assert "int8 23.00 ms, float64 119.00 ms" in choose_path(0.023, 0.119, "Xeon").reason
 
 
-def test_a_failing_int8_kernel_calibrates_to_float64(monkeypatch):
+def test_a_failing_int8_kernel_is_never_used(monkeypatch):
     def unsupported(*args):
         raise RuntimeError("_int_mm: not implemented for this CPU")
 
     monkeypatch.setattr(torch, "_int_mm", unsupported)
-    calibrated_path.cache_clear()
+    int8_fault.cache_clear()
     try:
-        chosen = calibrated_path(torch.get_num_threads())
-        assert chosen.name == "float64" and "torch._int_mm failed" in chosen.reason
+        for forced in ("auto", "int8"):
+            chosen = resolve_gram_path(forced)
+            assert chosen.name == "float64" and "torch._int_mm failed" in chosen.reason
     finally:
-        calibrated_path.cache_clear()
+        int8_fault.cache_clear()
+
+
+def test_an_inexact_int8_kernel_is_never_used(monkeypatch):
+    # oneDNN capped to AVX2 (no VNNI) sums u8 x s8 pairs in saturating int16: wrong Grams, seen here.
+    real = torch._int_mm
+
+    def saturating(left, right):
+        return real(left, right).clamp(-(1 << 15), (1 << 15) - 1)
+
+    monkeypatch.setattr(torch, "_int_mm", saturating)
+    int8_fault.cache_clear()
+    try:
+        chosen = resolve_gram_path("int8")
+        assert chosen.name == "float64"
+        assert "inexact on this CPU" in chosen.reason and "path='int8' is refused" in chosen.reason
+        codes = codes_of(300, 37)
+        expected = codes.numpy().astype(np.int64).T @ codes.numpy().astype(np.int64)
+        np.testing.assert_array_equal(integer_gram(codes, path="int8").numpy(), expected)
+    finally:
+        int8_fault.cache_clear()
 
 
 @pytest.mark.parametrize("outer", [False, True])
@@ -94,10 +119,25 @@ def test_fit_report_names_the_path(monkeypatch):
     for path in ("int8", "float64"):
         monkeypatch.setenv("P2T_INTEGER_GRAM", path)
         observer = LinearObserver(state_dim=2, obs_dim=15).double().fit(states, None, images, ridge=1e-3)
-        assert observer.fit_report.gram_path == path
-        assert "forced by P2T_INTEGER_GRAM" in observer.fit_report.gram_path_reason
+        if path == "float64" or int8_fault() is None:
+            assert observer.fit_report.gram_path == path
+            assert "forced by P2T_INTEGER_GRAM" in observer.fit_report.gram_path_reason
+        else:  # this CPU's int8 kernel is not exact: never used, and the report says why
+            assert observer.fit_report.gram_path == "float64"
+            assert int8_fault() in observer.fit_report.gram_path_reason
         fits[path] = observer.L.detach().clone()
     torch.testing.assert_close(fits["int8"], fits["float64"], rtol=1e-12, atol=1e-12)
     floats = LinearObserver(state_dim=2, obs_dim=15).fit(states, None, images.double() / 255, ridge=1e-3)
     assert floats.fit_report.gram_path == "float64"
     assert "floating-point frames" in floats.fit_report.gram_path_reason
+
+
+def test_rounded_float64_gram_is_the_exact_integer_gram(monkeypatch):
+    monkeypatch.setenv("P2T_INTEGER_GRAM", "float64")
+    codes = codes_of(2000, 7, seed=8)
+    codes[:, 0] = 255  # the largest entries: 2000 * 255^2
+    pixels = codes.double() / 255
+    exact = codes.numpy().astype(np.int64).T @ codes.numpy().astype(np.int64)
+    result = pixel_gram(pixels, codes) * 255 * 255
+    np.testing.assert_array_equal(result.round().numpy(), exact)
+    torch.testing.assert_close(result, torch.from_numpy(exact).double(), rtol=1e-15, atol=0)

@@ -118,7 +118,7 @@ def test_pixel_solve_matches_numpy(samples, width, inverse_after):
     draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
     problem = ObserverProblem(states=draw(samples, 2), inputs=draw(samples, 0), pixels=draw(samples, width),
                               targets=draw(samples, 2), l1=0.1)
-    reduced = ReducedProblem(problem, gram_limit=0 if samples < width else 4096)
+    reduced = ReducedProblem(problem, space="sample" if samples < width else "pixel")
     assert (reduced.gram_ll is None) == (samples < width)
     free = np.hstack([problem.states.numpy(), np.ones((samples, 1))])  # unconstrained: [x, 1] are projected out
     projected = problem.pixels.numpy() - free @ np.linalg.lstsq(free, problem.pixels.numpy(), rcond=None)[0]
@@ -129,3 +129,24 @@ def test_pixel_solve_matches_numpy(samples, width, inverse_after):
         expected = np.linalg.solve(system, rows.numpy().T).T
         np.testing.assert_allclose(solve(rows).numpy(), expected, rtol=1e-9, atol=1e-11)
     assert (solve.inverse is not None) == (inverse_after is not None)  # 4 uses > 2
+
+
+def test_pixel_or_sample_space_by_cost():
+    from p2t_torch.errors import OptionError
+    from p2t_torch.regression import ObserverProblem
+    from p2t_torch.solvers.reduced import ReducedProblem, pixel_space_is_cheaper
+
+    for samples, width in [(3000, 686), (3000, 3000), (12000, 2509), (10, 1)]:
+        assert pixel_space_is_cheaper(samples, width, 4)  # tall: every pixel-space term is the smaller
+    # 3000 x 3500: pixel 3500^2 3000 + 3500^3/3 + 200*8*3500^2 = 7.06e10 < sample 3000^2 3500 + 3000^3/3
+    # + 200*16*3000*3500 = 7.41e10; at 5000 pixels 1.57e11 > 1.02e11.
+    assert pixel_space_is_cheaper(3000, 3500, 4)
+    assert not pixel_space_is_cheaper(3000, 5000, 4)
+    assert not pixel_space_is_cheaper(3000, 20000, 4) and not pixel_space_is_cheaper(300, 4000, 4)
+    generator = torch.Generator().manual_seed(0)
+    draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
+    problem = ObserverProblem(states=draw(10, 2), inputs=draw(10, 0), pixels=draw(10, 40), targets=draw(10, 2),
+                              l1=0.1)
+    assert ReducedProblem(problem).gram_ll is None and ReducedProblem(problem, space="pixel").gram_ll is not None
+    with pytest.raises(OptionError, match="space: expected 'auto', 'pixel' or 'sample', found 'dual'"):
+        ReducedProblem(problem, space="dual")
