@@ -198,7 +198,7 @@ def cpu_paths(args) -> None:
                  "random": (4, 10, 12)}
     frames = (("uint8", {}), ("uint8", {"P2T_INTEGER_GRAM": "int8"}), ("uint8", {"P2T_INTEGER_GRAM": "float64"}),
               ("float32", {}))
-    groups = []
+    plan = []
     for kind, solver, options, storages in (
             ("sketch", "lstsq", {"ridge": 1e-3}, frames), ("sketch", "admm", stability, frames),
             ("paper", "admm", stability, frames), ("paper80", "lstsq", {"ridge": 1e-3}, frames),
@@ -207,23 +207,28 @@ def cpu_paths(args) -> None:
             *(("random", "cvxpy-scs", {"l1": 1e-3, "max_norm": 0.95, "tol": eps}, frames[:1])
               for eps in (1e-4, 1e-5, 1e-6))):
         trajectories, height, width = sizes[kind]
-        group = []
-        for storage, env in storages:
-            case = dict(trajectories=trajectories, height=height, width=width, solver=solver, options=options,
-                        storage=storage, data=kind if kind in ("dense", "random") else "sketch", env=env, **timing)
-            result = run_case(case, args.timeout)
-            print(f"{kind} {trajectories * 150}x{height * width} {solver} {storage} {env}: {result}", flush=True)
-            group.append((case, result))
-        groups.append(group)
+        plan.append([dict(trajectories=trajectories, height=height, width=width, solver=solver, options=options,
+                          storage=storage, data=kind if kind in ("dense", "random") else "sketch", env=env, **timing)
+                     for storage, env in storages])
+    best = [[{} for _ in group] for group in plan]
+    for sweep in range(args.passes):  # whole passes in turn, each case keeps its quicker run
+        for group, kept in zip(plan, best, strict=True):
+            for index, case in enumerate(group):
+                result = run_case(case, args.timeout)
+                print(f"pass {sweep + 1}: {case['data']} {case['trajectories'] * 150}x{case['height'] * case['width']} "
+                      f"{case['solver']} {case['storage']} {case['env']}: {result}", flush=True)
+                kept[index] = faster(kept[index], result)
+    groups = [list(zip(group, kept, strict=True)) for group, kept in zip(plan, best, strict=True)]
     import torch  # the host's facts, for the table's heading
 
     lines = [PATHS_SECTION, "",
              f"Run `python benchmarks/fit_speed.py --cpu-paths{' --quick' if args.quick else ''}` on "
              f"{datetime.date.today().isoformat()}: {cpu_model()}, {os.cpu_count()} cores, torch CPU capability "
              f"{torch.backends.cpu.get_cpu_capability()}, {os.environ.get('ONEDNN_MAX_CPU_ISA', 'no')} oneDNN ISA cap. "
-             "Folded form; same protocol as the table above (warm-up, then the best of three runs, one when a run "
-             "exceeds 5 s). *frames*: the images as uint8 codes (the Gram path auto-chosen, or forced with "
-             "`P2T_INTEGER_GRAM`) or as float32 copies of the same codes. *vs float32*: this row's time over the "
+             f"Folded form; same protocol as the table above (warm-up, then the best of three runs, one when a run "
+             f"exceeds 5 s; {args.passes} whole passes, each case its best). *frames*: the images as uint8 codes "
+             "(the Gram path auto-chosen, or forced with `P2T_INTEGER_GRAM`) or as float32 copies of the same "
+             "codes. *vs float32*: this row's time over the "
              "float32 row of its group (below 1: the uint8 fit is faster). Data: *sketch* = sketched renders "
              "(sparse; few pixels vary), *dense* = the same with 4 grey levels of sensor noise (every pixel varies), "
              "*random* = `random_sparse_demonstrations` (a random sparse camera, every pixel varying), where "
