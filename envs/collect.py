@@ -1,13 +1,16 @@
 """Roll a teacher out on the pixel cart-pole and collect :class:`~envs.demonstrations.Demonstrations`.
 
 Each trajectory depends only on its own initial state and seed, so results do not depend on the
-number of workers. Finished trajectories are kept, one atomic file each, in ``<path>.parts/``: an
-interrupted collection resumes without redoing or losing them, and the final file is written
-atomically and the parts removed.
+number of workers. Finished trajectories are kept, one atomic file each, in ``<path>.parts/``, each
+with the identity of what made it (:func:`part_identity`): an interrupted collection resumes without
+redoing or losing them, a part made with other settings (config, start, seed, horizon, teacher,
+package versions) is collected again rather than mixed in, and the final file is written atomically
+and the parts removed.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -17,9 +20,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from envs.demonstrations import Demonstrations
+from envs.demonstrations import Demonstrations, package_versions
 from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from envs.teachers import lqg_teacher
+from p2t_torch.errors import NonFiniteError, OptionError
 
 
 def rollout(env: PixelCartPole, teacher, initial_state: np.ndarray, horizon: int) -> Demonstrations:
@@ -45,12 +49,25 @@ def rollout(env: PixelCartPole, teacher, initial_state: np.ndarray, horizon: int
                           seeds=np.array([0]), config={})
 
 
+TEACHER = "lqg_teacher()"
+
+
+def part_identity(initial_state: np.ndarray, seed: int, horizon: int, config: PixelCartPoleConfig) -> dict:
+    """What makes one trajectory: its start, seed, horizon, environment, teacher and package versions.
+
+    Stored with every part, so that a resumed collection reuses a part only if the same settings made it.
+    """
+    return {"initial_state": [float(v) for v in initial_state], "seed": int(seed), "horizon": int(horizon),
+            "env": config.to_dict(), "teacher": TEACHER, "versions": package_versions()}
+
+
 def _work(job: tuple) -> Path:
     index, initial_state, seed, horizon, config, part = job
     torch.set_num_threads(1)
     env = PixelCartPole(config, seed=seed)
     demo = rollout(env, lqg_teacher(dt=config.dt, substeps=config.substeps), initial_state, horizon)
     demo.seeds[:] = seed
+    demo.config = {"part": part_identity(initial_state, seed, horizon, config)}
     return demo.save(part)
 
 
@@ -62,12 +79,13 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     Returns the whole collection (also written to ``path``).
     """
     config = config or PixelCartPoleConfig()
+    initial_states, seeds = _check_jobs(initial_states, seeds, horizon, workers)
     path = Path(path)
     parts = path.with_name(path.name + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)
-    jobs = [(i, np.asarray(x0, dtype=np.float64), int(seed), horizon, config, parts / f"{i:06d}.npz")
+    parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
+    jobs = [(i, x0, seed, horizon, config, parts / f"{i:06d}.npz")
             for i, (x0, seed) in enumerate(zip(initial_states, seeds, strict=True))]
-    todo = [job for job in jobs if not _readable(job[-1])]
+    todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:5]))]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="traj", disable=not progress)
     if workers > 1 and todo:
         # A pool of executors, not multiprocessing.Pool: a worker that dies (a crash in the renderer, a
@@ -82,7 +100,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
             bar.update()
     bar.close()
     demos = Demonstrations.concatenate([Demonstrations.load(job[-1]) for job in jobs])
-    demos.config = {"env": config.to_dict(), "teacher": "lqg_teacher()", "horizon": horizon,
+    demos.config = {"env": config.to_dict(), "teacher": TEACHER, "horizon": horizon,
                     "initial_states": np.asarray(initial_states).tolist()}
     demos.save(path)
     for job in jobs:
@@ -91,12 +109,37 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     return demos
 
 
-def _readable(part: Path) -> bool:
+def _reusable(part: Path, identity: dict) -> bool:
+    """Whether ``part`` holds a whole trajectory made by ``identity``; a corrupt or foreign part is removed."""
     if not part.exists():
         return False
     try:
-        Demonstrations.load(part)
-        return True
+        made_by = Demonstrations.load(part).config.get("part")
     except Exception:  # a corrupt part is redone
-        part.unlink(missing_ok=True)
-        return False
+        made_by = None
+    if made_by == json.loads(json.dumps(identity)):  # compared as stored: JSON types
+        return True
+    if made_by is not None:
+        tqdm.write(f"collect: {part.name} was made with other settings; it is collected again")
+    part.unlink(missing_ok=True)
+    return False
+
+
+def _check_jobs(initial_states, seeds, horizon, workers) -> tuple[np.ndarray, list[int]]:
+    """The starts as ``(B, 4)`` float64 and the seeds as ints, or a one-line error naming the argument."""
+    starts = np.asarray(initial_states, dtype=np.float64)
+    if starts.ndim != 2 or starts.shape[1] != 4 or len(starts) == 0:
+        raise OptionError(f"initial_states: expected shape (B, 4) with B >= 1, found {starts.shape}")
+    if not np.isfinite(starts).all():
+        raise NonFiniteError("initial_states: holds NaN or Inf")
+    seeds = list(seeds)
+    if len(seeds) != len(starts):
+        raise OptionError(f"seeds: expected one per initial state ({len(starts)}), found {len(seeds)}")
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise OptionError(f"seeds: expected non-negative integers, found {seed!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 2:
+        raise OptionError(f"horizon: expected an int >= 2 steps, found {horizon!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise OptionError(f"workers: expected an int >= 1, found {workers!r}")
+    return starts, [int(seed) for seed in seeds]

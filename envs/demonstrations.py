@@ -8,6 +8,7 @@ uint8, ``seeds (B,)``, and ``config``: every setting, stored beside the data.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -25,6 +26,7 @@ FORMAT = "p2t_torch.demonstrations/1"
 ARRAYS = ("estimates", "true_states", "commanded", "applied", "saturated", "images", "seeds")
 
 
+@functools.cache
 def package_versions() -> dict[str, str]:
     """Versions of the packages that shape the data."""
     versions = {}

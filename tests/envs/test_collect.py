@@ -76,3 +76,53 @@ def test_end_to_end_a_linear_observer_fits_the_teacher(tmp_path):
         rolled = observer.rollout(estimates[:, 0], None, images)
     # The student tracks the teacher's estimates of angle closely along the demonstrations.
     assert float((rolled - estimates)[:, :, 1].abs().mean()) < 0.02
+
+
+def _interrupted(tmp_path, starts, seeds, **settings):
+    def failing(job):
+        if job[0] == 1:
+            raise KeyboardInterrupt("killed")
+        return collect_module._work(job)
+
+    with pytest.raises(KeyboardInterrupt):
+        collect(tmp_path / "d.npz", starts, seeds, progress=False, worker=failing, **settings)
+    assert (tmp_path / "d.npz.parts" / "000000.npz").exists()
+
+
+@pytest.mark.parametrize("changed", [{"config": PixelCartPoleConfig(height=16, width=20, mass_scale=1.0)},
+                                     {"horizon": 6}, {"seeds": [7, 101, 102]}])
+def test_a_resumed_collection_with_other_settings_never_mixes_them(tmp_path, changed):
+    starts, seeds = _starts(3)
+    before = {"config": CONFIG, "horizon": 8, "seeds": seeds}
+    _interrupted(tmp_path, starts, before["seeds"], config=before["config"], horizon=before["horizon"])
+    after = {**before, **changed}
+    redone = []
+
+    def counting(job):
+        redone.append(job[0])
+        return collect_module._work(job)
+
+    demos = collect(tmp_path / "d.npz", starts, after["seeds"], config=after["config"], horizon=after["horizon"],
+                    progress=False, worker=counting)
+    assert redone == [0, 1, 2]  # the part made with the old settings is collected again
+    fresh = collect(tmp_path / "fresh.npz", starts, after["seeds"], config=after["config"], horizon=after["horizon"],
+                    progress=False)
+    assert np.array_equal(fresh.images, demos.images) and np.array_equal(fresh.estimates, demos.estimates)
+
+
+def test_bad_collection_arguments_fail_before_any_file_is_made(tmp_path):
+    from p2t_torch.errors import NonFiniteError, OptionError
+
+    starts, seeds = _starts(2)
+    cases = [
+        (dict(initial_states=starts, seeds=seeds[:1]), OptionError, r"seeds: expected one per initial state \(2\)"),
+        (dict(initial_states=starts[:, :3], seeds=seeds), OptionError, r"initial_states: expected shape \(B, 4\)"),
+        (dict(initial_states=starts * np.nan, seeds=seeds), NonFiniteError, "initial_states: holds NaN"),
+        (dict(initial_states=starts, seeds=[0.7, 1]), OptionError, "seeds: expected non-negative integers"),
+        (dict(initial_states=starts, seeds=seeds, horizon=0), OptionError, "horizon: expected an int >= 2"),
+        (dict(initial_states=starts, seeds=seeds, workers=0), OptionError, "workers: expected an int >= 1"),
+    ]
+    for arguments, error, message in cases:
+        with pytest.raises(error, match=message):
+            collect(tmp_path / "d.npz", config=CONFIG, progress=False, **arguments)
+    assert list(tmp_path.iterdir()) == []  # no empty .parts folder left behind
