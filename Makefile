@@ -36,6 +36,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py
+	$(BIN)/python benchmarks/fit_speed.py --cpu-paths
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/collect_speed.py
 	$(BIN)/python benchmarks/policy_latency.py
