@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
+from p2t_torch.errors import NotFittedError
 from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.linear import LinearObserver
 
@@ -45,5 +46,16 @@ def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
 
 
 def certify(observer: LinearObserver, gain: torch.Tensor | None = None) -> Certificate:
-    """Certificate of the observer's internal dynamics ``A - B K`` (``A`` when folded)."""
+    """Certificate of the observer's internal dynamics ``A - B K`` (``A`` when folded).
+
+    Raises:
+        NotFittedError: for an observer that still holds its initial values (never fitted nor trained):
+            its ``A = 0`` is trivially stable, which certifies nothing about a policy.
+    """
+    try:
+        _ = observer.fit_report
+    except NotFittedError:
+        if all(not bool(parameter.detach().ne(0).any()) for parameter in observer.parameters()):
+            raise NotFittedError("observer: still holds its initial values (all zero); fit or train it "
+                                 "before certifying it") from None
     return certify_dynamics(observer.internal_dynamics(gain))

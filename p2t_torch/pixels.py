@@ -9,11 +9,14 @@ Every entry point that takes images (``fit``, ``forward``, ``rollout``, the poli
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from p2t_torch.errors import ShapeError
+from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.gram_path import GramPath, resolve_gram_path
 from p2t_torch.linalg import gram, integer_gram
+from p2t_torch.validation import check_finite
 
 LEVELS = 255  # a uint8 code c is the intensity c / LEVELS
 EXACT_ROUNDING_SIZE = 100_000  # K^2 u 255^2 < 0.1 below this: the rounded float64 Gram is exact
@@ -24,6 +27,27 @@ def check_pixels(tensor: torch.Tensor, name: str) -> torch.Tensor:
     if not (tensor.is_floating_point() or tensor.dtype == torch.uint8):
         raise ShapeError(f"{name}: expected floating-point intensities or uint8 codes (read as code / 255), "
                          f"found dtype {tensor.dtype}")
+    return tensor
+
+
+def check_intensities(tensor: torch.Tensor, name: str) -> torch.Tensor:
+    """Refuse NaN/Inf, and 8-bit codes passed as floats (every value an integer in ``0..255``, some > 1).
+
+    Floating inputs are intensities or any real-valued features (a linear camera, an encoder's output),
+    so values outside ``[0, 1]`` are allowed; what is refused is the one common mistake that would
+    saturate the torques of a policy fitted on intensities: a camera's 0..255 frames cast to float.
+    (``fit`` does not use it: integer-valued features are legitimate regressors.)
+
+    Raises:
+        NonFiniteError: NaN or Inf anywhere.
+        OptionError: 8-bit codes as floats.
+    """
+    low, high = (float(v) for v in torch.aminmax(tensor.detach()))
+    if not (math.isfinite(low) and math.isfinite(high)):
+        check_finite(tensor, name)  # raises, naming the first bad index
+    if 1.0 < high <= LEVELS and low >= 0.0 and bool((tensor == tensor.round()).all()):
+        raise OptionError(f"{name}: looks like 8-bit frames (integers 0..{high:.0f}) passed as floats; pass them "
+                          f"as uint8 (read as code / 255), or divide them by 255")
     return tensor
 
 

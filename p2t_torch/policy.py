@@ -11,7 +11,7 @@ from torch import nn
 
 from p2t_torch.errors import OptionError
 from p2t_torch.observers.linear import LinearObserver
-from p2t_torch.pixels import check_pixels
+from p2t_torch.pixels import check_intensities, check_pixels
 from p2t_torch.validation import check_finite, check_shape
 
 
@@ -62,6 +62,7 @@ class OutputFeedbackPolicy(nn.Module):
         """Start ``B`` closed loops at ``x̂_0``, shape ``(B, n)``; returns the first torques ``-K x̂_0 (B, m)``."""
         if not torch.jit.is_scripting():
             check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
+            check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.A)
         self.last_control = self._torque(self.estimate)
         return self.last_control
@@ -71,10 +72,20 @@ class OutputFeedbackPolicy(nn.Module):
         """Read the newest images ``y_{k+1}``, shape ``(B, p)`` flattened; return the torques ``u_{k+1} (B, m)``.
 
         Images are intensities, or ``uint8`` codes read as ``code / 255`` (as in :mod:`p2t_torch.pixels`).
+        A non-finite image, or 8-bit frames passed as floats, are refused before they reach the actuator
+        (in Python; the exported TorchScript policy does not check).
+
+        Raises:
+            OptionError: before :meth:`reset`, or for 8-bit frames as floats.
+            NonFiniteError: for NaN or Inf pixels.
         """
         if not torch.jit.is_scripting():
+            if self.estimate.shape[0] == 0:
+                raise OptionError("step: no closed loop is running; call reset(initial_estimate) first")
             check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
             check_pixels(image, "image")
+            if image.is_floating_point():
+                check_intensities(image, "image")
         # pixels.as_intensities inline: TorchScript needs it here, and .to(self.A) also moves the device
         intensities = image.to(self.A) / 255.0 if image.dtype == torch.uint8 else image.to(self.A)
         estimate = self.estimate @ self.A.t() + intensities @ self.L.t() + self.d
@@ -94,6 +105,10 @@ class OutputFeedbackPolicy(nn.Module):
     def export(self, path: str | Path) -> Path:
         """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed."""
         path = Path(path)
+        if path.is_dir():
+            raise OptionError(f"path: {path} is a directory; give a file name, e.g. {path / 'policy.pt'}")
+        if not path.parent.is_dir():
+            raise OptionError(f"path: the folder {path.parent} does not exist")
         with warnings.catch_warnings():  # TorchScript is deprecated upstream but is what loads without us
             warnings.simplefilter("ignore", FutureWarning)
             scripted = torch.jit.script(self)

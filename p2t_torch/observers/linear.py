@@ -68,6 +68,12 @@ class LinearObserver(nn.Module):
         Returns:
             ``x̂_{k+1}``, shape ``(B, n)``.
         """
+        check_shape(x, (None, self.state_dim), "x")
+        check_shape(y_next, (x.shape[0], self.obs_dim), "y_next")
+        if u is not None:
+            check_shape(u, (x.shape[0], self.input_dim), "u")
+        elif not self.folded:
+            raise OptionError(f"u: required, shape ({x.shape[0]}, {self.input_dim}), since input_dim={self.input_dim}")
         x_next = x @ self.A.t() + as_intensities(y_next, self.L.dtype) @ self.L.t() + self.d
         if u is not None:
             x_next = x_next + u @ self.B.t()

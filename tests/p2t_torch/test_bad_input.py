@@ -131,3 +131,52 @@ def test_cvxpy_reports_a_missing_backend(observer, data, monkeypatch):
     monkeypatch.setattr(cvxpy, "installed_solvers", lambda: ["OSQP"])
     with pytest.raises(SolverError, match="backend CLARABEL is not installed"):
         observer.fit(*data, l1=0.1, solver="cvxpy")
+
+
+def test_forward_checks_its_shapes(observer):
+    x, u, y = torch.zeros(3, 2, dtype=torch.float64), torch.zeros(3, 1, dtype=torch.float64), torch.zeros(3, 6)
+    with pytest.raises(ShapeError, match=r"x: expected shape \(\*, 2\), found \(3, 5\)"):
+        observer(torch.zeros(3, 5), u, y)
+    with pytest.raises(ShapeError, match=r"y_next: expected shape \(3, 6\), found \(3, 7\)"):
+        observer(x, u, torch.zeros(3, 7))
+    with pytest.raises(ShapeError, match=r"u: expected shape \(3, 1\), found \(3, 2\)"):
+        observer(x, torch.zeros(3, 2), y)
+    with pytest.raises(OptionError, match=r"u: required, shape \(3, 1\)"):
+        observer(x, None, y)
+
+
+def test_certify_refuses_an_observer_that_was_never_fitted_or_trained(observer, data):
+    from p2t_torch import certify
+
+    with pytest.raises(NotFittedError, match="observer: still holds its initial values"):
+        certify(observer, gain=torch.zeros(1, 2, dtype=torch.float64))
+    trained = LinearObserver(state_dim=2, obs_dim=6)
+    with torch.no_grad():
+        trained.A.copy_(0.5 * torch.eye(2))  # as gradient training would leave it: no fit report, but not zero
+    assert certify(trained).certified
+    observer.fit(*data, ridge=1e-3)
+    assert certify(observer, gain=torch.zeros(1, 2, dtype=torch.float64)).spectral_radius >= 0
+
+
+def test_policy_refuses_what_must_not_reach_the_actuator(tmp_path):
+    from p2t_torch import OutputFeedbackPolicy
+
+    observer = LinearObserver(state_dim=2, obs_dim=6)
+    policy = OutputFeedbackPolicy(observer, torch.ones(1, 2), limit=10.0)
+    with pytest.raises(OptionError, match=r"step: no closed loop is running; call reset\(initial_estimate\) first"):
+        policy.step(torch.zeros(2, 6))
+    with pytest.raises(NonFiniteError, match="initial_estimate"):
+        policy.reset(torch.full((2, 2), math.nan))
+    policy.reset(torch.zeros(2, 2))
+    with pytest.raises(NonFiniteError, match="image"):
+        policy.step(torch.full((2, 6), math.nan))
+    frames = torch.randint(0, 256, (2, 6)).float()
+    frames[0, 0] = 200.0
+    with pytest.raises(OptionError, match="image: looks like 8-bit frames .* pass them as uint8"):
+        policy.step(frames)
+    assert torch.isfinite(policy.step(frames.to(torch.uint8))).all()  # the same frames as uint8 are fine
+    assert torch.isfinite(policy.step(torch.randn(2, 6))).all()  # real-valued features are fine too
+    with pytest.raises(OptionError, match="path: .* is a directory; give a file name"):
+        policy.export(tmp_path)
+    with pytest.raises(OptionError, match="path: the folder .* does not exist"):
+        policy.export(tmp_path / "missing" / "policy.pt")
