@@ -79,49 +79,55 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
     if initial_states.ndim != 2 or initial_states.shape[1] != 4 or len(seeds) != initial_states.shape[0]:
         raise OptionError(f"initial_states: expected shape (B, 4) with one seed each, found {initial_states.shape} "
                           f"and {len(seeds)} seeds")
+    made_here = envs is None
     envs = envs or make_envs(config, seeds)
-    batch = len(envs)
-    render = observe == "pixels" or record_images
-    frames = [env.reset(x0) for env, x0 in zip(envs, initial_states, strict=True)]
-    dtype = dict(dtype=torch.float64)
-    x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs]), **dtype)
-    command = policy.reset(x0.to(_policy_dtype(policy)))
-    states = np.zeros((batch, horizon, 4))
-    states[:, 0] = [env.state for env in envs]
-    forces, saturated = np.zeros((batch, horizon - 1)), np.zeros((batch, horizon - 1), dtype=bool)
-    images = np.zeros((batch, horizon, *frames[0].shape), dtype=np.uint8) if record_images else None
-    if images is not None:
-        images[:, 0] = frames
-    estimates = np.zeros((batch, horizon, 4))
-    estimates[:, 0] = _estimate(policy, x0)
-    steps = np.full(batch, horizon)
-    active = np.ones(batch, dtype=bool)
-    if stop_outside:
-        active &= ~outside_limits(states[:, 0])
-        steps[~active] = 1
-    for k in tqdm(range(1, horizon), desc="closed loop", unit="step", disable=not progress, leave=False):
-        force = command.detach().to(torch.float64).numpy()[:, 0]
-        observations = []
-        for b, env in enumerate(envs):
-            if active[b]:
-                forces[b, k - 1] = force[b]
-                frames[b] = env.step(force[b], render=render)
-                saturated[b, k - 1] = env.saturated
-            states[b, k] = env.state if active[b] else states[b, k - 1]
-            observations.append(env.encoders() if observe == "encoders" else frames[b])
+    try:
+        batch = len(envs)
+        render = observe == "pixels" or record_images
+        frames = [env.reset(x0) for env, x0 in zip(envs, initial_states, strict=True)]
+        dtype = dict(dtype=torch.float64)
+        x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs]), **dtype)
+        command = policy.reset(x0.to(_policy_dtype(policy)))
+        states = np.zeros((batch, horizon, 4))
+        states[:, 0] = [env.state for env in envs]
+        forces, saturated = np.zeros((batch, horizon - 1)), np.zeros((batch, horizon - 1), dtype=bool)
+        images = np.zeros((batch, horizon, *frames[0].shape), dtype=np.uint8) if record_images else None
         if images is not None:
-            images[:, k] = frames
-        command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
-        estimates[:, k] = _estimate(policy, None)
+            images[:, 0] = frames
+        estimates = np.zeros((batch, horizon, 4))
+        estimates[:, 0] = _estimate(policy, x0)
+        steps = np.full(batch, horizon)
+        active = np.ones(batch, dtype=bool)
         if stop_outside:
-            left = active & outside_limits(states[:, k])
-            steps[left] = k + 1
-            active &= ~left
-            if not active.any():
-                states[:, k + 1:] = states[:, k:k + 1]
-                break
-    return ClosedLoop(states=states, forces=forces, saturated=saturated, steps=steps,
-                      score=score(states, steps, horizon=horizon), images=images, estimates=estimates)
+            active &= ~outside_limits(states[:, 0])
+            steps[~active] = 1
+        for k in tqdm(range(1, horizon), desc="closed loop", unit="step", disable=not progress, leave=False):
+            force = command.detach().to(torch.float64).numpy()[:, 0]
+            observations = []
+            for b, env in enumerate(envs):
+                if active[b]:
+                    forces[b, k - 1] = force[b]
+                    frames[b] = env.step(force[b], render=render)
+                    saturated[b, k - 1] = env.saturated
+                states[b, k] = env.state if active[b] else states[b, k - 1]
+                observations.append(env.encoders() if observe == "encoders" else frames[b])
+            if images is not None:
+                images[:, k] = frames
+            command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
+            estimates[:, k] = _estimate(policy, None)
+            if stop_outside:
+                left = active & outside_limits(states[:, k])
+                steps[left] = k + 1
+                active &= ~left
+                if not active.any():
+                    states[:, k + 1:] = states[:, k:k + 1]
+                    break
+        return ClosedLoop(states=states, forces=forces, saturated=saturated, steps=steps,
+                          score=score(states, steps, horizon=horizon), images=images, estimates=estimates)
+    finally:
+        if made_here:  # close the renderer here, not in a finaliser, so Ctrl-C is never swallowed by it
+            for env in envs:
+                env.close()
 
 
 def _evaluate_chunk(job: tuple) -> ClosedLoop:

@@ -64,8 +64,8 @@ def part_identity(initial_state: np.ndarray, seed: int, horizon: int, config: Pi
 def _work(job: tuple) -> Path:
     index, initial_state, seed, horizon, config, part = job
     torch.set_num_threads(1)
-    env = PixelCartPole(config, seed=seed)
-    demo = rollout(env, lqg_teacher(dt=config.dt, substeps=config.substeps), initial_state, horizon)
+    with PixelCartPole(config, seed=seed) as env:  # closed here: an interrupt never lands in a finaliser
+        demo = rollout(env, lqg_teacher(dt=config.dt, substeps=config.substeps), initial_state, horizon)
     demo.seeds[:] = seed
     demo.config = {"part": part_identity(initial_state, seed, horizon, config)}
     return demo.save(part)

@@ -114,6 +114,7 @@ class PixelCartPole:
         model.body_inertia[1:] *= config.mass_scale
         self.pole_length = 1.0
         # Cart-poles of one config may share a renderer (it renders whichever MjData it is given).
+        self.owns_renderer = renderer is None
         self.renderer = renderer or CartPoleRenderer(model.ptr, height=config.height, width=config.width,
                                                      camera=config.camera, look=config.look)
         self.rng = np.random.default_rng(seed)
@@ -138,6 +139,21 @@ class PixelCartPole:
     def render(self) -> np.ndarray:
         """The student's frame: the camera image through :attr:`PixelCartPoleConfig.image_ops`."""
         return self.pipeline(self.renderer.render(self.physics.data.ptr))
+
+    def close(self) -> None:
+        """Free the renderer's GL context (if this cart-pole made it); safe to call twice.
+
+        Call it (or use ``with PixelCartPole(...) as env``) rather than leaving it to garbage collection:
+        an interrupt (Ctrl-C) that lands in a finaliser is printed as "Exception ignored" and lost.
+        """
+        if self.owns_renderer:
+            self.renderer.close()
+
+    def __enter__(self) -> PixelCartPole:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         """Set ``(x, θ, ẋ, θ̇)`` and return the frame."""

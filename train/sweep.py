@@ -131,8 +131,8 @@ def prediction_agreement(rows: list[dict]) -> dict:
 def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, title: str) -> None:
     """Heat maps of ``L`` over the cart-pole at rest, and one test rollout's camera vs belief frames."""
     env = config.env_config()
-    cart = PixelCartPole(env, seed=0)
-    outline = cart.reset(np.zeros(4))
+    with PixelCartPole(env, seed=0) as cart:
+        outline = cart.reset(np.zeros(4))
     gain_heatmaps(student.observer.L.detach().numpy(), student.image_shape, outline,
                   out / "plots" / "heatmaps.png", f"L of the {title} observer (outline: cart-pole at rest)")
     loop = evaluate_student(student, dataclasses.replace(config, test=1, workers=1), record_images=True)

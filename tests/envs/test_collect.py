@@ -126,3 +126,39 @@ def test_bad_collection_arguments_fail_before_any_file_is_made(tmp_path):
         with pytest.raises(error, match=message):
             collect(tmp_path / "d.npz", config=CONFIG, progress=False, **arguments)
     assert list(tmp_path.iterdir()) == []  # no empty .parts folder left behind
+
+
+def test_sigint_during_a_real_collection_stops_it_and_a_resume_equals_an_uninterrupted_run(tmp_path):
+    # A real process, a real Ctrl-C just after a part is saved (when renderers used to be torn down by a
+    # finaliser, which swallowed the interrupt and let the collection run on to exit 0).
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    starts, seeds = _starts(6)
+    script = ("import sys, numpy as np\n"
+              "from envs.collect import collect\n"
+              "from envs.pixel_cartpole import PixelCartPoleConfig\n"
+              "starts = np.array(eval(sys.argv[2])); seeds = eval(sys.argv[3])\n"
+              "collect(sys.argv[1], starts, seeds, horizon=40, config=PixelCartPoleConfig(height=16, width=20),"
+              " progress=False)\n")
+    path = tmp_path / "d.npz"
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    process = subprocess.Popen([sys.executable, "-c", script, str(path), repr(starts.tolist()), repr(seeds.tolist())],
+                               env=env, stderr=subprocess.PIPE, text=True)
+    parts = tmp_path / "d.npz.parts"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and process.poll() is None:
+        if parts.exists() and any(parts.glob("*.npz")):
+            break
+        time.sleep(0.005)
+    assert process.poll() is None, "the collection ended before it could be interrupted"
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode != 0 and "KeyboardInterrupt" in stderr
+    assert not path.exists()
+    resumed = collect(path, starts, seeds, horizon=40, config=CONFIG, progress=False)
+    fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=40, config=CONFIG, progress=False)
+    assert np.array_equal(resumed.images, fresh.images) and np.array_equal(resumed.estimates, fresh.estimates)

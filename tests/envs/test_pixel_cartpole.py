@@ -88,3 +88,16 @@ def test_config_round_trips_through_plain_data():
     assert PixelCartPoleConfig.from_dict(data) == config
     with pytest.raises(OptionError, match=r"unknown field\(s\) \['colour'\]"):
         PixelCartPoleConfig.from_dict({**data, "colour": 1})
+
+
+def test_close_frees_the_renderer_it_made_and_is_safe_twice():
+    from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+
+    config = PixelCartPoleConfig(height=12, width=16)
+    with PixelCartPole(config, seed=0) as env:
+        env.reset(np.zeros(4))
+        sharing = PixelCartPole(config, seed=1, renderer=env.renderer)
+        sharing.close()  # does not own the renderer: leaves it working
+        assert env.reset(np.zeros(4)).shape == (12, 16)
+    assert env.renderer.renderer._mjr_context is None  # freed on leaving the block, not by a finaliser
+    env.close()
