@@ -133,12 +133,12 @@ def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, 
     env = config.env_config()
     with PixelCartPole(env, seed=0) as cart:
         outline = cart.reset(np.zeros(4))
-    gain_heatmaps(student.observer.L.detach().numpy(), student.image_shape, outline,
-                  out / "plots" / "heatmaps.png", f"L of the {title} observer (outline: cart-pole at rest)")
-    loop = evaluate_student(student, dataclasses.replace(config, test=1, workers=1), record_images=True)
-    steps = int(loop.steps[0])
-    indices = np.linspace(0, min(steps, 120) - 1, 6).astype(int)
-    believed = np.stack([cart.reset(loop.estimates[0, k]) for k in indices])
+        gain_heatmaps(student.observer.L.detach().numpy(), student.image_shape, outline,
+                      out / "plots" / "heatmaps.png", f"L of the {title} observer (outline: cart-pole at rest)")
+        loop = evaluate_student(student, dataclasses.replace(config, test=1, workers=1), record_images=True)
+        steps = int(loop.steps[0])
+        indices = np.linspace(0, min(steps, 120) - 1, 6).astype(int)
+        believed = np.stack([cart.reset(loop.estimates[0, k]) for k in indices])
     belief_frames(loop.images[0, indices], believed, indices * env.dt, out / "plots" / "beliefs.png")
 
 
