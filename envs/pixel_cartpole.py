@@ -18,7 +18,7 @@ from envs.cartpole_model import wrap_angle
 from envs.image_ops import ImageOp, Pipeline
 from envs.rendering import CartPoleRenderer, Look
 from p2t_torch.errors import OptionError
-from p2t_torch.validation import check_choice
+from p2t_torch.validation import check_choice, check_int, check_number
 
 GEAR = 10.0  # cartpole.xml: motor gear 10 on ctrl in [-1, 1]
 
@@ -51,6 +51,17 @@ class PixelCartPoleConfig:
     look: Look = "clean"
     image_ops: tuple[ImageOp, ...] = ()
     image_seed: int = 0
+
+    def __post_init__(self) -> None:
+        """Each field's type and range, one line naming it (a config file is read through here)."""
+        for name in ("control_rate", "physics_step", "mass_scale"):
+            check_number(getattr(self, name), name, low=0.0, strict=True)
+        check_number(self.force_noise, "force_noise", low=0.0)
+        for name, low in (("encoder_counts", 1), ("height", 1), ("width", 1), ("image_seed", 0)):
+            check_int(getattr(self, name), name, low=low)
+        for name in ("task", "camera", "look"):
+            if not isinstance(getattr(self, name), str):
+                raise OptionError(f"{name}: expected a name, found {getattr(self, name)!r}")
 
     @property
     def observation_shape(self) -> tuple[int, int]:

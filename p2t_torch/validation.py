@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from p2t_torch.errors import NonFiniteError, OptionError, ShapeError
@@ -66,6 +68,19 @@ def check_choice(value: Any, choices: Sequence[Any], name: str) -> Any:
 
 def check_nonnegative(value: float, name: str) -> float:
     """Refuse a negative or non-finite weight."""
-    if not (isinstance(value, int | float) and value >= 0 and value != float("inf")):
-        raise OptionError(f"{name}: expected a finite number >= 0, found {value!r}")
+    return check_number(value, name, low=0.0)
+
+
+def check_number(value: Any, name: str, *, low: float, strict: bool = False) -> float:
+    """A finite real number ``> low`` (``strict``) or ``>= low`` (not a bool), as a float."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or \
+            (value <= low if strict else value < low):
+        raise OptionError(f"{name}: expected a finite number {'>' if strict else '>='} {low:g}, found {value!r}")
     return float(value)
+
+
+def check_int(value: Any, name: str, *, low: int) -> int:
+    """A whole number ``>= low`` (an ``int`` or numpy integer, not a bool or a float)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise OptionError(f"{name}: expected an int >= {low}, found {value!r}")
+    return int(value)

@@ -78,12 +78,18 @@ def run(args) -> int:
         return 0
     if args.command == "evaluate" and not args.observer.is_file():
         raise P2TError(f"observer: no such file {str(args.observer)!r}")
-    sweep.prepare_run(config, out)
+    # The run's config.yaml is written only once the command's inputs are known to be good.
     if args.command == "collect":
+        sweep.prepare_run(config, out)
         demos = pipeline.collect_training_data(config, out / "data" / "train.npz", progress=progress)
         print(f"collected {len(demos)} trajectories into {out / 'data' / 'train.npz'}")
     elif args.command == "fit":
+        if args.size < 1:
+            raise P2TError(f"size: expected at least 1 trajectory, found {args.size}")
         demos = pipeline.load_training_data(out / "data" / "train.npz", config)
+        if args.size > len(demos):
+            raise P2TError(f"size: {args.size} trajectories requested, the data hold {len(demos)}")
+        sweep.prepare_run(config, out)
         env = config.env_config()
         student = pipeline.fit_student(demos, size=args.size, variant=args.variant, l1=args.l1, ridge=config.ridge,
                                        form=config.form, gain=pipeline.teacher_gain(env))
@@ -94,7 +100,10 @@ def run(args) -> int:
     elif args.command == "evaluate":
         student = pipeline.FittedStudent.load(args.observer)
         if args.test is not None:
+            if args.test < 1:
+                raise P2TError(f"test: expected at least 1 rollout, found {args.test}")
             config.test = args.test
+        sweep.prepare_run(config, out)
         result = pipeline.evaluate_student(student, config, purpose="test")
         summary = result.score.summary()
         pipeline.write_json(out / "evaluations" / f"{args.observer.stem}.json", summary)

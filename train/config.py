@@ -15,6 +15,7 @@ import yaml
 from envs.image_ops import GaussianBlur
 from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_int, check_number
 
 VARIANTS = ("none", "spectral", "lyapunov")
 FORMS = ("unfolded", "folded")
@@ -60,7 +61,7 @@ class ExperimentConfig:
     robustness: bool = True
 
     def __post_init__(self) -> None:
-        self.env_config()  # validates the env fields
+        """Every value's type and range, checked when a config is made or read: one line naming the key."""
         for variant in self.variants:
             if variant not in VARIANTS:
                 raise OptionError(f"variants: unknown variant {variant!r}; expected some of {list(VARIANTS)}")
@@ -69,10 +70,20 @@ class ExperimentConfig:
         if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of trajectories, found {self.sizes!r}")
         for name in ("validation", "test", "workers"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise OptionError(f"{name}: expected an int >= 1, found {getattr(self, name)!r}")
-        if self.test_horizon < 31 or self.horizon < 2:
-            raise OptionError("horizon: expected >= 2 samples; test_horizon: expected >= 31 states")
+            check_int(getattr(self, name), name, low=1)
+        for name, low in (("horizon", 2), ("test_horizon", 31), ("seed", 0)):
+            check_int(getattr(self, name), name, low=low)
+        check_number(self.ridge, "ridge", low=0.0)
+        check_number(self.box_scale, "box_scale", low=0.0, strict=True)
+        if not isinstance(self.l1_grid, list) or not self.l1_grid:
+            raise OptionError(f"l1_grid: expected a non-empty list of L1 weights, found {self.l1_grid!r}")
+        for weight in self.l1_grid:
+            check_number(weight, "l1_grid", low=0.0)
+        if not isinstance(self.robustness, bool):
+            raise OptionError(f"robustness: expected true or false, found {self.robustness!r}")
+        if not isinstance(self.env, dict):
+            raise OptionError(f"env: expected a mapping of camera and plant settings, found {self.env!r}")
+        self.env_config()  # validates the env fields
 
     def env_config(self) -> PixelCartPoleConfig:
         return PixelCartPoleConfig.from_dict(self.env)
@@ -111,6 +122,9 @@ class ExperimentConfig:
             raise OptionError(f"config: unknown setting(s) {unknown} in {path}; expected some of {sorted(known)}")
         merged = dataclasses.asdict(base or cls())
         if "env" in data:
-            merged["env"] = {**merged["env"], **(data.pop("env") or {})}
+            env = data.pop("env") or {}
+            if not isinstance(env, dict):
+                raise OptionError(f"env: expected a mapping of camera and plant settings, found {env!r}")
+            merged["env"] = {**merged["env"], **env}
         merged.update(data)
         return cls(**merged)

@@ -8,6 +8,7 @@ Every step reads and writes plain files in a run folder, so the CLI can run them
 from __future__ import annotations
 
 import json
+import pickle
 import time
 import warnings
 from dataclasses import dataclass
@@ -98,7 +99,7 @@ class FittedStudent:
             height, width = saved["image_shape"]
             observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=saved["input_dim"]).double()
             observer.load_state_dict(saved["state_dict"])
-        except (KeyError, RuntimeError, ValueError, TypeError) as error:
+        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, pickle.UnpicklingError) as error:
             raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
         return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"])
 

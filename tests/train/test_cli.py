@@ -93,3 +93,49 @@ def test_help_lists_the_commands():
     assert done.returncode == 0
     for command in ("collect", "fit", "evaluate", "sweep", "report"):
         assert command in done.stdout
+
+
+def test_a_failed_command_leaves_the_run_and_its_config_as_they_were(tiny_run, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    before = (run / "config.yaml").read_text()
+    # the paper preset's camera does not match the run's 24x32 data: refused, config.yaml untouched
+    one_line_error(capsys, ["fit", "--out", str(run), "--size", "3"], "holds 24x32 images")
+    one_line_error(capsys, ["fit", "--preset", "tiny", "--out", str(run), "--size", "0"],
+                   "size: expected at least 1 trajectory, found 0")
+    one_line_error(capsys, ["fit", "--preset", "tiny", "--out", str(run), "--size", "99"],
+                   "size: 99 trajectories requested, the data hold 5")
+    negative = tmp_path / "negative.yaml"
+    negative.write_text(yaml.safe_dump({"ridge": -5}))
+    one_line_error(capsys, ["fit", "--preset", "tiny", "--config", str(negative), "--out", str(run), "--size", "3"],
+                   "ridge: expected a finite number >= 0, found -5")
+    garbage = tmp_path / "bad.pt"
+    garbage.write_bytes(b"not a saved observer")
+    one_line_error(capsys, ["evaluate", "--preset", "tiny", "--out", str(run), "--observer", str(garbage)],
+                   "is not a saved observer")
+    assert (run / "config.yaml").read_text() == before
+
+
+@pytest.mark.parametrize("setting,message", [
+    ({"ridge": "big"}, "ridge: expected a finite number >= 0, found 'big'"),
+    ({"ridge": -5}, "ridge: expected a finite number >= 0"),
+    ({"l1_grid": [-1]}, "l1_grid: expected a finite number >= 0, found -1"),
+    ({"l1_grid": []}, "l1_grid: expected a non-empty list"),
+    ({"box_scale": -1}, "box_scale: expected a finite number > 0"),
+    ({"seed": "x"}, "seed: expected an int >= 0, found 'x'"),
+    ({"horizon": "x"}, "horizon: expected an int >= 2, found 'x'"),
+    ({"robustness": "no"}, "robustness: expected true or false, found 'no'"),
+    ({"env": 5}, "env: expected a mapping"),
+    ({"env": {"height": -1}}, "height: expected an int >= 1, found -1"),
+    ({"env": {"mass_scale": "heavy"}}, "mass_scale: expected a finite number > 0"),
+    ({"workers": True}, "workers: expected an int >= 1, found True"),
+])
+def test_config_values_are_checked_when_read(tmp_path, setting, message):
+    from p2t_torch.errors import OptionError
+
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump(setting))
+    with pytest.raises(OptionError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        ExperimentConfig.load(path, base=ExperimentConfig.preset("tiny"))
