@@ -154,15 +154,9 @@ def main() -> None:
                            ("cvxpy-scs", {"tol": 1e-3}, "uint8"), ("cvxpy-scs", {"tol": 1e-4}, "uint8"),
                            ("cvxpy-scs", {"tol": 1e-5}, "uint8"), ("cvxpy-clarabel", {"tol": 1e-8}, "uint8"),
                            ("cvxpy-scs-all", {"tol": 1e-3}, "uint8"), ("cvxpy-scs-all", {"tol": 1e-4}, "uint8"))])
-    results = [[{} for _ in group] for group in groups]
-    for sweep in range(args.passes):  # whole passes in turn: every case meets the host's slow and quick spells
-        for group, best in zip(groups, results, strict=True):
-            for index, case in enumerate(group):
-                result = run_case(case, args.timeout)
-                print(f"pass {sweep + 1}: {case['trajectories']}x150 samples, {case['height']}x{case['width']} px, "
-                      f"{label(case)}: {result}", flush=True)
-                best[index] = faster(best[index], result)
-    rows = [("compare", list(zip(group, best, strict=True))) for group, best in zip(groups, results, strict=True)]
+    described = lambda case: (f"{case['trajectories']}x150 samples, {case['height']}x{case['width']} px, "  # noqa: E731
+                              f"{label(case)}")
+    rows = [("compare", group) for group in run_in_passes(groups, args, described)]
     paper = [(20, {"solver": "admm", "options": stability}),
              (20, {"solver": "fista", "options": stability}),
              (80, {"solver": "lstsq", "options": {"ridge": 1e-3}}),
@@ -210,15 +204,9 @@ def cpu_paths(args) -> None:
         plan.append([dict(trajectories=trajectories, height=height, width=width, solver=solver, options=options,
                           storage=storage, data=kind if kind in ("dense", "random") else "sketch", env=env, **timing)
                      for storage, env in storages])
-    best = [[{} for _ in group] for group in plan]
-    for sweep in range(args.passes):  # whole passes in turn, each case keeps its quicker run
-        for group, kept in zip(plan, best, strict=True):
-            for index, case in enumerate(group):
-                result = run_case(case, args.timeout)
-                print(f"pass {sweep + 1}: {case['data']} {case['trajectories'] * 150}x{case['height'] * case['width']} "
-                      f"{case['solver']} {case['storage']} {case['env']}: {result}", flush=True)
-                kept[index] = faster(kept[index], result)
-    groups = [list(zip(group, kept, strict=True)) for group, kept in zip(plan, best, strict=True)]
+    groups = run_in_passes(plan, args, lambda case: (
+        f"{case['data']} {case['trajectories'] * 150}x{case['height'] * case['width']} {case['solver']} "
+        f"{case['storage']} {case['env']}"))
     import torch  # the host's facts, for the table's heading
 
     lines = [PATHS_SECTION, "",
@@ -272,6 +260,19 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def run_in_passes(groups: list[list[dict]], args, describe) -> list[list[tuple[dict, dict]]]:
+    """Run every case of every group ``args.passes`` times, in whole passes (so every case meets the host's
+    slow and quick spells alike); each case keeps its quicker good run. Returns ``(case, result)`` groups."""
+    best = [[{} for _ in group] for group in groups]
+    for sweep in range(args.passes):
+        for group, kept in zip(groups, best, strict=True):
+            for index, case in enumerate(group):
+                result = run_case(case, args.timeout)
+                print(f"pass {sweep + 1}: {describe(case)}: {result}", flush=True)
+                kept[index] = faster(kept[index], result)
+    return [list(zip(group, kept, strict=True)) for group, kept in zip(groups, best, strict=True)]
 
 
 def faster(best: dict, result: dict) -> dict:

@@ -10,10 +10,13 @@ and the parts removed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
+import signal
+import threading
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
@@ -87,17 +90,27 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
             for i, (x0, seed) in enumerate(zip(initial_states, seeds, strict=True))]
     todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:5]))]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="traj", disable=not progress)
-    if workers > 1 and todo:
-        # A pool of executors, not multiprocessing.Pool: a worker that dies (a crash in the renderer, a
-        # script without a ``__main__`` guard) raises BrokenProcessPool here instead of hanging forever.
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            for future in as_completed([pool.submit(worker, job) for job in todo]):
-                future.result()
+    with _deferred_interrupt() as interrupted:
+        if workers > 1 and todo:
+            # A pool of executors, not multiprocessing.Pool: a worker that dies (a crash in the renderer, a
+            # script without a ``__main__`` guard) raises BrokenProcessPool here instead of hanging forever.
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                pending = {pool.submit(worker, job) for job in todo}
+                while pending:
+                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        future.result()
+                        bar.update()
+                    if interrupted():
+                        for future in pending:
+                            future.cancel()
+                        raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
+        else:
+            for job in todo:
+                worker(job)
                 bar.update()
-    else:
-        for job in todo:
-            worker(job)
-            bar.update()
+                if interrupted():
+                    raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
     bar.close()
     demos = Demonstrations.concatenate([Demonstrations.load(job[-1]) for job in jobs])
     demos.config = {"env": config.to_dict(), "teacher": TEACHER, "horizon": horizon,
@@ -107,6 +120,26 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
         job[-1].unlink(missing_ok=True)
     parts.rmdir()
     return demos
+
+
+@contextlib.contextmanager
+def _deferred_interrupt():
+    """Turn Ctrl-C (SIGINT) into a flag that the collection checks between trajectories.
+
+    An interrupt raised inside a finaliser (a renderer's or a simulator's ``__del__``) is printed as
+    "Exception ignored" and lost, and the collection ran on to exit 0; a flag cannot be lost. Yields a
+    callable that says whether SIGINT arrived. Outside the main thread (no signal handlers there) the
+    flag stays false and Ctrl-C behaves as usual.
+    """
+    arrived = []
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    previous = signal.signal(signal.SIGINT, lambda *_: arrived.append(True))
+    try:
+        yield lambda: bool(arrived)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _reusable(part: Path, identity: dict) -> bool:
