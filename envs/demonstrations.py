@@ -38,6 +38,15 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+def _file_mode(path: Path) -> int:
+    """The mode a new file gets here (``0o666`` less the umask), or the mode of the file it replaces."""
+    if path.exists():
+        return path.stat().st_mode & 0o777
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @dataclass
 class Demonstrations:
     """A collection of teacher trajectories (see the module docstring for the shapes)."""
@@ -106,6 +115,7 @@ class Demonstrations:
                                     **{name: getattr(self, name) for name in ARRAYS})
                 file.flush()
                 os.fsync(file.fileno())
+            os.chmod(temporary, _file_mode(path))  # mkstemp makes it 0600; a dataset is shared like any file
             os.replace(temporary, path)
         except BaseException:
             Path(temporary).unlink(missing_ok=True)

@@ -12,6 +12,7 @@ from p2t_torch.errors import (
     P2TError,
     ShapeError,
     SolverError,
+    UnstableError,
 )
 from p2t_torch.observers import FitReport, LinearObserver
 from p2t_torch.policy import OutputFeedbackPolicy
@@ -28,6 +29,7 @@ __all__ = [
     "P2TError",
     "ShapeError",
     "SolverError",
+    "UnstableError",
     "certify",
     "certify_dynamics",
 ]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.errors import NotFittedError
+from p2t_torch.errors import NotFittedError, UnstableError
 from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.linear import LinearObserver
 
@@ -18,19 +18,35 @@ class Certificate:
     Attributes:
         spectral_radius: ``rho(M)``; stable iff ``< 1``.
         spectral_norm: ``||M||_2``; ``< 1`` is sufficient (and unit-dependent), not necessary.
-        lyapunov_norm: ``||P^{1/2} M P^{-1/2}||_2`` for the ``P`` below, ``< 1`` when ``rho < 1``.
-        lyapunov_weight: ``P (n, n)`` solving ``M^T P M - P + I = 0``, or ``None`` when ``rho >= 1``.
+        lyapunov_norm: ``||P^{1/2} M P^{-1/2}||_2`` for the ``P`` below, ``< 1`` when ``rho < 1``;
+            ``None`` when ``rho >= 1``.
+        weight: ``P (n, n)`` solving ``M^T P M - P + I = 0``, or ``None`` when ``rho >= 1``
+            (:attr:`lyapunov_weight` is the same, but refuses to be ``None``).
     """
 
     spectral_radius: float
     spectral_norm: float
     lyapunov_norm: float | None
-    lyapunov_weight: torch.Tensor | None
+    weight: torch.Tensor | None
 
     @property
     def certified(self) -> bool:
         """Whether a weight certifies ``||P^{1/2} M P^{-1/2}||_2 < 1``."""
         return self.lyapunov_norm is not None and self.lyapunov_norm < 1.0
+
+    @property
+    def lyapunov_weight(self) -> torch.Tensor:
+        """``P (n, n)``, for a Lyapunov-weighted fit: ``fit(..., max_norm=1.0, weight=P)``.
+
+        Raises:
+            UnstableError: when ``rho(M) >= 1``: no such ``P`` exists, and passing ``weight=None``
+                instead would silently make the weighted fit the plain ``||M||_2 <= max_norm`` one.
+        """
+        if self.weight is None:
+            raise UnstableError(f"lyapunov_weight: none exists, the dynamics are unstable "
+                                f"(rho = {self.spectral_radius:.4g} >= 1); fit with max_norm alone (the plain "
+                                "||A - BK||_2 ball), or check Certificate.weight for None")
+        return self.weight
 
 
 def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
@@ -42,7 +58,7 @@ def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
         weight = solve_discrete_lyapunov(m, torch.eye(m.shape[0], dtype=m.dtype, device=m.device))
         norm = float(weighted_spectral_norm(m, weight))
     return Certificate(spectral_radius=radius, spectral_norm=float(spectral_norm(m)),
-                       lyapunov_norm=norm, lyapunov_weight=weight)
+                       lyapunov_norm=norm, weight=weight)
 
 
 def certify(observer: LinearObserver, gain: torch.Tensor | None = None) -> Certificate:

@@ -23,6 +23,10 @@ class NotFittedError(P2TError, RuntimeError):
     """A result that only a fit produces was read before any fit."""
 
 
+class UnstableError(P2TError, ValueError):
+    """Dynamics with ``rho >= 1`` where only stable ones have the result asked for (a Lyapunov weight)."""
+
+
 class SolverError(P2TError, RuntimeError):
     """A solve failed or was infeasible; the message says which solver and why."""
 

@@ -9,10 +9,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from p2t_torch.errors import OptionError
+from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.observers.linear import LinearObserver
 from p2t_torch.pixels import check_intensities, check_pixels
-from p2t_torch.validation import check_finite, check_shape
+from p2t_torch.validation import as_tensor, check_finite, check_shape
 
 
 class OutputFeedbackPolicy(nn.Module):
@@ -38,12 +38,12 @@ class OutputFeedbackPolicy(nn.Module):
         super().__init__()
         if not isinstance(observer, LinearObserver):
             raise OptionError(f"observer: expected a LinearObserver, found {type(observer).__name__}")
-        if not isinstance(gain, torch.Tensor) or gain.ndim != 2:
-            raise OptionError("gain: expected a tensor K of shape (m, n)")
+        gain = as_tensor(gain, "gain")
+        if gain.ndim != 2:
+            raise ShapeError(f"gain: expected a matrix K of shape (m, n), found shape {tuple(gain.shape)}")
         n = observer.state_dim
         controls = gain.shape[0] if observer.folded else observer.input_dim
-        check_shape(gain, (controls, n), "gain")
-        check_finite(gain, "gain")
+        gain = check_finite(check_shape(gain, (controls, n), "gain"), "gain")
         like = observer.A.detach()
         self.register_buffer("A", like.clone())
         self.register_buffer("B", observer.B.detach().clone())
@@ -61,7 +61,7 @@ class OutputFeedbackPolicy(nn.Module):
     def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
         """Start ``B`` closed loops at ``x̂_0``, shape ``(B, n)``; returns the first torques ``-K x̂_0 (B, m)``."""
         if not torch.jit.is_scripting():
-            check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
+            initial_estimate = check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
             check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.A)
         self.last_control = self._torque(self.estimate)
@@ -82,7 +82,7 @@ class OutputFeedbackPolicy(nn.Module):
         if not torch.jit.is_scripting():
             if self.estimate.shape[0] == 0:
                 raise OptionError("step: no closed loop is running; call reset(initial_estimate) first")
-            check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
+            image = check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
             check_pixels(image, "image")
             if image.is_floating_point():
                 check_intensities(image, "image")

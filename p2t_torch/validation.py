@@ -21,12 +21,39 @@ def _format_shape(shape: Sequence[Dim]) -> str:
     return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
 
+def as_tensor(value: Any, name: str, *, like: torch.Tensor | None = None) -> torch.Tensor:
+    """``value`` as a tensor: tensors as they are, numpy arrays shared without a copy (read-only ones
+    copied, since torch tensors are always writable), numpy and Python numbers as 0-d tensors.
+    With ``like``, a converted value is put on its device; tensors are returned as they are.
+
+    Raises:
+        ShapeError: for anything else (lists, None, strings), naming ``name``.
+    """
+    if isinstance(value, torch.Tensor):
+        return value
+    if isinstance(value, np.ndarray | np.generic):
+        array = np.asarray(value)
+        if array.dtype == object or array.dtype.kind not in "biufc":
+            raise ShapeError(f"{name}: expected a tensor or numeric numpy array, found a numpy array of "
+                             f"dtype {array.dtype}")
+        tensor = torch.from_numpy(array if array.flags.writeable else array.copy())
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        tensor = torch.tensor(value, dtype=torch.float64 if isinstance(value, float) else torch.int64)
+    else:
+        raise ShapeError(f"{name}: expected a torch.Tensor or numpy array, found {type(value).__name__}")
+    return tensor if like is None else tensor.to(like.device)
+
+
 def check_shape(tensor: Any, shape: Sequence[Dim], name: str) -> torch.Tensor:
-    """Check that ``tensor`` is a tensor of ``shape`` (``None`` matches any size) and return it.
+    """Check that ``tensor`` is a tensor (or numpy array, shared) of ``shape`` and return it as a tensor.
+
+    ``None`` in ``shape`` matches any size.
 
     Raises:
         ShapeError: naming ``name``, the expected and the found shape.
     """
+    if isinstance(tensor, np.ndarray):
+        tensor = as_tensor(tensor, name)
     if not isinstance(tensor, torch.Tensor):
         raise ShapeError(f"{name}: expected a torch.Tensor of shape {_format_shape(shape)}, "
                          f"found {type(tensor).__name__}")

@@ -49,7 +49,7 @@ def image_demo(out: Path, height: int = 50, width: int = 64, trajectories: int =
     unconstrained = LinearObserver(state_dim=4, obs_dim=height * width)
     variants = {"L1 (no constraint)": dict(l1=1e-3)}
     unconstrained.double().fit(estimates[train], None, images[train], **variants["L1 (no constraint)"])
-    own_weight = certify(unconstrained).lyapunov_weight
+    own_weight = certify(unconstrained).weight  # None when the unconstrained fit is unstable
     variants["L1 + ||A||2 <= 1"] = dict(l1=1e-3, max_norm=1.0)
     if own_weight is not None:
         variants["L1 + Lyapunov-weighted"] = dict(l1=1e-3, max_norm=1.0, weight=own_weight)

@@ -17,9 +17,9 @@ import torch
 from torch import nn
 from torch.func import jacrev, vmap
 
-from p2t_torch.control.riccati import check_system, check_weight
-from p2t_torch.errors import ShapeError
-from p2t_torch.validation import check_shape
+from p2t_torch.control.riccati import as_matrices, check_system, check_weight
+from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.validation import as_tensor, check_finite, check_int, check_shape
 
 
 class _GaussianFilter(nn.Module):
@@ -27,8 +27,13 @@ class _GaussianFilter(nn.Module):
 
     def __init__(self, state_dim: int, process_cov: torch.Tensor, measurement_cov: torch.Tensor):
         super().__init__()
-        check_weight(process_cov, state_dim, "process_cov", definite=False)
-        check_weight(measurement_cov, measurement_cov.shape[-1], "measurement_cov", definite=True)
+        check_int(state_dim, "state_dim", low=1)
+        process_cov = check_weight(process_cov, state_dim, "process_cov", definite=False)
+        measurement_cov = as_tensor(measurement_cov, "measurement_cov")
+        if measurement_cov.ndim != 2:
+            raise ShapeError(f"measurement_cov: expected a matrix (p, p), found shape {tuple(measurement_cov.shape)}")
+        measurement_cov = check_weight(measurement_cov.to(process_cov), measurement_cov.shape[-1], "measurement_cov",
+                                       definite=True)
         self.state_dim = state_dim
         self.register_buffer("W", process_cov.clone())
         self.register_buffer("V", measurement_cov.clone())
@@ -37,11 +42,22 @@ class _GaussianFilter(nn.Module):
 
     def reset(self, mean: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
         """Start ``B`` filters at ``mean (B, n)`` with ``cov (B, n, n)`` or ``(n, n)`` (default ``W``)."""
-        check_shape(mean, (None, self.state_dim), "mean")
+        mean = check_finite(check_shape(mean, (None, self.state_dim), "mean"), "mean")
         self.mean = mean.to(self.W).clone()
+        if cov is not None:
+            cov = check_weight(cov, self.state_dim, "cov", definite=False)
+            if cov.ndim not in (2, 3) or (cov.ndim == 3 and cov.shape[0] != mean.shape[0]):
+                raise ShapeError(f"cov: expected shape ({self.state_dim}, {self.state_dim}) or "
+                                 f"({mean.shape[0]}, {self.state_dim}, {self.state_dim}), found {tuple(cov.shape)}")
         cov = self.W if cov is None else cov.to(self.W)
         self.cov = cov.expand(mean.shape[0], self.state_dim, self.state_dim).clone()
         return self.mean
+
+    def _running(self, name: str) -> int:
+        """The number of running filters; refuses before :meth:`reset`."""
+        if self.mean.shape[0] == 0:
+            raise OptionError(f"{name}: no filter is running; call reset(mean) first")
+        return self.mean.shape[0]
 
     def _update(self, y: torch.Tensor, predicted: torch.Tensor, jacobian: torch.Tensor) -> torch.Tensor:
         innovation_cov = jacobian @ self.cov @ jacobian.mT + self.V
@@ -67,20 +83,29 @@ class KalmanFilter(_GaussianFilter):
 
     def __init__(self, A: torch.Tensor, B: torch.Tensor, C: torch.Tensor, process_cov: torch.Tensor,
                  measurement_cov: torch.Tensor):
+        A, B, C, process_cov, measurement_cov = as_matrices(A=A, B=B, C=C, process_cov=process_cov,  # noqa: N806
+                                                            measurement_cov=measurement_cov)
         n, _ = check_system(A, B)
         if C.ndim != 2 or C.shape[1] != n:
             raise ShapeError(f"C: expected shape (p, {n}), found {tuple(C.shape)}")
-        super().__init__(n, process_cov.to(A), measurement_cov.to(A))
+        if measurement_cov.shape[-2:] != (C.shape[0], C.shape[0]):
+            raise ShapeError(f"measurement_cov: expected shape ({C.shape[0]}, {C.shape[0]}) to match C's "
+                             f"{C.shape[0]} outputs, found {tuple(measurement_cov.shape)}")
+        super().__init__(n, process_cov, measurement_cov)
         self.register_buffer("A", A.clone())
         self.register_buffer("B", B.clone())
         self.register_buffer("C", C.clone())
 
     def predict(self, u: torch.Tensor) -> torch.Tensor:
+        """Time update with ``u (B, m)``; returns the predicted ``x̂ (B, n)``."""
+        u = check_shape(u, (self._running("u"), self.B.shape[1]), "u")
         self.mean = self.mean @ self.A.mT + u.to(self.A) @ self.B.mT
         self.cov = self.A @ self.cov @ self.A.mT + self.W
         return self.mean
 
     def update(self, y: torch.Tensor) -> torch.Tensor:
+        """Measurement update with ``y (B, p)``; returns ``x̂_{k|k} (B, n)``."""
+        y = check_finite(check_shape(y, (self._running("y"), self.C.shape[0]), "y"), "y")
         return self._update(y.to(self.A), self.mean @ self.C.mT, self.C.expand(self.mean.shape[0], *self.C.shape))
 
 

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from p2t_torch.control.kalman import _GaussianFilter
-from p2t_torch.validation import check_shape
+from p2t_torch.validation import check_finite, check_number, check_shape
 
 
 class LQGPolicy(nn.Module):
@@ -24,7 +24,9 @@ class LQGPolicy(nn.Module):
 
     def __init__(self, filter: _GaussianFilter, gain: torch.Tensor, limit: float | None = None):
         super().__init__()
-        check_shape(gain, (None, filter.state_dim), "gain")
+        gain = check_finite(check_shape(gain, (None, filter.state_dim), "gain"), "gain")
+        if limit is not None:
+            limit = check_number(limit, "limit", low=0.0, strict=True)
         self.filter = filter
         self.register_buffer("K", gain.to(filter.W).clone())
         self.limit = limit

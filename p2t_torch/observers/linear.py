@@ -68,10 +68,10 @@ class LinearObserver(nn.Module):
         Returns:
             ``x̂_{k+1}``, shape ``(B, n)``.
         """
-        check_shape(x, (None, self.state_dim), "x")
-        check_shape(y_next, (x.shape[0], self.obs_dim), "y_next")
+        x = check_shape(x, (None, self.state_dim), "x")
+        y_next = check_shape(y_next, (x.shape[0], self.obs_dim), "y_next")
         if u is not None:
-            check_shape(u, (x.shape[0], self.input_dim), "u")
+            u = check_shape(u, (x.shape[0], self.input_dim), "u")
         elif not self.folded:
             raise OptionError(f"u: required, shape ({x.shape[0]}, {self.input_dim}), since input_dim={self.input_dim}")
         x_next = x @ self.A.t() + as_intensities(y_next, self.L.dtype) @ self.L.t() + self.d
@@ -90,9 +90,10 @@ class LinearObserver(nn.Module):
         Returns:
             ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``.
         """
+        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
         batch, horizon = self._check_observations(observations, "observations")
-        check_shape(x0, (batch, self.state_dim), "x0")
-        self._check_inputs(inputs, batch, horizon)
+        x0 = check_shape(x0, (batch, self.state_dim), "x0")
+        inputs = self._check_inputs(inputs, batch, horizon)
         estimates = [x0]
         for k in range(horizon - 1):
             u = inputs[:, k] if inputs is not None else None
@@ -181,7 +182,7 @@ class LinearObserver(nn.Module):
         if gain is not None:
             if self.folded:
                 raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-            check_shape(gain, (self.input_dim, self.state_dim), "gain")
+            gain = check_shape(gain, (self.input_dim, self.state_dim), "gain")
             dynamics = dynamics - self.B.detach() @ gain.to(dynamics)
         return dynamics
 
@@ -193,7 +194,7 @@ class LinearObserver(nn.Module):
         Clips the singular values of ``S = P^{1/2}(A - B K)P^{-1/2}`` and sets ``A = P^{-1/2} S P^{1/2} + B K``;
         ``B``, ``L`` and ``d`` are unchanged.
         """
-        gain = self._check_constraint(max_norm, gain, weight)
+        gain, weight = self._check_constraint(max_norm, gain, weight)
         gain_term = self.B @ gain.to(self.A) if gain is not None else torch.zeros_like(self.A)
         eye = torch.eye(self.state_dim, dtype=self.A.dtype, device=self.A.device)
         weight = weight.to(self.A) if weight is not None else eye
@@ -212,24 +213,25 @@ class LinearObserver(nn.Module):
             raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
         return batch, horizon
 
-    def _check_inputs(self, inputs: torch.Tensor | None, batch: int, horizon: int) -> None:
+    def _check_inputs(self, inputs: torch.Tensor | None, batch: int, horizon: int) -> torch.Tensor | None:
         if self.folded:
             if inputs is not None:
                 raise OptionError("inputs: the folded observer (input_dim=0) takes no inputs; pass None")
-            return
+            return None
         if inputs is None:
             raise OptionError(f"inputs: required, shape ({batch}, {horizon - 1}, {self.input_dim}), "
                               f"since input_dim={self.input_dim}")
-        check_shape(inputs, (batch, horizon - 1, self.input_dim), "inputs")
-        check_floating(inputs, "inputs")
+        inputs = check_shape(inputs, (batch, horizon - 1, self.input_dim), "inputs")
+        return check_floating(inputs, "inputs")
 
-    def _check_constraint(self, max_norm, gain, weight) -> torch.Tensor | None:
+    def _check_constraint(self, max_norm, gain, weight) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """The checked ``(gain, weight)`` of a constraint (numpy arrays become tensors)."""
         if max_norm is None:
             if gain is not None and self.folded:
                 raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
             if weight is not None:
                 raise OptionError("weight: only used with max_norm; set max_norm as well")
-            return gain
+            return (None if gain is None else check_shape(gain, (self.input_dim, self.state_dim), "gain")), None
         if not isinstance(max_norm, int | float) or not max_norm > 0 or max_norm == float("inf"):
             raise OptionError(f"max_norm: expected a finite number > 0, found {max_norm!r}")
         if self.folded:
@@ -239,25 +241,24 @@ class LinearObserver(nn.Module):
             raise OptionError(f"max_norm: constraining A - B K needs the teacher's gain K of shape "
                               f"({self.input_dim}, {self.state_dim}); pass gain=K")
         if gain is not None:
-            check_shape(gain, (self.input_dim, self.state_dim), "gain")
-            check_finite(gain, "gain")
+            gain = check_finite(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain")
         if weight is not None:
-            check_shape(weight, (self.state_dim, self.state_dim), "weight")
+            weight = check_shape(weight, (self.state_dim, self.state_dim), "weight")
             check_finite(weight, "weight")
             if not torch.allclose(weight, weight.mT):
                 raise OptionError("weight: expected a symmetric positive-definite matrix, found an asymmetric one")
             if float(torch.linalg.eigvalsh(weight.double()).min()) <= 0:
                 raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
-        return gain
+        return gain, weight
 
     def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight):
+        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
         batch, horizon = self._check_observations(observations, "observations")
-        check_shape(states, (batch, horizon, self.state_dim), "states")
-        check_floating(states, "states")
-        self._check_inputs(inputs, batch, horizon)
+        states = check_floating(check_shape(states, (batch, horizon, self.state_dim), "states"), "states")
+        inputs = self._check_inputs(inputs, batch, horizon)
         l1 = check_nonnegative(l1, "l1")
         ridge = check_nonnegative(ridge, "ridge")
-        gain = self._check_constraint(max_norm, gain, weight)
+        gain, weight = self._check_constraint(max_norm, gain, weight)
         check_finite(states, "states")
         if inputs is not None:
             check_finite(inputs, "inputs")

@@ -18,7 +18,7 @@ from p2t_torch.solvers.admm import solve_admm
 from p2t_torch.solvers.closed_form import solve_closed_form
 from p2t_torch.solvers.conic import solve_cvxpy
 from p2t_torch.solvers.fista import solve_fista
-from p2t_torch.validation import check_choice
+from p2t_torch.validation import check_choice, check_int, check_number
 
 SolverName = Literal["auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel"]
 SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel")
@@ -39,6 +39,7 @@ def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[Ob
     ``rho``, ``relaxation``); ``tol``, ``verbose`` for cvxpy; none for the closed form.
     """
     name = resolve_solver(solver, problem)
+    check_options(options)
     if name == "lstsq":
         raise_unknown(options, name)
         return solve_closed_form(problem), name
@@ -54,6 +55,22 @@ def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[Ob
     raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
     backend = "SCS" if name == "cvxpy-scs" else "CLARABEL"
     return solve_cvxpy(problem, backend=backend, **options), name
+
+
+def check_options(options: dict) -> None:
+    """Refuse out-of-range values of the options that any solver takes, naming the option."""
+    for key in ("max_iter", "check_every"):
+        if key in options:
+            check_int(options[key], key, low=1)
+    for key in ("tol", "rho"):
+        if options.get(key) is not None:  # rho=None: ADMM's own starting rule
+            check_number(options[key], key, low=0.0, strict=True)
+    if "relaxation" in options:
+        relaxation = check_number(options["relaxation"], "relaxation", low=0.0, strict=True)
+        if relaxation >= 2.0:
+            raise OptionError(f"relaxation: expected a number in (0, 2), found {relaxation!r}")
+    if "verbose" in options and not isinstance(options["verbose"], bool):
+        raise OptionError(f"verbose: expected True or False, found {options['verbose']!r}")
 
 
 def raise_unknown(options: dict, name: str) -> None:

@@ -1,5 +1,7 @@
 """The demonstrations file: round trip, atomic writes, and clear errors for bad files."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -57,3 +59,15 @@ def test_inconsistent_shapes_are_refused():
         Demonstrations(**{**{k: getattr(demos, k) for k in ("estimates", "true_states", "commanded", "applied",
                                                             "saturated", "seeds")},
                           "images": demos.images[:, :4]})
+
+
+def test_saved_files_get_the_usual_mode_not_mkstemps_0600(tmp_path):
+    previous = os.umask(0o022)
+    try:
+        path = _demos().save(tmp_path / "demos.npz")
+        assert path.stat().st_mode & 0o777 == 0o644
+        path.chmod(0o640)
+        _demos(seed=1).save(path)  # a rewrite keeps the mode the user chose
+        assert path.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(previous)

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
-from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.errors import OptionError, ShapeError, UnstableError
 from p2t_torch.synthetic import simulate_known_observer
 
 
@@ -51,7 +51,9 @@ def test_certificate_pencil_and_paper():
     p = certificate.lyapunov_weight
     torch.testing.assert_close(m.T @ p @ m - p, -torch.eye(2, dtype=torch.float64))
     unstable = certify_dynamics(torch.tensor([[1.1]], dtype=torch.float64))
-    assert not unstable.certified and unstable.lyapunov_weight is None
+    assert not unstable.certified and unstable.weight is None
+    with pytest.raises(UnstableError, match=r"lyapunov_weight: none exists.*rho = 1\.1 >= 1"):
+        _ = unstable.lyapunov_weight  # never None: weight=None would silently give the plain-ball fit
 
 
 def test_certify_observer_uses_a_minus_bk(known_system, known_data):

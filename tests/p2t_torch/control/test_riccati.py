@@ -80,7 +80,7 @@ def test_bad_input():
     q, r = torch.eye(2, **f64), torch.eye(1, **f64)
     with pytest.raises(ShapeError, match=r"A: expected a square matrix \(\.\.\., n, n\), found \(2, 3\)"):
         dlqr(torch.ones(2, 3, **f64), b, q, r)
-    with pytest.raises(ShapeError, match=r"B: expected shape \(\.\.\., 2, m\), found \(3, 1\)"):
+    with pytest.raises(ShapeError, match=r"B: expected shape \(\.\.\., 2, m\) to match A, found \(3, 1\)"):
         dlqr(a, torch.ones(3, 1, **f64), q, r)
     with pytest.raises(OptionError, match="R: expected a positive definite matrix"):
         dlqr(a, b, q, torch.zeros(1, 1, **f64))
