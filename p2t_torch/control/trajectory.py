@@ -13,9 +13,9 @@ import torch
 from torch import nn
 from torch.func import jacrev, vmap
 
-from p2t_torch.control.riccati import check_system, check_weight
+from p2t_torch.control.riccati import as_matrices, check_system, check_weight
 from p2t_torch.errors import OptionError, ShapeError, SolverError
-from p2t_torch.validation import check_finite, check_shape
+from p2t_torch.validation import as_tensor, check_finite, check_int, check_number, check_shape
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ def tvlqr(a: torch.Tensor, b: torch.Tensor, q: torch.Tensor, r: torch.Tensor, qf
     ``K_k = (R + B_k^T S_{k+1} B_k)^{-1} B_k^T S_{k+1} A_k``, ``S_k = Q + A_k^T S_{k+1} (A_k - B_k K_k)``,
     ``S_T = Q_f``.
     """
+    a, b, q, r, qf = as_matrices(A=a, B=b, Q=q, R=r, Qf=qf)
     if a.ndim != 3:
         raise ShapeError(f"A: expected shape (T, n, n), found {tuple(a.shape)}")
     n, m = check_system(a, b)
@@ -89,8 +90,13 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
     Raises:
         SolverError: when no decrease can be found from the first iterate (non-finite rollouts).
     """
-    n = check_shape(x0, (None,), "x0").shape[0]
-    check_shape(U0, (None, None), "U0")
+    x0 = check_shape(x0, (None,), "x0")
+    U0 = check_shape(U0, (None, None), "U0").to(x0)  # noqa: N806
+    x_ref = as_tensor(x_ref, "x_ref").to(x0)
+    Q, R, Qf = (w.to(x0) for w in as_matrices(Q=Q, R=R, Qf=Qf))  # noqa: N806
+    check_int(max_iter, "max_iter", low=1)
+    check_number(tol, "tol", low=0.0, strict=True)
+    n = x0.shape[0]
     horizon, m = U0.shape
     check_weight(Q, n, "Q", definite=False)
     check_weight(R, m, "R", definite=True)
