@@ -20,7 +20,7 @@ from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from envs.rendering import to_float
 from envs.scoring import Score, outside_limits, score
 from p2t_torch.errors import OptionError
-from p2t_torch.validation import check_choice
+from p2t_torch.validation import check_choice, check_int
 
 Observe = Literal["encoders", "pixels"]
 StartEstimate = Literal["encoders", "zero"]
@@ -79,6 +79,12 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
     if initial_states.ndim != 2 or initial_states.shape[1] != 4 or len(seeds) != initial_states.shape[0]:
         raise OptionError(f"initial_states: expected shape (B, 4) with one seed each, found {initial_states.shape} "
                           f"and {len(seeds)} seeds")
+    if not np.isfinite(initial_states).all():
+        raise OptionError("initial_states: expected finite numbers, found NaN or Inf")
+    check_int(horizon, "horizon", low=2)
+    if not (callable(getattr(policy, "reset", None)) and callable(getattr(policy, "step", None))):
+        raise OptionError(f"policy: expected an object with reset(x0) and step(observation), found "
+                          f"{type(policy).__name__}")
     made_here = envs is None
     envs = envs or make_envs(config, seeds)
     try:

@@ -27,6 +27,7 @@ from envs.demonstrations import Demonstrations, package_versions
 from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from envs.teachers import lqg_teacher
 from p2t_torch.errors import NonFiniteError, OptionError
+from p2t_torch.validation import check_path
 
 
 def rollout(env: PixelCartPole, teacher, initial_state: np.ndarray, horizon: int) -> Demonstrations:
@@ -83,9 +84,12 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     """
     config = config or PixelCartPoleConfig()
     initial_states, seeds = _check_jobs(initial_states, seeds, horizon, workers)
-    path = Path(path)
+    path = check_path(path, "path")
     parts = path.with_name(path.name + ".parts")
-    parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
+    try:
+        parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
+    except OSError as error:
+        raise OptionError(f"path: cannot create {parts} ({error.strerror})") from None
     jobs = [(i, x0, seed, horizon, config, parts / f"{i:06d}.npz")
             for i, (x0, seed) in enumerate(zip(initial_states, seeds, strict=True))]
     todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:5]))]

@@ -21,6 +21,7 @@ import numpy as np
 
 from envs.rendering import to_float
 from p2t_torch.errors import DatasetError, ShapeError
+from p2t_torch.validation import check_path
 
 FORMAT = "p2t_torch.demonstrations/1"
 ARRAYS = ("estimates", "true_states", "commanded", "applied", "saturated", "images", "seeds")
@@ -129,7 +130,9 @@ class Demonstrations:
         Raises:
             DatasetError: when the file is missing, truncated or corrupt, or not a demonstrations file.
         """
-        path = Path(path)
+        path = check_path(path, "path")
+        if path.is_dir():
+            raise DatasetError(f"path: {path} is a folder; expected a demonstrations .npz file")
         if not path.is_file():
             raise DatasetError(f"{path}: no such demonstrations file")
         try:

@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 
 from p2t_torch.errors import OptionError
-from p2t_torch.validation import check_choice
+from p2t_torch.validation import check_choice, check_int
 
 # Half-widths of the paper's box for a pole of length l = 1 m: (x, θ, ẋ, θ̇).
 PAPER_BOX = np.array([1.0 / 3.0, math.radians(15.0), 0.05, math.radians(5.0)])
@@ -48,8 +48,8 @@ def draw_initial_states(count: int, seed: int, task: Task = "balance", *, scale:
     :data:`SWING_UP_NOISE` (``scale`` unused).
     """
     check_choice(task, ("balance", "swingup"), "task")
-    if not isinstance(count, int) or count < 0:
-        raise OptionError(f"count: expected an int >= 0, found {count!r}")
+    check_int(count, "count", low=0)
+    check_int(seed, "seed", low=0)
     rng = np.random.default_rng(seed)
     if task == "balance":
         half = balance_box(scale)

@@ -16,7 +16,7 @@ from dm_control import suite
 
 from envs.cartpole_model import wrap_angle
 from envs.image_ops import ImageOp, Pipeline
-from envs.rendering import CartPoleRenderer, Look
+from envs.rendering import LOOKS, CartPoleRenderer, Look
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_choice, check_int, check_number
 
@@ -62,6 +62,8 @@ class PixelCartPoleConfig:
         for name in ("task", "camera", "look"):
             if not isinstance(getattr(self, name), str):
                 raise OptionError(f"{name}: expected a name, found {getattr(self, name)!r}")
+        check_choice(self.task, ("balance", "swingup"), "task")
+        check_choice(self.look, LOOKS, "look")  # the camera is checked against the model when it is built
 
     @property
     def observation_shape(self) -> tuple[int, int]:
@@ -115,8 +117,11 @@ class PixelCartPole:
 
     def __init__(self, config: PixelCartPoleConfig | None = None, seed: int = 0,
                  renderer: CartPoleRenderer | None = None):
-        self.config = config = config or PixelCartPoleConfig()
-        check_choice(config.task, ("balance", "swingup"), "task")
+        self.config = config = PixelCartPoleConfig() if config is None else config
+        if not isinstance(config, PixelCartPoleConfig):
+            raise OptionError(f"config: expected a PixelCartPoleConfig, found {type(config).__name__} "
+                              "(a dict reads with PixelCartPoleConfig.from_dict)")
+        check_int(seed, "seed", low=0)
         self.substeps = config.substeps
         self.physics = suite.load("cartpole", config.task).physics
         model = self.physics.model
@@ -168,7 +173,10 @@ class PixelCartPole:
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         """Set ``(x, θ, ẋ, θ̇)`` and return the frame."""
-        state = np.asarray(state, dtype=np.float64)
+        try:
+            state = np.asarray(state, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise OptionError(f"state: expected 4 finite numbers (x, θ, ẋ, θ̇), found {state!r}") from None
         if state.shape != (4,) or not np.isfinite(state).all():
             raise OptionError(f"state: expected 4 finite numbers (x, θ, ẋ, θ̇), found {state!r}")
         with self.physics.reset_context():
@@ -187,7 +195,10 @@ class PixelCartPole:
         The motor saturates at ±10 N (:attr:`saturated` records it); the process noise is an external
         force on the cart, outside the motor's limit.
         """
-        force = float(force)
+        try:
+            force = float(force)
+        except (TypeError, ValueError):
+            raise OptionError(f"force: expected one finite number (N), found {force!r}") from None
         if not math.isfinite(force):
             raise OptionError(f"force: expected a finite number, found {force!r}")
         ctrl = max(-1.0, min(1.0, force / GEAR))

@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.errors import NotFittedError, UnstableError
+from p2t_torch.errors import NotFittedError, ShapeError, UnstableError
 from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.linear import LinearObserver
+from p2t_torch.validation import as_tensor, check_finite, check_floating
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,10 @@ class Certificate:
 
 def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
     """Certificate of ``M (n, n)``; the Lyapunov weight gives ``||P^{1/2} M P^{-1/2}||_2 = sqrt(1 - 1/λmax(P))``."""
+    dynamics = check_floating(as_tensor(dynamics, "dynamics"), "dynamics")
+    if dynamics.ndim != 2 or dynamics.shape[0] != dynamics.shape[1] or dynamics.shape[0] == 0:
+        raise ShapeError(f"dynamics: expected a square matrix (n, n) with n >= 1, found shape {tuple(dynamics.shape)}")
+    check_finite(dynamics, "dynamics")  # LAPACK's eigenvalue routines crash the process on NaN
     m = dynamics.detach().double()
     radius = float(spectral_radius(m))
     weight = norm = None

@@ -12,7 +12,7 @@ from torch import nn
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.observers.linear import LinearObserver
 from p2t_torch.pixels import check_intensities, check_pixels
-from p2t_torch.validation import as_tensor, check_finite, check_shape
+from p2t_torch.validation import as_tensor, check_finite, check_floating, check_path, check_shape
 
 
 class OutputFeedbackPolicy(nn.Module):
@@ -43,7 +43,7 @@ class OutputFeedbackPolicy(nn.Module):
             raise ShapeError(f"gain: expected a matrix K of shape (m, n), found shape {tuple(gain.shape)}")
         n = observer.state_dim
         controls = gain.shape[0] if observer.folded else observer.input_dim
-        gain = check_finite(check_shape(gain, (controls, n), "gain"), "gain")
+        gain = check_finite(check_floating(check_shape(gain, (controls, n), "gain"), "gain"), "gain")
         like = observer.A.detach()
         self.register_buffer("A", like.clone())
         self.register_buffer("B", observer.B.detach().clone())
@@ -61,7 +61,11 @@ class OutputFeedbackPolicy(nn.Module):
     def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
         """Start ``B`` closed loops at ``x̂_0``, shape ``(B, n)``; returns the first torques ``-K x̂_0 (B, m)``."""
         if not torch.jit.is_scripting():
-            initial_estimate = check_shape(initial_estimate, (None, self.A.shape[0]), "initial_estimate")
+            initial_estimate = check_floating(check_shape(initial_estimate, (None, self.A.shape[0]),
+                                                          "initial_estimate"), "initial_estimate")
+            if initial_estimate.shape[0] == 0:
+                raise ShapeError("initial_estimate: expected at least one closed loop, found shape "
+                                 f"{tuple(initial_estimate.shape)}")
             check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.A)
         self.last_control = self._torque(self.estimate)
@@ -104,7 +108,7 @@ class OutputFeedbackPolicy(nn.Module):
 
     def export(self, path: str | Path) -> Path:
         """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed."""
-        path = Path(path)
+        path = check_path(path, "path")
         if path.is_dir():
             raise OptionError(f"path: {path} is a directory; give a file name, e.g. {path / 'policy.pt'}")
         if not path.parent.is_dir():

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -81,8 +83,7 @@ def check_finite(tensor: torch.Tensor, name: str) -> torch.Tensor:
 def check_floating(tensor: torch.Tensor, name: str) -> torch.Tensor:
     """Refuse integer or boolean tensors, so that pixel scaling is never guessed."""
     if not tensor.is_floating_point():
-        raise ShapeError(f"{name}: expected a floating-point tensor, found dtype {tensor.dtype} "
-                         "(convert images to float in [0, 1] first)")
+        raise ShapeError(f"{name}: expected a floating-point tensor, found dtype {tensor.dtype}")
     return tensor
 
 
@@ -104,6 +105,13 @@ def check_number(value: Any, name: str, *, low: float, strict: bool = False) -> 
             (value <= low if strict else value < low):
         raise OptionError(f"{name}: expected a finite number {'>' if strict else '>='} {low:g}, found {value!r}")
     return float(value)
+
+
+def check_path(value: Any, name: str) -> Path:
+    """A file-system path (``str`` or ``os.PathLike``, not empty) as a :class:`~pathlib.Path`."""
+    if isinstance(value, str | os.PathLike) and str(value) != "":
+        return Path(value)
+    raise OptionError(f"{name}: expected a file path (str or os.PathLike), found {value!r}")
 
 
 def check_int(value: Any, name: str, *, low: int) -> int:

@@ -11,6 +11,9 @@ from collections.abc import Callable
 import torch
 from torch.func import jacrev, vmap
 
+from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.validation import as_tensor, check_finite, check_floating, check_int, check_number
+
 Dynamics = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
@@ -19,7 +22,9 @@ def rk4(continuous: Dynamics, dt: float, substeps: int = 1) -> Dynamics:
 
     Returns ``F(x, u)`` that takes ``substeps`` RK4 steps of ``dt / substeps``.
     """
-    h = dt / substeps
+    if not callable(continuous):
+        raise OptionError(f"continuous: expected a function f(x, u) -> dx/dt, found {type(continuous).__name__}")
+    h = check_number(dt, "dt", low=0.0, strict=True) / check_int(substeps, "substeps", low=1)
 
     def step(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         for _ in range(substeps):
@@ -44,6 +49,15 @@ def linearize(dynamics: Dynamics, x: torch.Tensor, u: torch.Tensor) -> tuple[tor
     Returns:
         ``A (n, n)`` and ``B (n, m)``, with a leading ``B`` when batched.
     """
+    if not callable(dynamics):
+        raise OptionError(f"dynamics: expected a function F(x, u), found {type(dynamics).__name__}")
+    x = check_finite(check_floating(as_tensor(x, "x"), "x"), "x")
+    u = check_finite(check_floating(as_tensor(u, "u"), "u"), "u")
+    if x.ndim not in (1, 2):
+        raise ShapeError(f"x: expected shape (n,) or (B, n), found {tuple(x.shape)}")
+    if u.ndim != x.ndim or (x.ndim == 2 and u.shape[0] != x.shape[0]):
+        expected = "(m,)" if x.ndim == 1 else f"({x.shape[0]}, m)"
+        raise ShapeError(f"u: expected shape {expected} to match x {tuple(x.shape)}, found {tuple(u.shape)}")
     jacobian = jacrev(dynamics, argnums=(0, 1))
     if x.ndim == 1:
         return jacobian(x, u)

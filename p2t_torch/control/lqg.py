@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from p2t_torch.control.kalman import _GaussianFilter
+from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_finite, check_number, check_shape
 
 
@@ -24,6 +25,8 @@ class LQGPolicy(nn.Module):
 
     def __init__(self, filter: _GaussianFilter, gain: torch.Tensor, limit: float | None = None):
         super().__init__()
+        if not isinstance(filter, _GaussianFilter):
+            raise OptionError(f"filter: expected a KalmanFilter or ExtendedKalmanFilter, found {type(filter).__name__}")
         gain = check_finite(check_shape(gain, (None, filter.state_dim), "gain"), "gain")
         if limit is not None:
             limit = check_number(limit, "limit", low=0.0, strict=True)

@@ -76,9 +76,13 @@ def check_system(a: torch.Tensor, b: torch.Tensor, a_name: str = "A", b_name: st
     if not isinstance(a, torch.Tensor) or a.ndim < 2 or a.shape[-1] != a.shape[-2]:
         raise ShapeError(f"{a_name}: expected a square matrix (..., n, n), found "
                          f"{tuple(a.shape) if isinstance(a, torch.Tensor) else type(a).__name__}")
+    if a.shape[-1] == 0:
+        raise ShapeError(f"{a_name}: expected at least one state, found shape {tuple(a.shape)}")
     if not isinstance(b, torch.Tensor) or b.ndim < 2 or b.shape[-2] != a.shape[-1]:
         raise ShapeError(f"{b_name}: expected shape (..., {a.shape[-1]}, m) to match {a_name}, found "
                          f"{tuple(b.shape) if isinstance(b, torch.Tensor) else type(b).__name__}")
+    if b.shape[-1] == 0:
+        raise ShapeError(f"{b_name}: expected at least one column, found shape {tuple(b.shape)}")
     check_finite(a, a_name)
     check_finite(b, b_name)
     return a.shape[-1], b.shape[-1]

@@ -68,8 +68,8 @@ class LinearObserver(nn.Module):
         Returns:
             ``x̂_{k+1}``, shape ``(B, n)``.
         """
-        x = check_shape(x, (None, self.state_dim), "x")
-        y_next = check_shape(y_next, (x.shape[0], self.obs_dim), "y_next")
+        x = check_floating(check_shape(x, (None, self.state_dim), "x"), "x")
+        y_next = check_pixels(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
         if u is not None:
             u = check_shape(u, (x.shape[0], self.input_dim), "u")
         elif not self.folded:
@@ -182,7 +182,8 @@ class LinearObserver(nn.Module):
         if gain is not None:
             if self.folded:
                 raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-            gain = check_shape(gain, (self.input_dim, self.state_dim), "gain")
+            gain = check_finite(check_floating(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain"),
+                                "gain")
             dynamics = dynamics - self.B.detach() @ gain.to(dynamics)
         return dynamics
 
