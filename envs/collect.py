@@ -92,6 +92,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
         raise OptionError(f"path: cannot create {parts} ({error.strerror})") from None
     jobs = [(i, x0, seed, horizon, config, parts / f"{i:06d}.npz")
             for i, (x0, seed) in enumerate(zip(initial_states, seeds, strict=True))]
+    _remove_temporaries(parts)  # a write that was killed (SIGKILL, power loss) left its temporary file
     todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:5]))]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="traj", disable=not progress)
     with _deferred_interrupt() as interrupted:
@@ -122,6 +123,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     demos.save(path)
     for job in jobs:
         job[-1].unlink(missing_ok=True)
+    _remove_temporaries(parts)
     parts.rmdir()
     return demos
 
@@ -144,6 +146,12 @@ def _deferred_interrupt():
         yield lambda: bool(arrived)
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def _remove_temporaries(parts: Path) -> None:
+    """Remove the temporary files of part writes that never finished (``Demonstrations.save`` names them)."""
+    for temporary in parts.glob(".*.tmp"):
+        temporary.unlink(missing_ok=True)
 
 
 def _reusable(part: Path, identity: dict) -> bool:

@@ -128,37 +128,80 @@ def test_bad_collection_arguments_fail_before_any_file_is_made(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no empty .parts folder left behind
 
 
-def test_sigint_during_a_real_collection_stops_it_and_a_resume_equals_an_uninterrupted_run(tmp_path):
-    # A real process, a real Ctrl-C just after a part is saved (when renderers used to be torn down by a
-    # finaliser, which swallowed the interrupt and let the collection run on to exit 0).
+SCRIPT = ("import sys, numpy as np\n"
+          "from envs.collect import collect\n"
+          "from envs.pixel_cartpole import PixelCartPoleConfig\n"
+          "starts = np.array(eval(sys.argv[2])); seeds = eval(sys.argv[3])\n"
+          "collect(sys.argv[1], starts, seeds, horizon=40, config=PixelCartPoleConfig(height=16, width=20),"
+          " progress=False)\n")
+
+
+def _interrupt_a_real_collection(path, starts, seeds, signal_number, *, after_parts=1, delay=0.0):
+    """Start ``collect`` in a new process, wait for ``after_parts`` saved parts and ``delay`` s, signal it."""
     import os
-    import signal
     import subprocess
     import sys
     import time
 
-    starts, seeds = _starts(6)
-    script = ("import sys, numpy as np\n"
-              "from envs.collect import collect\n"
-              "from envs.pixel_cartpole import PixelCartPoleConfig\n"
-              "starts = np.array(eval(sys.argv[2])); seeds = eval(sys.argv[3])\n"
-              "collect(sys.argv[1], starts, seeds, horizon=40, config=PixelCartPoleConfig(height=16, width=20),"
-              " progress=False)\n")
-    path = tmp_path / "d.npz"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    process = subprocess.Popen([sys.executable, "-c", script, str(path), repr(starts.tolist()), repr(seeds.tolist())],
+    process = subprocess.Popen([sys.executable, "-c", SCRIPT, str(path), repr(starts.tolist()), repr(seeds.tolist())],
                                env=env, stderr=subprocess.PIPE, text=True)
-    parts = tmp_path / "d.npz.parts"
+    parts = path.with_name(path.name + ".parts")
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and process.poll() is None:
-        if parts.exists() and any(parts.glob("*.npz")):
+        if parts.exists() and len(list(parts.glob("*.npz"))) >= after_parts:
             break
-        time.sleep(0.005)
+        time.sleep(0.002)
+    time.sleep(delay)
     assert process.poll() is None, "the collection ended before it could be interrupted"
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signal_number)
     _, stderr = process.communicate(timeout=60)
-    assert process.returncode != 0 and "KeyboardInterrupt" in stderr
+    return process.returncode, stderr
+
+
+def test_sigint_during_a_real_collection_stops_it_and_a_resume_equals_an_uninterrupted_run(tmp_path):
+    # A real Ctrl-C just after a part is saved (when renderers used to be torn down by a finaliser,
+    # which swallowed the interrupt and let the collection run on to exit 0).
+    import signal
+
+    starts, seeds = _starts(6)
+    path = tmp_path / "d.npz"
+    returncode, stderr = _interrupt_a_real_collection(path, starts, seeds, signal.SIGINT)
+    assert returncode != 0 and "KeyboardInterrupt" in stderr
     assert not path.exists()
     resumed = collect(path, starts, seeds, horizon=40, config=CONFIG, progress=False)
     fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=40, config=CONFIG, progress=False)
     assert np.array_equal(resumed.images, fresh.images) and np.array_equal(resumed.estimates, fresh.estimates)
+
+
+def test_sigkill_at_random_points_then_a_resume_equals_an_uninterrupted_run(tmp_path):
+    # SIGKILL runs no handler and no finaliser: whatever it leaves (a half-written part's temporary file,
+    # parts of other trajectories) must resume into exactly the uninterrupted collection.
+    import signal
+
+    starts, seeds = _starts(6)
+    path = tmp_path / "d.npz"
+    rng = np.random.default_rng(7)  # seeded: the same kill points on every run
+    for after_parts in (1, 3):
+        returncode, _ = _interrupt_a_real_collection(path, starts, seeds, signal.SIGKILL, after_parts=after_parts,
+                                                     delay=float(rng.uniform(0.0, 0.05)))
+        assert returncode == -signal.SIGKILL and not path.exists()
+    resumed = collect(path, starts, seeds, horizon=40, config=CONFIG, progress=False)
+    fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=40, config=CONFIG, progress=False)
+    assert np.array_equal(resumed.images, fresh.images) and np.array_equal(resumed.estimates, fresh.estimates)
+    assert not (tmp_path / "d.npz.parts").exists()
+
+
+def test_leftovers_of_a_killed_write_are_cleaned_on_resume(tmp_path):
+    # What a SIGKILL during a part's write leaves, made deterministic: a temporary file beside the parts,
+    # and a truncated part. Both are redone; the folder is removed at the end.
+    starts, seeds = _starts(2)
+    path = tmp_path / "d.npz"
+    parts = tmp_path / "d.npz.parts"
+    parts.mkdir()
+    (parts / ".000000.npz.abc123.tmp").write_bytes(b"half a zip")
+    (parts / "000001.npz").write_bytes(b"PK\x03\x04 truncated")
+    resumed = collect(path, starts, seeds, horizon=10, config=CONFIG, progress=False)
+    fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=10, config=CONFIG, progress=False)
+    assert np.array_equal(resumed.images, fresh.images)
+    assert not parts.exists()

@@ -159,3 +159,26 @@ def test_uint8_images_fit_as_code_over_255(sketch_data, options):
     x0 = estimates[:, 0]
     torch.testing.assert_close(from_codes.rollout(x0, None, codes), from_codes.rollout(x0, None, intensities),
                                rtol=0, atol=0)
+
+
+def test_numpy_arrays_are_taken_wherever_tensors_are(known_system, known_data):
+    import numpy as np
+
+    from p2t_torch import OutputFeedbackPolicy, certify
+
+    states, inputs, images, _ = known_data
+    with_tensors = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double().fit(states, inputs, images, ridge=0.1)
+    with_numpy = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double()
+    with_numpy.fit(states.numpy(), inputs.numpy(), images.numpy(), ridge=0.1, max_norm=5.0, gain=known_system.K.numpy())
+    reference = LinearObserver(state_dim=4, obs_dim=40, input_dim=1).double()
+    reference.fit(states, inputs, images, ridge=0.1, max_norm=5.0, gain=known_system.K)
+    assert torch.equal(with_numpy.L, reference.L)
+    rolled = with_tensors.rollout(states[:, 0].numpy(), inputs.numpy(), images.numpy())
+    assert torch.equal(rolled, with_tensors.rollout(states[:, 0], inputs, images))
+    radius = certify(with_tensors, known_system.K).spectral_radius
+    assert certify(with_tensors, known_system.K.numpy()).spectral_radius == radius
+    from_numpy, from_tensors = (OutputFeedbackPolicy(with_tensors, gain) for gain in (known_system.K.numpy(),
+                                                                                       known_system.K))
+    from_numpy.reset(np.zeros((2, 4)))
+    from_tensors.reset(torch.zeros(2, 4, dtype=torch.float64))
+    assert torch.equal(from_numpy.step(images[:2, 1].numpy()), from_tensors.step(images[:2, 1]))
