@@ -19,6 +19,7 @@ from p2t_torch.linalg import gram, integer_gram
 from p2t_torch.validation import check_finite
 
 LEVELS = 255  # a uint8 code c is the intensity c / LEVELS
+CODES_AS_FLOATS_ABOVE = 15.0  # integer-valued floats whose maximum passes 4 bits read as 8-bit frames
 EXACT_ROUNDING_SIZE = 100_000  # K^2 u 255^2 < 0.1 below this: the rounded float64 Gram is exact
 
 
@@ -31,12 +32,15 @@ def check_pixels(tensor: torch.Tensor, name: str) -> torch.Tensor:
 
 
 def check_intensities(tensor: torch.Tensor, name: str) -> torch.Tensor:
-    """Refuse NaN/Inf, and 8-bit codes passed as floats (every value an integer in ``0..255``, some > 1).
+    """Refuse NaN/Inf, and 8-bit codes passed as floats (every value an integer in ``0..255``, the
+    largest above :data:`CODES_AS_FLOATS_ABOVE`).
 
     Floating inputs are intensities or any real-valued features (a linear camera, an encoder's output),
     so values outside ``[0, 1]`` are allowed; what is refused is the one common mistake that would
-    saturate the torques of a policy fitted on intensities: a camera's 0..255 frames cast to float.
-    (``fit`` does not use it: integer-valued features are legitimate regressors.)
+    give a fit an ``L`` scaled by 1/255 and saturate a policy's torques: a camera's 0..255 frames cast to
+    float. ``fit``, ``rollout``, ``forward`` and the policy's ``step`` all refuse it, so a fit and its
+    policy never read the same frames differently. Small integer features (counts, levels up to 15)
+    stay legitimate regressors.
 
     Raises:
         NonFiniteError: NaN or Inf anywhere.
@@ -45,10 +49,16 @@ def check_intensities(tensor: torch.Tensor, name: str) -> torch.Tensor:
     low, high = (float(v) for v in torch.aminmax(tensor.detach()))
     if not (math.isfinite(low) and math.isfinite(high)):
         check_finite(tensor, name)  # raises, naming the first bad index
-    if 1.0 < high <= LEVELS and low >= 0.0 and bool((tensor == tensor.round()).all()):
+    if CODES_AS_FLOATS_ABOVE < high <= LEVELS and low >= 0.0 and bool((tensor == tensor.round()).all()):
         raise OptionError(f"{name}: looks like 8-bit frames (integers 0..{high:.0f}) passed as floats; pass them "
                           f"as uint8 (read as code / 255), or divide them by 255")
     return tensor
+
+
+def check_pixel_values(tensor: torch.Tensor, name: str) -> torch.Tensor:
+    """:func:`check_pixels` (the dtype), then :func:`check_intensities` on floating tensors."""
+    check_pixels(tensor, name)
+    return check_intensities(tensor, name) if tensor.is_floating_point() else tensor
 
 
 def as_intensities(pixels: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:

@@ -11,7 +11,7 @@ from torch import nn
 
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.observers.linear import LinearObserver
-from p2t_torch.pixels import check_intensities, check_pixels
+from p2t_torch.pixels import check_pixel_values
 from p2t_torch.validation import as_tensor, check_finite, check_floating, check_path, check_shape
 
 
@@ -87,9 +87,7 @@ class OutputFeedbackPolicy(nn.Module):
             if self.estimate.shape[0] == 0:
                 raise OptionError("step: no closed loop is running; call reset(initial_estimate) first")
             image = check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
-            check_pixels(image, "image")
-            if image.is_floating_point():
-                check_intensities(image, "image")
+            check_pixel_values(image, "image")
         # pixels.as_intensities inline: TorchScript needs it here, and .to(self.A) also moves the device
         intensities = image.to(self.A) / 255.0 if image.dtype == torch.uint8 else image.to(self.A)
         estimate = self.estimate @ self.A.t() + intensities @ self.L.t() + self.d

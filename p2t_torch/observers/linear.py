@@ -17,7 +17,7 @@ from p2t_torch.linalg import (
     weighted_spectral_norm,
 )
 from p2t_torch.observers.report import FitReport
-from p2t_torch.pixels import as_intensities, check_pixels, gram_path_of
+from p2t_torch.pixels import as_intensities, check_pixel_values, gram_path_of
 from p2t_torch.regression import ObserverProblem, objective
 from p2t_torch.solvers import resolve_solver, solve
 from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
@@ -69,7 +69,7 @@ class LinearObserver(nn.Module):
             ``x̂_{k+1}``, shape ``(B, n)``.
         """
         x = check_floating(check_shape(x, (None, self.state_dim), "x"), "x")
-        y_next = check_pixels(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
+        y_next = check_pixel_values(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
         if u is not None:
             u = check_shape(u, (x.shape[0], self.input_dim), "u")
         elif not self.folded:
@@ -208,7 +208,7 @@ class LinearObserver(nn.Module):
 
     def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
         check_shape(observations, (None, None, self.obs_dim), name)
-        check_pixels(observations, name)
+        check_pixel_values(observations, name)
         batch, horizon, _ = observations.shape
         if horizon < 2:
             raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
