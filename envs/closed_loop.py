@@ -20,6 +20,7 @@ from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from envs.rendering import to_float
 from envs.scoring import Score, outside_limits, score
 from p2t_torch.errors import OptionError
+from p2t_torch.policy import Policy
 from p2t_torch.validation import check_choice, check_int
 
 Observe = Literal["encoders", "pixels"]
@@ -82,7 +83,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
     if not np.isfinite(initial_states).all():
         raise OptionError("initial_states: expected finite numbers, found NaN or Inf")
     check_int(horizon, "horizon", low=2)
-    if not (callable(getattr(policy, "reset", None)) and callable(getattr(policy, "step", None))):
+    if not isinstance(policy, Policy):
         raise OptionError(f"policy: expected an object with reset(x0) and step(observation), found "
                           f"{type(policy).__name__}")
     made_here = envs is None
@@ -166,6 +167,8 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
 
 
 def _policy_dtype(policy) -> torch.dtype:
+    if not isinstance(policy, torch.nn.Module):
+        return torch.float64
     for tensor in list(policy.parameters()) + list(policy.buffers()):
         if tensor.is_floating_point():
             return tensor.dtype

@@ -20,8 +20,6 @@ from envs.rendering import LOOKS, CartPoleRenderer, Look
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_choice, check_int, check_number
 
-GEAR = 10.0  # cartpole.xml: motor gear 10 on ctrl in [-1, 1]
-
 
 @dataclass(frozen=True)
 class PixelCartPoleConfig:
@@ -125,6 +123,8 @@ class PixelCartPole:
         self.substeps = config.substeps
         self.physics = suite.load("cartpole", config.task).physics
         model = self.physics.model
+        # The motor: ctrl in [-1, 1] times its gear (cartpole.xml: 10), so the force limit is the gear.
+        self.force_limit = float(model.actuator_gear[0, 0])
         model.opt.timestep = config.physics_step
         model.body_mass[1:] *= config.mass_scale
         model.body_inertia[1:] *= config.mass_scale
@@ -201,10 +201,10 @@ class PixelCartPole:
             raise OptionError(f"force: expected one finite number (N), found {force!r}") from None
         if not math.isfinite(force):
             raise OptionError(f"force: expected a finite number, found {force!r}")
-        ctrl = max(-1.0, min(1.0, force / GEAR))
-        self.saturated = abs(force) > GEAR
+        ctrl = max(-1.0, min(1.0, force / self.force_limit))
+        self.saturated = abs(force) > self.force_limit
         noise = self.config.force_noise / math.sqrt(self.config.dt) * float(self.rng.standard_normal())
-        self.applied_force = ctrl * GEAR + noise
+        self.applied_force = ctrl * self.force_limit + noise
         self.physics.data.ctrl[:] = ctrl
         self.physics.data.qfrc_applied[0] = noise
         for _ in range(self.substeps):

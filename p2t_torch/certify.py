@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.errors import NotFittedError, ShapeError, UnstableError
+from p2t_torch.errors import NotFittedError, OptionError, ShapeError, UnstableError
 from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
-from p2t_torch.observers.linear import LinearObserver
+from p2t_torch.observers.base import Observer
 from p2t_torch.validation import as_tensor, check_finite, check_floating
 
 
@@ -66,13 +66,15 @@ def certify_dynamics(dynamics: torch.Tensor) -> Certificate:
                        lyapunov_norm=norm, weight=weight)
 
 
-def certify(observer: LinearObserver, gain: torch.Tensor | None = None) -> Certificate:
-    """Certificate of the observer's internal dynamics ``A - B K`` (``A`` when folded).
+def certify(observer: Observer, gain: torch.Tensor | None = None) -> Certificate:
+    """Certificate of any observer's internal dynamics (``A - B K`` of the linear one, ``A`` when folded).
 
     Raises:
         NotFittedError: for an observer that still holds its initial values (never fitted nor trained):
             its ``A = 0`` is trivially stable, which certifies nothing about a policy.
     """
+    if not isinstance(observer, Observer):
+        raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
     try:
         _ = observer.fit_report
     except NotFittedError:

@@ -2,55 +2,71 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
 
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.observers.linear import LinearObserver
+from p2t_torch.observers.base import Observer
 from p2t_torch.pixels import check_pixel_values
 from p2t_torch.validation import as_tensor, check_finite, check_floating, check_path, check_shape
 
 
-class OutputFeedbackPolicy(nn.Module):
-    """Pixels in, torques out: ``x̂_{k+1} = A x̂_k + B u_k + L y_{k+1} + d`` and ``u_{k+1} = -K x̂_{k+1}``.
+@runtime_checkable
+class Policy(Protocol):
+    """What a closed loop runs, teachers and students alike: batched ``reset`` and ``step``.
 
-    In the folded form (``input_dim = 0``) the observer's ``A`` already holds ``A - B K`` and the
-    update is ``x̂_{k+1} = A x̂_k + L y_{k+1} + d``; ``K`` still turns the estimate into the torque.
-    A whole batch of closed loops steps at once. The matrices are copied from the observer as
-    buffers, so the policy is self-contained and scripts with :meth:`export`.
+    ``reset(x̂_0 (B, n)) -> u_0 (B, m)`` starts ``B`` loops; ``step(observation (B, p)) -> u (B, m)``
+    reads the newest observation (pixels for a student, encoder readings for a teacher) and returns the
+    next torques. A policy may expose ``estimate (B, n)``, which a closed loop then records.
+    """
+
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor: ...
+
+    def step(self, observation: torch.Tensor) -> torch.Tensor: ...
+
+
+class OutputFeedbackPolicy(nn.Module):
+    """Pixels in, torques out: ``x̂_{k+1} = observer(x̂_k, u_k, y_{k+1})`` and ``u_{k+1} = -K x̂_{k+1}``.
+
+    Any :class:`~p2t_torch.observers.Observer` drives it; for the linear one the update is
+    ``x̂_{k+1} = A x̂_k + B u_k + L y_{k+1} + d`` (in the folded form, ``input_dim = 0``, the observer's
+    ``A`` already holds ``A - B K`` and ``u`` is not fed back; ``K`` still turns the estimate into the
+    torque). A whole batch of closed loops steps at once. The policy holds a frozen copy of the
+    observer, so it is self-contained (later fits do not change it) and scripts with :meth:`export`.
 
     With a ``limit`` the torque is ``u = clip(-K x̂, -limit, limit)``, and in the unfolded form that
-    clipped torque is what the observer feeds back through ``B``: the actuator's saturation, modelled
-    as the teacher's controller does (fit such an observer on the teacher's clipped commands). The folded
-    form cannot represent saturation: its ``A - B K`` assumes the unclipped ``u``.
+    clipped torque is what the observer feeds back: the actuator's saturation, modelled as the teacher's
+    controller does (fit such an observer on the teacher's clipped commands). The folded form cannot
+    represent saturation: its ``A - B K`` assumes the unclipped ``u``.
 
     Args:
-        observer: a (fitted) :class:`LinearObserver`.
+        observer: a (fitted) observer.
         gain: ``K``, shape ``(m_u, n)``, with ``u = -K x̂``; ``m_u`` must equal ``input_dim`` unless folded.
         limit: actuator limit ``> 0`` on each torque, or ``None``.
     """
 
-    def __init__(self, observer: LinearObserver, gain: torch.Tensor, limit: float | None = None):
+    def __init__(self, observer: Observer, gain: torch.Tensor, limit: float | None = None):
         super().__init__()
-        if not isinstance(observer, LinearObserver):
-            raise OptionError(f"observer: expected a LinearObserver, found {type(observer).__name__}")
+        if not isinstance(observer, Observer):
+            raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
         gain = as_tensor(gain, "gain")
         if gain.ndim != 2:
             raise ShapeError(f"gain: expected a matrix K of shape (m, n), found shape {tuple(gain.shape)}")
         n = observer.state_dim
         controls = gain.shape[0] if observer.folded else observer.input_dim
         gain = check_finite(check_floating(check_shape(gain, (controls, n), "gain"), "gain"), "gain")
-        like = observer.A.detach()
-        self.register_buffer("A", like.clone())
-        self.register_buffer("B", observer.B.detach().clone())
-        self.register_buffer("L", observer.L.detach().clone())
-        self.register_buffer("d", observer.d.detach().clone())
+        self.observer = copy.deepcopy(observer).requires_grad_(False)
+        like = self.observer.parameter_like().detach()
         self.register_buffer("K", gain.detach().to(like).clone())
         self.folded = bool(observer.folded)
+        self.obs_dim = int(observer.obs_dim)
+        self.state_dim = int(n)
         if limit is not None and not (isinstance(limit, int | float) and limit > 0):
             raise OptionError(f"limit: expected a number > 0 or None, found {limit!r}")
         self.limit = float(limit) if limit is not None else math.inf  # a float: TorchScript-friendly
@@ -61,13 +77,13 @@ class OutputFeedbackPolicy(nn.Module):
     def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
         """Start ``B`` closed loops at ``x̂_0``, shape ``(B, n)``; returns the first torques ``-K x̂_0 (B, m)``."""
         if not torch.jit.is_scripting():
-            initial_estimate = check_floating(check_shape(initial_estimate, (None, self.A.shape[0]),
+            initial_estimate = check_floating(check_shape(initial_estimate, (None, self.state_dim),
                                                           "initial_estimate"), "initial_estimate")
             if initial_estimate.shape[0] == 0:
                 raise ShapeError("initial_estimate: expected at least one closed loop, found shape "
                                  f"{tuple(initial_estimate.shape)}")
             check_finite(initial_estimate, "initial_estimate")
-        self.estimate = initial_estimate.to(self.A)
+        self.estimate = initial_estimate.to(self.K)
         self.last_control = self._torque(self.estimate)
         return self.last_control
 
@@ -86,15 +102,12 @@ class OutputFeedbackPolicy(nn.Module):
         if not torch.jit.is_scripting():
             if self.estimate.shape[0] == 0:
                 raise OptionError("step: no closed loop is running; call reset(initial_estimate) first")
-            image = check_shape(image, (self.estimate.shape[0], self.L.shape[1]), "image")
+            image = check_shape(image, (self.estimate.shape[0], self.obs_dim), "image")
             check_pixel_values(image, "image")
-        # pixels.as_intensities inline: TorchScript needs it here, and .to(self.A) also moves the device
-        intensities = image.to(self.A) / 255.0 if image.dtype == torch.uint8 else image.to(self.A)
-        estimate = self.estimate @ self.A.t() + intensities @ self.L.t() + self.d
-        if not self.folded:
-            estimate = estimate + self.last_control @ self.B.t()
-        self.estimate = estimate
-        self.last_control = self._torque(estimate)
+        # pixels.as_intensities inline: TorchScript needs it here, and .to(self.K) also moves the device
+        intensities = image.to(self.K) / 255.0 if image.dtype == torch.uint8 else image.to(self.K)
+        self.estimate = self.observer.advance(self.estimate, self.last_control, intensities)
+        self.last_control = self._torque(self.estimate)
         return self.last_control
 
     def _torque(self, estimate: torch.Tensor) -> torch.Tensor:

@@ -27,10 +27,12 @@ from envs.teachers import lqg_teacher
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
 from p2t_torch.control import linearize
 from p2t_torch.errors import DatasetError, OptionError
-from p2t_torch.linalg import solve_discrete_lyapunov, spectral_radius
+from p2t_torch.linalg import spectral_radius
+from p2t_torch.observers import Observer
+from p2t_torch.stability import closed_loop_matrix, refit_until_certified
 from train.config import ExperimentConfig
 
-FORCE_LIMIT = 10.0  # N: dm-control's motor (gear 10 on [-1, 1])
+FORCE_LIMIT = CartPoleParameters.dm_control().force_limit  # N: dm-control's motor, as the teacher knows it
 # Seeds: training, validation and test starts never share a seed.
 TRAIN_SEED, VALIDATION_SEED, TEST_SEED = 1, 2, 3
 
@@ -74,7 +76,7 @@ def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
 class FittedStudent:
     """A fitted observer with what is needed to run and judge it."""
 
-    observer: LinearObserver
+    observer: Observer
     gain: torch.Tensor
     image_shape: tuple[int, int]
     info: dict
@@ -85,8 +87,9 @@ class FittedStudent:
 
     def save(self, path: Path) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"state_dict": self.observer.state_dict(), "gain": self.gain, "image_shape": list(self.image_shape),
-                    "input_dim": self.observer.input_dim, "info": self.info}, path)
+        torch.save({"spec": self.observer.spec(), "state_dict": self.observer.state_dict(), "gain": self.gain,
+                    "image_shape": list(self.image_shape), "input_dim": self.observer.input_dim, "info": self.info},
+                   path)
         return path
 
     @classmethod
@@ -97,9 +100,14 @@ class FittedStudent:
         try:
             saved = torch.load(path, weights_only=True)
             height, width = saved["image_shape"]
-            observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=saved["input_dim"]).double()
-            observer.load_state_dict(saved["state_dict"])
-        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, pickle.UnpicklingError) as error:
+            state = saved["state_dict"]
+            # Files from before observers saved their own description hold a 4-state linear observer.
+            spec = saved.get("spec") or {"kind": "linear", "state_dim": 4, "obs_dim": height * width,
+                                         "input_dim": saved["input_dim"]}
+            observer = Observer.from_spec(spec).to(next(iter(state.values())).dtype)
+            observer.load_state_dict(state)
+        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
+                pickle.UnpicklingError) as error:
             raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
         return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"])
 
@@ -131,17 +139,9 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance)
         else:
             observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}))
-        refits = 0
-        while variant == "lyapunov" and refits < 3:
-            dynamics = observer.internal_dynamics(None if folded else gain)
-            radius = float(spectral_radius(dynamics))
-            if radius < 1.0:
-                break
-            scaled = dynamics * (0.99 / radius)
-            weight = solve_discrete_lyapunov(scaled, torch.eye(4, dtype=scaled.dtype))
-            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, weight=0.5 * (weight + weight.mT),
-                         **options, **tolerance)
-            refits += 1
+        if variant == "lyapunov":
+            refit_until_certified(observer, states, inputs, images, gain=constraint_gain, max_refits=3,
+                                  **options, **tolerance)
     report = observer.fit_report
     certificate = certify(observer, None if folded else gain)
     info = {"size": size, "variant": variant, "form": form, "l1": l1, "ridge": ridge,
@@ -190,10 +190,8 @@ def linear_analysis(student: FittedStudent, demos: Demonstrations, env: PixelCar
     gain_l = student.observer.L.detach()
     k = student.gain
     internal = student.observer.internal_dynamics(None if student.observer.folded else k)
-    top = torch.cat([a, -b @ k], dim=1)
-    bottom = torch.cat([gain_l @ pixel_map @ a, internal - gain_l @ pixel_map @ b @ k], dim=1)
-    closed = torch.cat([top, bottom], dim=0)
-    error = (torch.eye(4, dtype=a.dtype) - gain_l @ pixel_map) @ a
+    closed = closed_loop_matrix(a, b, k, internal, gain_l, pixel_map)
+    error = (torch.eye(a.shape[0], dtype=a.dtype) - gain_l @ pixel_map) @ a
     eigenvalues = torch.linalg.eigvals(closed)
     return {"closed_loop_radius": float(eigenvalues.abs().max()),
             "closed_loop_eigenvalues": [[float(v.real), float(v.imag)] for v in eigenvalues],

@@ -7,7 +7,7 @@ import time
 import torch
 from torch import nn
 
-from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.errors import OptionError
 from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import (
     project_spectral_ball,
@@ -16,14 +16,16 @@ from p2t_torch.linalg import (
     spectral_radius,
     weighted_spectral_norm,
 )
+from p2t_torch.observers.base import Observer, register_observer
 from p2t_torch.observers.report import FitReport
-from p2t_torch.pixels import as_intensities, check_pixel_values, gram_path_of
+from p2t_torch.pixels import as_intensities, gram_path_of
 from p2t_torch.regression import ObserverProblem, objective
-from p2t_torch.solvers import resolve_solver, solve
-from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
+from p2t_torch.solvers import SOLVERS, solve
+from p2t_torch.validation import check_choice, check_finite, check_floating, check_nonnegative, check_shape
 
 
-class LinearObserver(nn.Module):
+@register_observer("linear")
+class LinearObserver(Observer):
     """``x̂_{k+1} = A x̂_k + B u_k + L y_{k+1} + d``, learned directly from a teacher's estimates.
 
     ``A = (I - LC) A_true`` and ``B = (I - LC) B_true`` in the paper's derivation; here they are free
@@ -40,65 +42,22 @@ class LinearObserver(nn.Module):
     """
 
     def __init__(self, *, state_dim: int, obs_dim: int, input_dim: int = 0):
-        super().__init__()
-        for name, value, low in (("state_dim", state_dim, 1), ("obs_dim", obs_dim, 1), ("input_dim", input_dim, 0)):
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise OptionError(f"{name}: expected an int >= {low}, found {value!r}")
-        self.state_dim, self.obs_dim, self.input_dim = state_dim, obs_dim, input_dim
+        super().__init__(state_dim=state_dim, obs_dim=obs_dim, input_dim=input_dim)
         self.A = nn.Parameter(torch.zeros(state_dim, state_dim))
         self.B = nn.Parameter(torch.zeros(state_dim, input_dim))
         self.L = nn.Parameter(torch.zeros(state_dim, obs_dim))
         self.d = nn.Parameter(torch.zeros(state_dim))
-        self._fit_report: FitReport | None = None
 
-    @property
-    def folded(self) -> bool:
-        """Whether the feedback is folded into ``A`` (``input_dim = 0``)."""
-        return self.input_dim == 0
+    def spec(self) -> dict:
+        return {"kind": self.kind, "state_dim": self.state_dim, "obs_dim": self.obs_dim, "input_dim": self.input_dim}
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor | None, y_next: torch.Tensor) -> torch.Tensor:
-        """One observer step.
-
-        Args:
-            x: estimates ``x̂_k``, shape ``(B, n)``.
-            u: controls ``u_k``, shape ``(B, m)``, or ``None`` in the folded form.
-            y_next: images ``y_{k+1}``, flattened, shape ``(B, p)``: intensities, or ``uint8`` codes
-                (read as ``code / 255``, see :mod:`p2t_torch.pixels`).
-
-        Returns:
-            ``x̂_{k+1}``, shape ``(B, n)``.
-        """
-        x = check_floating(check_shape(x, (None, self.state_dim), "x"), "x")
-        y_next = check_pixel_values(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
-        if u is not None:
-            u = check_shape(u, (x.shape[0], self.input_dim), "u")
-        elif not self.folded:
-            raise OptionError(f"u: required, shape ({x.shape[0]}, {self.input_dim}), since input_dim={self.input_dim}")
-        x_next = x @ self.A.t() + as_intensities(y_next, self.L.dtype) @ self.L.t() + self.d
-        if u is not None:
+    @torch.jit.export
+    def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """``A x + L y + d (+ B u)`` on checked inputs (``y`` intensities of the parameters' dtype)."""
+        x_next = x @ self.A.t() + y_next @ self.L.t() + self.d
+        if self.input_dim > 0:
             x_next = x_next + u @ self.B.t()
         return x_next
-
-    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor) -> torch.Tensor:
-        """Run the observer along trajectories.
-
-        Args:
-            x0: initial estimates, shape ``(B, n)``.
-            inputs: ``u_1..u_{T-1}``, shape ``(B, T-1, m)``, or ``None`` in the folded form.
-            observations: ``y_1..y_T``, shape ``(B, T, p)``; ``y_1`` is not used.
-
-        Returns:
-            ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``.
-        """
-        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
-        batch, horizon = self._check_observations(observations, "observations")
-        x0 = check_shape(x0, (batch, self.state_dim), "x0")
-        inputs = self._check_inputs(inputs, batch, horizon)
-        estimates = [x0]
-        for k in range(horizon - 1):
-            u = inputs[:, k] if inputs is not None else None
-            estimates.append(self(estimates[-1], u, observations[:, k + 1]))
-        return torch.stack(estimates, dim=1)
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
@@ -133,9 +92,9 @@ class LinearObserver(nn.Module):
             ``self``, with :attr:`fit_report` set.
         """
         started = time.perf_counter()
+        check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
         problem, kept = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
                                             max_norm=max_norm, gain=gain, weight=weight)
-        resolve_solver(solver, problem)  # refuse an unknown solver before any work
         solution, solver_name = solve(problem, solver, **solver_options)
         gram_path = gram_path_of(problem.pixel_codes)
         if solver_name.startswith("cvxpy"):
@@ -164,17 +123,6 @@ class LinearObserver(nn.Module):
             gram_path_reason=gram_path.reason,
         )
         return self
-
-    @property
-    def fit_report(self) -> FitReport:
-        """The :class:`FitReport` of the last :meth:`fit`.
-
-        Raises:
-            NotFittedError: before any fit.
-        """
-        if self._fit_report is None:
-            raise NotFittedError("fit_report: this LinearObserver has not been fitted yet; call fit(...) first")
-        return self._fit_report
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
         """``A - B K`` (``A`` when folded or without a gain), shape ``(n, n)``, detached."""
@@ -205,25 +153,6 @@ class LinearObserver(nn.Module):
         return self
 
     # -- input checks ---------------------------------------------------------------------------
-
-    def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
-        check_shape(observations, (None, None, self.obs_dim), name)
-        check_pixel_values(observations, name)
-        batch, horizon, _ = observations.shape
-        if horizon < 2:
-            raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
-        return batch, horizon
-
-    def _check_inputs(self, inputs: torch.Tensor | None, batch: int, horizon: int) -> torch.Tensor | None:
-        if self.folded:
-            if inputs is not None:
-                raise OptionError("inputs: the folded observer (input_dim=0) takes no inputs; pass None")
-            return None
-        if inputs is None:
-            raise OptionError(f"inputs: required, shape ({batch}, {horizon - 1}, {self.input_dim}), "
-                              f"since input_dim={self.input_dim}")
-        inputs = check_shape(inputs, (batch, horizon - 1, self.input_dim), "inputs")
-        return check_floating(inputs, "inputs")
 
     def _check_constraint(self, max_norm, gain, weight) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """The checked ``(gain, weight)`` of a constraint (numpy arrays become tensors)."""

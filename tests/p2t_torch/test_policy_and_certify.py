@@ -37,7 +37,7 @@ def test_policy_checks_its_inputs(known_system):
     policy.reset(torch.zeros(3, 4))
     with pytest.raises(ShapeError, match=r"image: expected shape \(3, 40\), found \(3, 39\)"):
         policy.step(torch.zeros(3, 39))
-    with pytest.raises(OptionError, match="expected a LinearObserver"):
+    with pytest.raises(OptionError, match=r"observer: expected an Observer \(LinearObserver, ...\)"):
         OutputFeedbackPolicy(object(), known_system.K)
 
 

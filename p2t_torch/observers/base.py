@@ -1,0 +1,206 @@
+"""The observer contract: what the policy, the certificate, saving and the closed loops rely on.
+
+Every observer is an ``nn.Module`` mapping an estimate, a control and the next image to the next estimate,
+
+    x̂_{k+1} = observer(x̂_k, u_k, y_{k+1}),
+
+and is fitted on a teacher's demonstrations. A new observer subclasses :class:`Observer`, implements
+the abstract methods below, and registers its kind with :func:`register_observer`; nothing else in the
+library needs to know about it (the policy, ``certify``, saving by :meth:`Observer.spec` and
+``envs.closed_loop`` all go through this contract).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
+
+import torch
+from torch import nn
+
+from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.observers.report import FitReport
+from p2t_torch.pixels import as_intensities, check_pixel_values
+from p2t_torch.validation import check_floating, check_int, check_shape
+
+_REGISTRY: dict[str, type[Observer]] = {}
+ObserverType = TypeVar("ObserverType", bound="type[Observer]")
+
+
+def register_observer(kind: str) -> Callable[[ObserverType], ObserverType]:
+    """Class decorator: save and load observers of this class under ``kind`` (:meth:`Observer.from_spec`)."""
+
+    def register(cls: ObserverType) -> ObserverType:
+        if kind in _REGISTRY and _REGISTRY[kind] is not cls:
+            raise OptionError(f"kind: {kind!r} is already registered by {_REGISTRY[kind].__name__}")
+        cls.kind = kind
+        _REGISTRY[kind] = cls
+        return cls
+
+    return register
+
+
+def registered_observers() -> dict[str, type[Observer]]:
+    """``kind -> class`` of every registered observer."""
+    return dict(_REGISTRY)
+
+
+class Observer(nn.Module):
+    """Base class of the observers: dimensions, checked ``forward``, ``rollout``, the fit report, specs.
+
+    Subclasses implement :meth:`advance` (the update, TorchScript-compatible: the exported policy calls
+    it), :meth:`fit`, :meth:`internal_dynamics` and :meth:`spec`, and call ``super().__init__`` with
+    their dimensions. ``input_dim = 0`` is the folded form (the teacher's feedback inside the dynamics,
+    no control input).
+
+    Attributes:
+        state_dim: ``n``, the estimate's size.
+        obs_dim: ``p``, pixels (or features) per image, flattened row-major.
+        input_dim: ``m``, controls; 0 when folded.
+    """
+
+    kind: ClassVar[str] = ""
+    # Python-side facts, not part of what TorchScript compiles for the exported policy:
+    __jit_ignored_attributes__: ClassVar[list[str]] = ["_fit_report"]
+    __jit_unused_properties__: ClassVar[list[str]] = ["fit_report", "folded"]
+
+    def __init__(self, *, state_dim: int, obs_dim: int, input_dim: int = 0):
+        super().__init__()
+        self.state_dim = check_int(state_dim, "state_dim", low=1)
+        self.obs_dim = check_int(obs_dim, "obs_dim", low=1)
+        self.input_dim = check_int(input_dim, "input_dim", low=0)
+        self._fit_report: FitReport | None = None
+
+    @property
+    def folded(self) -> bool:
+        """Whether the feedback is folded into the dynamics (``input_dim = 0``): no control input."""
+        return self.input_dim == 0
+
+    # -- what each observer implements ------------------------------------------------------------
+
+    def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """The update on checked inputs: ``x (B, n)``, ``u (B, m)`` (ignored when folded), intensities
+        ``y_next (B, p)`` of the parameters' dtype; returns ``x̂_{k+1} (B, n)``. Mark it
+        ``@torch.jit.export`` in a subclass: the exported policy runs it."""
+        raise NotImplementedError
+
+    def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
+            **options) -> Observer:
+        """Fit on ``states (B, T, n)``, ``inputs (B, T-1, m)`` (``None`` when folded) and
+        ``observations (B, T, p)``; returns ``self`` with :attr:`fit_report` set."""
+        raise NotImplementedError
+
+    def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
+        """``M (n', n')``, the policy's own dynamics with ``u = -K x̂`` (what ``certify`` judges), detached."""
+        raise NotImplementedError
+
+    def spec(self) -> dict[str, Any]:
+        """A plain description (``kind`` and constructor arguments) from which :meth:`from_spec` rebuilds
+        this observer (its parameters then load by ``load_state_dict``)."""
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------------
+
+    @staticmethod
+    def from_spec(spec: dict[str, Any]) -> Observer:
+        """A new observer (parameters at their initial values) of the description ``spec``.
+
+        Raises:
+            OptionError: when ``spec`` is not a mapping or names no registered kind.
+        """
+        if not isinstance(spec, dict) or "kind" not in spec:
+            raise OptionError(f"spec: expected a mapping with a 'kind', found {spec!r}")
+        fields = dict(spec)
+        kind = fields.pop("kind")
+        if kind not in _REGISTRY:
+            raise OptionError(f"spec: unknown observer kind {kind!r}; registered: {sorted(_REGISTRY)}")
+        return _REGISTRY[kind].build(**fields)
+
+    @classmethod
+    def build(cls, **fields) -> Observer:
+        """The observer of :meth:`spec`'s fields (default: the constructor's keyword arguments)."""
+        return cls(**fields)
+
+    @property
+    def fit_report(self) -> FitReport:
+        """The :class:`FitReport` of the last :meth:`fit`.
+
+        Raises:
+            NotFittedError: before any fit.
+        """
+        if self._fit_report is None:
+            raise NotFittedError(f"fit_report: this {type(self).__name__} has not been fitted yet; "
+                                 "call fit(...) first")
+        return self._fit_report
+
+    def parameter_like(self) -> torch.Tensor:
+        """A tensor of the observer's dtype and device (its first parameter or buffer)."""
+        for tensor in (*self.parameters(), *self.buffers()):
+            return tensor
+        return torch.zeros(())
+
+    @torch.jit.unused
+    def forward(self, x: torch.Tensor, u: torch.Tensor | None, y_next: torch.Tensor) -> torch.Tensor:
+        """One checked step.
+
+        Args:
+            x: estimates ``x̂_k``, shape ``(B, n)``.
+            u: controls ``u_k``, shape ``(B, m)``, or ``None`` in the folded form.
+            y_next: images ``y_{k+1}``, flattened, shape ``(B, p)``: intensities, or ``uint8`` codes
+                (read as ``code / 255``, see :mod:`p2t_torch.pixels`).
+
+        Returns:
+            ``x̂_{k+1}``, shape ``(B, n)``.
+        """
+        x = check_floating(check_shape(x, (None, self.state_dim), "x"), "x")
+        y_next = check_pixel_values(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
+        if u is not None:
+            u = check_shape(u, (x.shape[0], self.input_dim), "u")
+        elif not self.folded:
+            raise OptionError(f"u: required, shape ({x.shape[0]}, {self.input_dim}), since input_dim={self.input_dim}")
+        like = self.parameter_like()
+        if u is None:
+            u = x.new_zeros(x.shape[0], 0)
+        return self.advance(x, u, as_intensities(y_next, like.dtype))
+
+    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor) -> torch.Tensor:
+        """Run the observer along trajectories.
+
+        Args:
+            x0: initial estimates, shape ``(B, n)``.
+            inputs: ``u_1..u_{T-1}``, shape ``(B, T-1, m)``, or ``None`` in the folded form.
+            observations: ``y_1..y_T``, shape ``(B, T, p)``; ``y_1`` is not used.
+
+        Returns:
+            ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``.
+        """
+        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
+        batch, horizon = self._check_observations(observations, "observations")
+        x0 = check_shape(x0, (batch, self.state_dim), "x0")
+        inputs = self._check_inputs(inputs, batch, horizon)
+        estimates = [x0]
+        for k in range(horizon - 1):
+            u = inputs[:, k] if inputs is not None else None
+            estimates.append(self(estimates[-1], u, observations[:, k + 1]))
+        return torch.stack(estimates, dim=1)
+
+    # -- input checks shared by subclasses -------------------------------------------------------
+
+    def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
+        check_shape(observations, (None, None, self.obs_dim), name)
+        check_pixel_values(observations, name)
+        batch, horizon, _ = observations.shape
+        if horizon < 2:
+            raise OptionError(f"{name}: trajectories need T >= 2 steps, found T={horizon}")
+        return batch, horizon
+
+    def _check_inputs(self, inputs: torch.Tensor | None, batch: int, horizon: int) -> torch.Tensor | None:
+        if self.folded:
+            if inputs is not None:
+                raise OptionError("inputs: the folded observer (input_dim=0) takes no inputs; pass None")
+            return None
+        if inputs is None:
+            raise OptionError(f"inputs: required, shape ({batch}, {horizon - 1}, {self.input_dim}), "
+                              f"since input_dim={self.input_dim}")
+        inputs = check_shape(inputs, (batch, horizon - 1, self.input_dim), "inputs")
+        return check_floating(inputs, "inputs")
