@@ -104,7 +104,7 @@ class FittedStudent:
             # Files from before observers saved their own description hold a 4-state linear observer.
             spec = saved.get("spec") or {"kind": "linear", "state_dim": 4, "obs_dim": height * width,
                                          "input_dim": saved["input_dim"]}
-            observer = Observer.from_spec(spec).to(next(iter(state.values())).dtype)
+            observer = Observer.from_spec(spec).to(next(v.dtype for v in state.values() if v.is_floating_point()))
             observer.load_state_dict(state)
         except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
                 pickle.UnpicklingError) as error:

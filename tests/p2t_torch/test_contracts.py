@@ -3,15 +3,20 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 import torch
 
-from p2t_torch import LinearObserver, OutputFeedbackPolicy
+from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch.observers import Observer
+from tests.observer_for_tests import PixelSubsetObserver
 
 OBSERVER_FACTORIES = {
     "linear": lambda: LinearObserver(state_dim=4, obs_dim=30, input_dim=1),
     "linear-folded": lambda: LinearObserver(state_dim=4, obs_dim=30),
+    "test-pixel-subset": lambda: PixelSubsetObserver(state_dim=4, obs_dim=30, input_dim=1,
+                                                     pixels=list(range(0, 30, 3))),
 }
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -38,7 +43,7 @@ def test_shapes_dtype_and_device(name, dtype, device):
     rolled = observer.rollout(states[:, 0], inputs, images)
     assert rolled.shape == (3, 5, 4) and rolled.dtype == dtype and rolled.device.type == device
     observer.fit(states, inputs, images, ridge=0.1)
-    assert observer.A.dtype == dtype and observer.A.device.type == device
+    assert observer.parameter_like().dtype == dtype and observer.parameter_like().device.type == device
     step = observer(states[:, 0], inputs[:, 0] if inputs is not None else None, images[:, 1])
     assert step.shape == (3, 4)
 
@@ -58,9 +63,12 @@ def test_state_dict_round_trip_in_a_new_process(name, tmp_path):
     states, inputs, images = _inputs(observer, dtype=torch.float64)
     torch.save({"states": states, "inputs": inputs, "images": images}, tmp_path / "data.pt")
     script = textwrap.dedent(f"""
+        import sys
         import torch
-        from p2t_torch import LinearObserver
-        observer = LinearObserver(state_dim=4, obs_dim=30, input_dim={observer.input_dim}).double()
+        sys.path.insert(0, "{Path(__file__).resolve().parents[2]}")
+        import tests.observer_for_tests  # registers the test observer's kind
+        from p2t_torch.observers import Observer
+        observer = Observer.from_spec({observer.spec()!r}).double()
         observer.load_state_dict(torch.load("{tmp_path}/observer.pt"))
         data = torch.load("{tmp_path}/data.pt")
         torch.save(observer.rollout(data["states"][:, 0], data["inputs"], data["images"]), "{tmp_path}/out.pt")
@@ -97,3 +105,35 @@ def test_exported_policy_gives_the_same_torques_without_the_package(name, tmp_pa
     """)
     subprocess.run([sys.executable, "-W", "ignore", "-c", script], check=True)
     torch.testing.assert_close(torch.load(tmp_path / "torques.pt"), torch.stack(torques), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_certify_saving_and_closed_loops_take_any_observer(name, tmp_path):
+    import numpy as np
+
+    from envs.closed_loop import run_closed_loop
+    from envs.pixel_cartpole import PixelCartPoleConfig
+    from train.pipeline import FittedStudent
+
+    observer = _fitted(name)
+    gain = torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64)
+    certificate = certify(observer, None if observer.folded else gain)
+    expected = float(torch.linalg.eigvals(observer.internal_dynamics(None if observer.folded else gain)).abs().max())
+    assert certificate.spectral_radius == pytest.approx(expected, rel=1e-12)
+    student = FittedStudent(observer=observer, gain=gain, image_shape=(5, 6), info={"size": 4})
+    loaded = FittedStudent.load(student.save(tmp_path / "student.pt"))
+    assert type(loaded.observer) is type(observer) and loaded.observer.spec() == observer.spec()
+    for key, value in observer.state_dict().items():
+        assert torch.equal(loaded.observer.state_dict()[key], value), key
+    loops = run_closed_loop(loaded.policy(), np.zeros((2, 4)), [0, 1], config=PixelCartPoleConfig(height=5, width=6),
+                            horizon=31, stop_outside=False)
+    again = run_closed_loop(student.policy(), np.zeros((2, 4)), [0, 1], config=PixelCartPoleConfig(height=5, width=6),
+                            horizon=31, stop_outside=False)
+    assert loops.states.shape == (2, 31, 4) and np.array_equal(loops.states, again.states)
+
+
+def test_an_unknown_kind_is_refused_by_name():
+    from p2t_torch.errors import OptionError
+
+    with pytest.raises(OptionError, match=r"spec: unknown observer kind 'koopman-v9'; registered: \[.*'linear'"):
+        Observer.from_spec({"kind": "koopman-v9", "state_dim": 4})
