@@ -68,15 +68,16 @@ def fit_once(estimates, images):
         from p2t_torch.regression import objective
         from p2t_torch.solvers.conic import solve_cvxpy
         start = time.perf_counter()
-        problem, _ = observer._build_problem(estimates, None, images, l1=options["l1"], ridge=0.0,
+        problem, _, _ = observer._build_problem(estimates, None, images, l1=options["l1"], ridge=0.0,
                                              max_norm=options["max_norm"], gain=None, weight=None)
         every_pixel = images[:, 1:].reshape(problem.num_samples, -1)
-        problem = dataclasses.replace(problem, pixels=as_intensities(every_pixel, torch.float64), pixel_codes=None)
+        problem = dataclasses.replace(problem, pixels=dataclasses.replace(
+            problem.pixels, values=as_intensities(every_pixel, torch.float64), codes=None))
         solution = solve_cvxpy(problem, backend="SCS", tol=options["tol"])
         return observer, dict(solver="cvxpy-scs (all pixels)", objective=objective(problem, solution),
                               iterations=solution.iterations, seconds=time.perf_counter() - start,
-                              spectral_norm=float(spectral_norm(solution.A)), gap=None,
-                              kept_pixels=problem.pixels.shape[1])
+                              spectral_norm=float(spectral_norm(solution.coefficients["states"])), gap=None,
+                              kept_pixels=problem.pixels.values.shape[1])
     observer.fit(estimates, None, images, solver=case["solver"], **options)
     return observer, observer.fit_report.as_dict()
 

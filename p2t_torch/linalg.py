@@ -128,6 +128,20 @@ def spd_power(matrix: torch.Tensor, power: float) -> torch.Tensor:
     return (vectors * eigenvalues.pow(power)) @ vectors.mT
 
 
+def project_weighted_ball(matrix: torch.Tensor, radius: float, weight: torch.Tensor | None = None,
+                          offset: torch.Tensor | None = None) -> torch.Tensor:
+    """``offset + P^{-1/2} clip(P^{1/2} (matrix - offset) P^{-1/2}) P^{1/2}``: the nearest point (in the
+    weighted metric) with ``||P^{1/2} (X - offset) P^{-1/2}||_2 <= radius``; ``P = weight`` (default ``I``),
+    ``offset`` default 0 (the linear observer's ``B K``: it constrains ``A - B K``)."""
+    shifted = matrix if offset is None else matrix - offset
+    if weight is None:
+        projected = project_spectral_ball(shifted, radius)
+    else:
+        sqrt_w, inv_sqrt_w = spd_power(weight, 0.5), spd_power(weight, -0.5)
+        projected = inv_sqrt_w @ project_spectral_ball(sqrt_w @ shifted @ inv_sqrt_w, radius) @ sqrt_w
+    return projected if offset is None else projected + offset
+
+
 def weighted_spectral_norm(matrix: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     """``||P^{1/2} M P^{-1/2}||_2`` for ``M (n, n)`` and positive-definite ``P (n, n)``."""
     return spectral_norm(spd_power(weight, 0.5) @ matrix @ spd_power(weight, -0.5))

@@ -96,3 +96,32 @@ def gram_path_of(codes: torch.Tensor | None) -> GramPath:
     if codes is None:
         return GramPath("float64", "floating-point frames: float64 product of the intensities")
     return resolve_gram_path("auto", codes.device)
+
+
+def varying_pixels(images: torch.Tensor, chunk_bytes: int = 1 << 20) -> torch.Tensor | None:
+    """Mask ``(p,)`` of the pixels of ``images (B, T, p)`` that change anywhere; ``None`` if any is NaN/Inf.
+
+    One pass over the data: per pixel, ``spread = max |y - y_ref|`` against the first frame, in blocks
+    of about ``chunk_bytes`` (whole trajectories when they are small, else runs of frames) so that the
+    difference stays in cache: about 1.5x faster than a max pass and a min pass. ``x - y = 0`` exactly
+    iff ``x = y`` in IEEE arithmetic, and NaN/Inf carry into ``spread``, so finiteness costs nothing.
+    Only when ``spread`` is not finite (a NaN/Inf, or a difference that overflows) are the exact max
+    and min taken. On ``uint8`` codes the difference wraps modulo 256, which is still 0 iff ``x = y``.
+    """
+    batch, horizon, width = images.shape
+    reference = images[0, 0]
+    frame_bytes = max(width * images.element_size(), 1)
+    group = max(1, chunk_bytes // (horizon * frame_bytes))
+    frames = horizon if group > 1 else max(1, chunk_bytes // frame_bytes)
+    spread = images.new_zeros(width)
+    for start in range(0, batch, group):
+        for first in range(0, horizon, frames):
+            block = images[start:start + group, first:first + frames]
+            spread = torch.maximum(spread, (block - reference).abs_().flatten(0, 1).amax(dim=0))
+    if bool(torch.isfinite(spread).all()):
+        return spread > 0
+    highest = images.amax(dim=1).amax(dim=0)
+    lowest = images.amin(dim=1).amin(dim=0)
+    if not (bool(torch.isfinite(highest).all()) and bool(torch.isfinite(lowest).all())):
+        return None
+    return highest != lowest

@@ -18,8 +18,8 @@ from p2t_torch.linalg import (
 )
 from p2t_torch.observers.base import Observer, register_observer
 from p2t_torch.observers.report import FitReport
-from p2t_torch.pixels import as_intensities, gram_path_of
-from p2t_torch.regression import ObserverProblem, objective
+from p2t_torch.pixels import as_intensities, gram_path_of, varying_pixels
+from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors, objective
 from p2t_torch.solvers import SOLVERS, solve
 from p2t_torch.validation import check_choice, check_finite, check_floating, check_nonnegative, check_shape
 
@@ -93,19 +93,20 @@ class LinearObserver(Observer):
         """
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
-        problem, kept = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
-                                            max_norm=max_norm, gain=gain, weight=weight)
+        problem, kept, gain = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
+                                                  max_norm=max_norm, gain=gain, weight=weight)
         solution, solver_name = solve(problem, solver, **solver_options)
-        gram_path = gram_path_of(problem.pixel_codes)
+        gram_path = gram_path_of(problem.pixels.codes)
         if solver_name.startswith("cvxpy"):
             gram_path = GramPath("none", "cvxpy forms no pixel Gram")
-        full_l = solution.L.new_zeros(self.state_dim, self.obs_dim)
-        full_l[:, kept] = solution.L
+        a, b = solution.coefficients["states"], solution.coefficients["inputs"]
+        full_l = solution.pixels.new_zeros(self.state_dim, self.obs_dim)
+        full_l[:, kept] = solution.pixels
         with torch.no_grad():
-            fitted = ((self.A, solution.A), (self.B, solution.B), (self.L, full_l), (self.d, solution.d))
+            fitted = ((self.A, a), (self.B, b), (self.L, full_l), (self.d, solution.coefficients["offset"][:, 0]))
             for parameter, value in fitted:
                 parameter.copy_(value.to(parameter))
-        dynamics = solution.A - solution.B @ problem.gain_or_zero()
+        dynamics = a - b @ (gain if gain is not None else a.new_zeros(self.input_dim, self.state_dim))
         self._fit_report = FitReport(
             solver=solver_name,
             objective=objective(problem, solution),
@@ -113,7 +114,8 @@ class LinearObserver(Observer):
             seconds=time.perf_counter() - started,
             spectral_norm=float(spectral_norm(dynamics)),
             spectral_radius=float(spectral_radius(dynamics)),
-            weighted_norm=float(weighted_spectral_norm(dynamics, problem.weight)) if weight is not None else None,
+            weighted_norm=(float(weighted_spectral_norm(dynamics, problem.constraint.weight)) if weight is not None
+                           else None),
             max_norm=max_norm,
             gap=solution.gap,
             converged=solution.converged,
@@ -201,45 +203,18 @@ class LinearObserver(Observer):
         kept_index = kept.nonzero().squeeze(1)
         kept_images = torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
         kept_images = kept_images.reshape(batch * (horizon - 1), -1)
-        problem = ObserverProblem(
-            states=states[:, :-1].reshape(-1, n).to(**work),
-            inputs=(inputs.reshape(-1, m).to(**work) if inputs is not None
-                    else torch.zeros(batch * (horizon - 1), 0, **work)),
-            pixels=as_intensities(kept_images, torch.float64),
-            pixel_codes=kept_images if kept_images.dtype == torch.uint8 else None,
-            targets=states[:, 1:].reshape(-1, n).to(**work),
-            l1=l1, ridge=ridge,
-            max_norm=float(max_norm) if max_norm is not None else None,
-            gain=gain.to(**work) if gain is not None else None,
-            weight=weight.to(**work) if weight is not None else None,
-        )
-        return problem, kept
-
-
-def varying_pixels(images: torch.Tensor, chunk_bytes: int = 1 << 20) -> torch.Tensor | None:
-    """Mask ``(p,)`` of the pixels of ``images (B, T, p)`` that change anywhere; ``None`` if any is NaN/Inf.
-
-    One pass over the data: per pixel, ``spread = max |y - y_ref|`` against the first frame, in blocks
-    of about ``chunk_bytes`` (whole trajectories when they are small, else runs of frames) so that the
-    difference stays in cache: about 1.5x faster than a max pass and a min pass. ``x - y = 0`` exactly
-    iff ``x = y`` in IEEE arithmetic, and NaN/Inf carry into ``spread``, so finiteness costs nothing.
-    Only when ``spread`` is not finite (a NaN/Inf, or a difference that overflows) are the exact max
-    and min taken. On ``uint8`` codes the difference wraps modulo 256, which is still 0 iff ``x = y``.
-    """
-    batch, horizon, width = images.shape
-    reference = images[0, 0]
-    frame_bytes = max(width * images.element_size(), 1)
-    group = max(1, chunk_bytes // (horizon * frame_bytes))
-    frames = horizon if group > 1 else max(1, chunk_bytes // frame_bytes)
-    spread = images.new_zeros(width)
-    for start in range(0, batch, group):
-        for first in range(0, horizon, frames):
-            block = images[start:start + group, first:first + frames]
-            spread = torch.maximum(spread, (block - reference).abs_().flatten(0, 1).amax(dim=0))
-    if bool(torch.isfinite(spread).all()):
-        return spread > 0
-    highest = images.amax(dim=1).amax(dim=0)
-    lowest = images.amin(dim=1).amin(dim=0)
-    if not (bool(torch.isfinite(highest).all()) and bool(torch.isfinite(lowest).all())):
-        return None
-    return highest != lowest
+        regressors = states[:, :-1].reshape(-1, n).to(**work)
+        blocks = [Regressors("states", regressors),
+                  Regressors("inputs", inputs.reshape(-1, m).to(**work) if inputs is not None
+                             else torch.zeros(batch * (horizon - 1), 0, **work)),
+                  Regressors("offset", regressors.new_ones(regressors.shape[0], 1))]
+        constraint = None
+        if max_norm is not None:  # ||P^{1/2} (A - B K) P^{-1/2}||_2 <= r: the "states" block less "inputs" K
+            constraint = BallConstraint(block="states", radius=float(max_norm),
+                                        weight=weight.to(**work) if weight is not None else None,
+                                        feedback={"inputs": gain.to(**work)} if gain is not None else {})
+        pixels = PixelBlock(values=as_intensities(kept_images, torch.float64),
+                            codes=kept_images if kept_images.dtype == torch.uint8 else None, l1=l1, ridge=ridge)
+        problem = RegressionProblem(targets=states[:, 1:].reshape(-1, n).to(**work), blocks=blocks, pixels=pixels,
+                                    constraint=constraint)
+        return problem, kept, (gain.to(**work) if gain is not None else None)

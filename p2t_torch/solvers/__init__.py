@@ -1,4 +1,4 @@
-"""Solvers of :class:`~p2t_torch.regression.ObserverProblem`; the choice is resolved here only.
+"""Solvers of :class:`~p2t_torch.regression.RegressionProblem`, registered as data; the choice is resolved here only.
 
 - ``"lstsq"``: exact closed form, for ``l1 = 0`` without a constraint.
 - ``"fista"``: accelerated proximal gradient with exact projection, stopped on the duality gap.
@@ -10,29 +10,51 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Literal
 
 from p2t_torch.errors import OptionError
-from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.admm import solve_admm
 from p2t_torch.solvers.closed_form import solve_closed_form
 from p2t_torch.solvers.conic import solve_cvxpy
 from p2t_torch.solvers.fista import solve_fista
 from p2t_torch.validation import check_choice, check_int, check_number
 
+
+@dataclass(frozen=True)
+class Solver:
+    """A registered solver: the function and the options it accepts (anything else is refused)."""
+
+    run: Callable[..., RegressionSolution]
+    options: frozenset[str]
+
+
+ITERATIVE = frozenset({"tol", "max_iter", "check_every"})
+REGISTRY: dict[str, Solver] = {
+    "lstsq": Solver(solve_closed_form, frozenset()),
+    "fista": Solver(solve_fista, ITERATIVE),
+    "admm": Solver(solve_admm, ITERATIVE | {"rho", "relaxation"}),
+    "cvxpy-scs": Solver(lambda problem, **options: solve_cvxpy(problem, backend="SCS", **options),
+                        frozenset({"tol", "verbose"})),
+    "cvxpy-clarabel": Solver(lambda problem, **options: solve_cvxpy(problem, backend="CLARABEL", **options),
+                             frozenset({"tol", "verbose"})),
+}
+ALIASES = {"cvxpy": "cvxpy-clarabel"}
 SolverName = Literal["auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel"]
-SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "admm", "cvxpy", "cvxpy-scs", "cvxpy-clarabel")
+SOLVERS: tuple[str, ...] = ("auto", "lstsq", "fista", "admm", *ALIASES, "cvxpy-scs", "cvxpy-clarabel")
 
 
-def resolve_solver(solver: str, problem: ObserverProblem) -> str:
+def resolve_solver(solver: str, problem: RegressionProblem) -> str:
     """The concrete solver that ``solver`` names for ``problem`` (``"auto"`` resolved)."""
     check_choice(solver, SOLVERS, "solver")
     if solver == "auto":
-        return "lstsq" if problem.l1 == 0 and problem.max_norm is None else "admm"
-    return "cvxpy-clarabel" if solver == "cvxpy" else solver
+        return "lstsq" if problem.l1 == 0 and problem.constraint is None else "admm"
+    return ALIASES.get(solver, solver)
 
 
-def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[ObserverSolution, str]:
+def solve(problem: RegressionProblem, solver: str = "auto", **options) -> tuple[RegressionSolution, str]:
     """Solve ``problem`` with ``solver``; returns the solution and the concrete solver's name.
 
     ``options`` go to the solver: ``tol``, ``max_iter``, ``check_every`` for FISTA and ADMM (plus
@@ -40,21 +62,9 @@ def solve(problem: ObserverProblem, solver: str = "auto", **options) -> tuple[Ob
     """
     name = resolve_solver(solver, problem)
     check_options(options)
-    if name == "lstsq":
-        raise_unknown(options, name)
-        return solve_closed_form(problem), name
-    if name == "fista":
-        allowed = {"tol", "max_iter", "check_every"}
-        raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
-        return solve_fista(problem, **options), name
-    if name == "admm":
-        allowed = {"tol", "max_iter", "check_every", "rho", "relaxation"}
-        raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
-        return solve_admm(problem, **options), name
-    allowed = {"tol", "verbose"}
-    raise_unknown({k: v for k, v in options.items() if k not in allowed}, name)
-    backend = "SCS" if name == "cvxpy-scs" else "CLARABEL"
-    return solve_cvxpy(problem, backend=backend, **options), name
+    entry = REGISTRY[name]
+    raise_unknown({key: value for key, value in options.items() if key not in entry.options}, name)
+    return entry.run(problem, **options), name
 
 
 def check_options(options: dict) -> None:
@@ -79,5 +89,5 @@ def raise_unknown(options: dict, name: str) -> None:
         raise OptionError(f"solver '{name}' does not take option(s) {sorted(options)}")
 
 
-__all__ = ["SOLVERS", "SolverName", "resolve_solver", "solve", "solve_admm", "solve_closed_form", "solve_cvxpy",
-           "solve_fista"]
+__all__ = ["REGISTRY", "SOLVERS", "Solver", "SolverName", "resolve_solver", "solve", "solve_admm",
+           "solve_closed_form", "solve_cvxpy", "solve_fista"]

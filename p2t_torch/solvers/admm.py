@@ -27,9 +27,9 @@ import warnings
 
 import torch
 
-from p2t_torch.regression import ObserverProblem, ObserverSolution
+from p2t_torch.regression import RegressionProblem, RegressionSolution
+from p2t_torch.solvers.ball_only import solve_ball_only
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
-from p2t_torch.solvers.fista import solve_ball_only
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
@@ -126,8 +126,8 @@ class _ThetaStep:
         return s, gain_l
 
 
-def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
-               rho: float | None = None, relaxation: float = 1.8) -> ObserverSolution:
+def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
+               rho: float | None = None, relaxation: float = 1.8) -> RegressionSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
 
     The warm start θ0 is the θ-step from zero with a tiny penalty (``1e-6`` of the mean squared pixel):
@@ -142,14 +142,14 @@ def solve_admm(problem: ObserverProblem, *, tol: float = 1e-3, max_iter: int = 2
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
-    if problem.l1 == 0 and problem.max_norm is None:
+    if problem.l1 == 0 and problem.constraint is None:
         return dataclasses.replace(solve_closed_form(problem), gap=0.0)
     if problem.l1 == 0:  # exact reduction to S alone: n^2 variables
         return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)
-    pixels = problem.pixels
+    pixels = problem.pixels.values
     tiny = 1e-6 * reduced.pixels_sq_sum() / max(pixels.shape[1], 1) + 1e-12
-    n, k_state = problem.state_dim, reduced.states.shape[1]
+    n, k_state = problem.target_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
     start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)
     if rho is None:

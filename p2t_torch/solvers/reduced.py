@@ -1,11 +1,12 @@
 """The penalised part of the observer regression, with the free blocks projected out exactly.
 
-Shared by the iterative solvers (FISTA, ADMM). With the constraint
-``||P^{1/2} (A - B K) P^{-1/2}||_2 <= r`` the variables are ``S = P^{1/2} (A - B K) P^{-1/2}``, where the
-feasible set is a plain spectral-norm ball (exact projection: clip the singular values). Since
-``A x + B u = M x + B (u + K x)`` with ``M = A - B K = P^{-1/2} S P^{1/2}``, the regressors of the free
-blocks ``B, d`` (and ``A`` when unconstrained) are projected out (Frisch-Waugh-Lovell, ``Π = I - U U^T``)
-and the iteration runs on the penalised blocks ``(S, L)`` only::
+Shared by the iterative solvers (FISTA, ADMM), on a :class:`~p2t_torch.regression.RegressionProblem`.
+With the constraint ``||P^{1/2} M P^{-1/2}||_2 <= r`` the variables are ``S = P^{1/2} M P^{-1/2}``, where
+the feasible set is a plain spectral-norm ball (exact projection: clip the singular values). The free
+blocks (shifted by their feedback, see :meth:`~p2t_torch.regression.RegressionProblem.free_blocks`; for
+the linear observer ``A x + B u = M x + B (u + K x)``) are projected out (Frisch-Waugh-Lovell,
+``Π = I - U U^T``) and the iteration runs on the penalised blocks ``(S, L)`` only, ``X`` the constrained
+block's regressors::
 
     F(S, L) = ||Π (X M^T + Y L^T - T)||_F^2 + ridge ||L||_F^2 + l1 ||L||_1,   ||S||_2 <= r
 
@@ -25,8 +26,7 @@ import torch
 
 from p2t_torch.errors import OptionError
 from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
-from p2t_torch.regression import ObserverProblem, ObserverSolution
-from p2t_torch.solvers.closed_form import ones_column
+from p2t_torch.regression import RegressionProblem, RegressionSolution, projected_kernel, with_constrained
 
 
 @dataclasses.dataclass
@@ -37,11 +37,12 @@ class Metric:
     inv_sqrt_weight: torch.Tensor  # P^{-1/2}
 
     @classmethod
-    def of(cls, problem: ObserverProblem) -> Metric:
-        if problem.weight is None:
-            eye = torch.eye(problem.state_dim, dtype=problem.states.dtype, device=problem.states.device)
+    def of(cls, problem: RegressionProblem) -> Metric:
+        weight = problem.constraint.weight if problem.constraint is not None else None
+        if weight is None:
+            eye = torch.eye(problem.target_dim, dtype=problem.targets.dtype, device=problem.targets.device)
             return cls(eye, eye, identity=True)
-        return cls(spd_power(problem.weight, 0.5), spd_power(problem.weight, -0.5))
+        return cls(spd_power(weight, 0.5), spd_power(weight, -0.5))
 
     identity: bool = False  # P = I: every map below is the identity
 
@@ -54,15 +55,6 @@ class Metric:
     def pull_back(self, grad_m: torch.Tensor) -> torch.Tensor:
         """Gradient in ``S`` from the gradient in ``M``: ``P^{-1/2} G P^{1/2}``."""
         return grad_m if self.identity else self.inv_sqrt_weight @ grad_m @ self.sqrt_weight
-
-
-def free_regressors(problem: ObserverProblem) -> torch.Tensor:
-    """``[u + K x, 1]`` when constrained (``A = M + B K``), else ``[x, u, 1]``; shape ``(N, f)``."""
-    one = ones_column(problem.states)
-    if problem.max_norm is not None:
-        shifted_inputs = problem.inputs + problem.states @ problem.gain_or_zero().mT
-        return torch.cat([shifted_inputs, one], dim=1)
-    return torch.cat([problem.states, problem.inputs, one], dim=1)
 
 
 def soft_threshold(values: torch.Tensor, threshold: float) -> torch.Tensor:
@@ -94,20 +86,21 @@ class ReducedProblem:
     cheaper by :func:`pixel_space_is_cheaper`.
     """
 
-    def __init__(self, problem: ObserverProblem, space: str = "auto"):
+    def __init__(self, problem: RegressionProblem, space: str = "auto"):
         self.problem = problem
         self.metric = Metric.of(problem)
-        self.constrained = problem.max_norm is not None
-        self.radius = float(problem.max_norm) if self.constrained else 0.0
+        self.constrained = problem.constraint is not None
+        self.radius = float(problem.constraint.radius) if self.constrained else 0.0
         self.l1, self.ridge = problem.l1, problem.ridge
-        self.basis = orthonormal_range(free_regressors(problem))  # U (N, r)
+        self.basis = orthonormal_range(problem.free_regressors())  # U (N, r)
         project = lambda v: v - self.basis @ (self.basis.mT @ v)  # noqa: E731 - Π v
-        self.pixels = problem.pixels  # Y (N, q)
+        self.pixels = problem.pixels.values  # Y (N, q)
         targets = project(problem.targets)  # Π T
-        self.targets_sq_rows = targets.square().sum(dim=0)  # ||Π T_i||^2 per state component (n,)
+        self.targets_sq_rows = targets.square().sum(dim=0)  # ||Π T_i||^2 per target component (n,)
         self.targets_sq = float(self.targets_sq_rows.sum())
-        n = problem.state_dim
-        self.states = project(problem.states) if self.constrained else problem.states.new_zeros(problem.num_samples, 0)
+        n = problem.target_dim
+        self.states = (project(problem.constrained_regressors()) if self.constrained
+                       else problem.targets.new_zeros(problem.num_samples, 0))
         k = self.states.shape[1]
         products = self.pixels.mT @ torch.cat([targets, self.states, self.basis], dim=1)  # one pass over Y
         self.cross_l = products[:, :n].mT.contiguous()  # (Y^T Π T)^T (n, q)
@@ -120,18 +113,14 @@ class ReducedProblem:
         if space not in ("auto", "pixel", "sample"):
             raise OptionError(f"space: expected 'auto', 'pixel' or 'sample', found {space!r}")
         if space == "pixel" or (space == "auto" and pixel_space_is_cheaper(num_samples, width, n)):
-            self.gram_ll = problem.pixel_gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
+            self.gram_ll = problem.pixels.gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
         self.state_dim = n
         self._sample_kernel: torch.Tensor | None = None
 
     def sample_kernel(self) -> torch.Tensor:
         """``Π Y Y^T Π (N, N)``, formed on first use and kept: every ``ρ`` of ADMM factorises it again."""
         if self._sample_kernel is None:
-            basis = self.basis
-            outer = self.problem.pixel_gram(outer=True)
-            outer_u = outer @ basis
-            self._sample_kernel = (outer - basis @ outer_u.mT - outer_u @ basis.mT
-                                   + basis @ (basis.mT @ outer_u) @ basis.mT)
+            self._sample_kernel = projected_kernel(self.problem.pixels.gram(outer=True), self.basis)
         return self._sample_kernel
 
     def pixels_sq_sum(self) -> float:
@@ -247,26 +236,25 @@ class ReducedProblem:
             s = project_spectral_ball(s, self.radius)
         return s, soft_threshold(gain_l, step * self.l1)
 
-    def start(self, warm: ObserverSolution) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(S, L)`` of a warm start (an unconstrained fit)."""
+    def start(self, warm: RegressionSolution) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(S, L)`` of a warm start (a fit of the relaxed problem)."""
         n = self.state_dim
         if not self.constrained:
-            return warm.L.new_zeros(n, 0), warm.L
-        return self.metric.to_scaled(warm.A - warm.B @ self.problem.gain_or_zero()), warm.L
+            return warm.pixels.new_zeros(n, 0), warm.pixels
+        return self.metric.to_scaled(warm.constrained_matrix(self.problem)), warm.pixels
 
     def recover(self, s: torch.Tensor, gain_l: torch.Tensor, *, iterations: int, gap: float,
-                converged: bool) -> ObserverSolution:
-        """Least-squares ``B, d`` (and ``A`` when unconstrained) given the penalised blocks."""
+                converged: bool) -> RegressionSolution:
+        """Least-squares free blocks given the penalised ones (and ``M``, mapped back through the feedback)."""
         problem = self.problem
-        n, m = problem.state_dim, problem.input_dim
-        remainder = problem.targets - problem.pixels @ gain_l.mT
+        facts = dict(iterations=iterations, gap=gap, converged=converged)
+        remainder = problem.targets - problem.pixels.values @ gain_l.mT
         dynamics = self.dynamics(s) if self.constrained else None
         if dynamics is not None:
-            remainder = remainder - problem.states @ dynamics.mT
-        coef = (torch.linalg.pinv(free_regressors(problem)) @ remainder).mT  # (n, f)
-        if dynamics is not None:
-            b = coef[:, :m]
-            a, d = dynamics + b @ problem.gain_or_zero(), coef[:, m]
-        else:
-            a, b, d = coef[:, :n], coef[:, n:n + m], coef[:, n + m]
-        return ObserverSolution(A=a, B=b, L=gain_l, d=d, iterations=iterations, gap=gap, converged=converged)
+            remainder = remainder - problem.constrained_regressors() @ dynamics.mT
+        free_blocks = problem.free_blocks()
+        coef = (torch.linalg.pinv(problem.free_regressors()) @ remainder).mT  # (t, f)
+        free = problem.split(coef, free_blocks)
+        if dynamics is None:
+            return RegressionSolution(coefficients=free, pixels=gain_l, **facts)
+        return with_constrained(problem, dynamics, free, gain_l, **facts)

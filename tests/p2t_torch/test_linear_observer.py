@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from p2t_torch import LinearObserver
-from p2t_torch.observers.linear import varying_pixels
+from p2t_torch.pixels import varying_pixels
 from p2t_torch.synthetic import simulate_known_observer
 
 

@@ -107,21 +107,28 @@ def test_auto_resolves_and_fits_are_deterministic(noisy_small_problem):
         assert torch.equal(getattr(first, name), getattr(second, name))
 
 
+def _linear_problem(states, pixels, targets, *, l1):
+    """The folded linear observer's regression: free blocks ``[x, 1]``, L1 on the pixels."""
+    from p2t_torch.regression import PixelBlock, RegressionProblem, Regressors
+
+    blocks = [Regressors("states", states), Regressors("offset", states.new_ones(states.shape[0], 1))]
+    return RegressionProblem(targets=targets, blocks=blocks, pixels=PixelBlock(values=pixels, l1=l1))
+
+
 @pytest.mark.parametrize("samples,width", [(40, 12), (12, 40)])  # the pixel Gram, and Woodbury via N x N
 @pytest.mark.parametrize("inverse_after", [None, 0, 2])  # triangular solves only, inverse at once, switch
 def test_pixel_solve_matches_numpy(samples, width, inverse_after):
-    from p2t_torch.regression import ObserverProblem
     from p2t_torch.solvers.admm import _PixelSolve
     from p2t_torch.solvers.reduced import ReducedProblem
 
     generator = torch.Generator().manual_seed(5)
     draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
-    problem = ObserverProblem(states=draw(samples, 2), inputs=draw(samples, 0), pixels=draw(samples, width),
-                              targets=draw(samples, 2), l1=0.1)
+    problem = _linear_problem(draw(samples, 2), draw(samples, width), draw(samples, 2), l1=0.1)
     reduced = ReducedProblem(problem, space="sample" if samples < width else "pixel")
     assert (reduced.gram_ll is None) == (samples < width)
-    free = np.hstack([problem.states.numpy(), np.ones((samples, 1))])  # unconstrained: [x, 1] are projected out
-    projected = problem.pixels.numpy() - free @ np.linalg.lstsq(free, problem.pixels.numpy(), rcond=None)[0]
+    states, pixels = problem.block("states").values.numpy(), problem.pixels.values.numpy()
+    free = np.hstack([states, np.ones((samples, 1))])  # unconstrained: [x, 1] are projected out
+    projected = pixels - free @ np.linalg.lstsq(free, pixels, rcond=None)[0]
     system = 2.0 * projected.T @ projected + 0.3 * np.eye(width)
     solve = _PixelSolve(reduced, 0.3, inverse_after)
     for _ in range(4):
@@ -133,7 +140,6 @@ def test_pixel_solve_matches_numpy(samples, width, inverse_after):
 
 def test_pixel_or_sample_space_by_cost():
     from p2t_torch.errors import OptionError
-    from p2t_torch.regression import ObserverProblem
     from p2t_torch.solvers.reduced import ReducedProblem, pixel_space_is_cheaper
 
     for samples, width in [(3000, 686), (3000, 3000), (12000, 2509), (10, 1)]:
@@ -145,8 +151,7 @@ def test_pixel_or_sample_space_by_cost():
     assert not pixel_space_is_cheaper(3000, 20000, 4) and not pixel_space_is_cheaper(300, 4000, 4)
     generator = torch.Generator().manual_seed(0)
     draw = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
-    problem = ObserverProblem(states=draw(10, 2), inputs=draw(10, 0), pixels=draw(10, 40), targets=draw(10, 2),
-                              l1=0.1)
+    problem = _linear_problem(draw(10, 2), draw(10, 40), draw(10, 2), l1=0.1)
     assert ReducedProblem(problem).gram_ll is None and ReducedProblem(problem, space="pixel").gram_ll is not None
     with pytest.raises(OptionError, match="space: expected 'auto', 'pixel' or 'sample', found 'dual'"):
         ReducedProblem(problem, space="dual")
