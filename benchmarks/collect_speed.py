@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from envs.collect import collect  # noqa: E402
 from envs.initial_states import draw_initial_states  # noqa: E402
 # isort: on
@@ -47,7 +47,7 @@ def main() -> None:
             rows.append((workers, seconds, args.trajectories / seconds * 60, demos.images.size / seconds))
             print(rows[-1], flush=True)
     identical = all(np.array_equal(images[0], other) for other in images[1:])
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/collect_speed.py --trajectories {args.trajectories}` on "
              f"{datetime.date.today().isoformat()}: {platform.machine()}, {os.cpu_count()} cores. 151-step LQG-teacher "
              "demonstrations at 60 Hz, 125x160 clean frames, written to one `.npz`; time from the call to the "
@@ -55,9 +55,7 @@ def main() -> None:
              "| workers | seconds | trajectories/minute | pixels/s | vs 1 worker |", "|---|---|---|---|---|"]
     for workers, seconds, per_minute, pixels in rows:
         lines.append(f"| {workers} | {seconds:.1f} | {per_minute:.0f} | {pixels:,.0f} | {rows[0][1] / seconds:.2f}x |")
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

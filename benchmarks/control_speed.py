@@ -17,7 +17,7 @@ import scipy.linalg
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from envs.cartpole_model import CartPoleParameters, discrete_cartpole  # noqa: E402
 from p2t_torch.control import ExtendedKalmanFilter, dare_residual, dlqr, linearize, solve_dare  # noqa: E402
 
@@ -128,15 +128,13 @@ def ekf_rows(batch: int = 1000, steps: int = 20) -> list[str]:
 def main() -> None:
     torch.set_num_threads(os.cpu_count() or 1)
     rows = dare_rows() + ekf_rows()
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/control_speed.py` on {datetime.date.today().isoformat()}: "
              f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, float64. Times are "
              "the best of several runs; residuals are `||DARE(X)||_F / ||X||_F`.", "",
              "| what | ours | scipy / loop | ratio | residual (ours) | residual (scipy) |",
              "|---|---|---|---|---|---|", *rows]
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

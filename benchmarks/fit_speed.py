@@ -31,7 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 
 SECTION = "## Fit speed (`benchmarks/fit_speed.py`)"
 
@@ -210,7 +210,7 @@ def cpu_paths(args) -> None:
         f"{case['storage']} {case['env']}"))
     import torch  # the host's facts, for the table's heading
 
-    lines = [PATHS_SECTION, "",
+    lines = [
              f"Run `python benchmarks/fit_speed.py --cpu-paths{' --quick' if args.quick else ''}` on "
              f"{datetime.date.today().isoformat()}: {cpu_model()}, {os.cpu_count()} cores, torch CPU capability "
              f"{torch.backends.cpu.get_cpu_capability()}, {os.environ.get('ONEDNN_MAX_CPU_ISA', 'no')} oneDNN ISA cap. "
@@ -230,7 +230,7 @@ def cpu_paths(args) -> None:
         float_row = next((r for c, r in group if c["storage"] == "float32" and "seconds" in r), None)
         for case, result in group:
             lines.append(_path_row(case, result, float_row, groups))
-    write_section(PATHS_SECTION, "\n".join(lines) + "\n", args.output)
+    publish(PATHS_SECTION, lines, args.output)
 
 
 def _path_row(case: dict, result: dict, float_row: dict | None, groups) -> str:
@@ -299,11 +299,12 @@ def _format(case: dict, result: dict, reference: float | None, baselines: tuple)
     relative = "" if reference is None else f"{(result['objective'] - reference) / reference:+.1e}"
     speedups = " | ".join("" if not base else f"{base / result['seconds']:.0f}x" for base in baselines)
     gap = "" if result["gap"] is None else f"{result['gap'] / result['objective']:.1e}"
-    note = "; ".join(result.get("warnings", []))[:80]
+    # The solver's own warning is not repeated here: a stopped iteration shows as "(stopped)" and its gap.
+    stopped = " (stopped)" if result.get("converged") is False else ""
     return (f"| {size} ({result['kept_pixels']} vary) | {label(case)} | {options} | {result['seconds']:.3f} | "
             f"{speedups} | {result['objective']:.6f} | {relative} | {gap} | "
             f"{result['spectral_norm']:.6f} | "
-            f"{result['peak_rss_mib']:.0f} | {result.get('runs', 1)} | {result['iterations']} {note} |")
+            f"{result['peak_rss_mib']:.0f} | {result.get('runs', 1)} | {result['iterations']}{stopped} |")
 
 
 SCS_DEFAULT_EPS = 1e-4
@@ -326,7 +327,7 @@ def scs_baselines(group) -> tuple[float | None, float | None, float | None]:
 
 
 def write_markdown(rows, output: Path, quick: bool) -> None:
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/fit_speed.py{' --quick' if quick else ''}` on "
              f"{datetime.date.today().isoformat()}: {platform.processor() or platform.machine()}, "
              f"{os.cpu_count()} cores, Python {platform.python_version()}. Sketched cart-pole images as 8-bit "
@@ -350,7 +351,7 @@ def write_markdown(rows, output: Path, quick: bool) -> None:
         baselines = scs_baselines(group) if kind == "compare" else (None, None, None)
         for case, result in group:
             lines.append(_format(case, result, reference, baselines))
-    write_section(SECTION, "\n".join(lines) + "\n", output)
+    publish(SECTION, lines, output)
 
 
 if __name__ == "__main__":

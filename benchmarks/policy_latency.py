@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import torch  # noqa: E402
 
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from p2t_torch import LinearObserver, OutputFeedbackPolicy  # noqa: E402
 
 SECTION = "## Policy latency (`benchmarks/policy_latency.py`)"
@@ -72,7 +72,7 @@ def main() -> None:
         readings = torch.zeros(batch, 2, dtype=torch.float64)
         with torch.no_grad():
             rows.append(("teacher LQG (float64, 2 encoders)", batch, median_seconds(teacher.step, readings, repeats)))
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/policy_latency.py` on {datetime.date.today().isoformat()}: {platform.machine()}, "
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads. Student: "
              "unfolded `OutputFeedbackPolicy` (125x160 = 20,000 pixels, clipped torque); one `step` call for the "
@@ -83,9 +83,7 @@ def main() -> None:
     for name, batch, seconds in rows:
         lines.append(f"| {name} | {batch} | {seconds * 1e6:,.1f} | {seconds * 1e6 / batch:,.2f} | "
                      f"{seconds / teacher_time[batch]:.2f}x |")
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 from dm_control import suite  # noqa: E402
 
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from envs.rendering import CartPoleRenderer  # noqa: E402
 # isort: on
 
@@ -52,16 +52,14 @@ def main() -> None:
         rows.append((f"ours (`mujoco.Renderer`, {look} look, greyscale uint8)", ours))
     theirs = frames_per_second(lambda: physics.render(height, width, camera_id="fixed"), physics, 200)
     rows.append(("dm-control `physics.render` (RGB)", theirs))
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/render_speed.py` on {datetime.date.today().isoformat()}: {platform.machine()}, "
              f"pinned to one core, Mesa llvmpipe with one thread (`MUJOCO_GL=egl`), {height}x{width} frames from "
              "the fixed camera, random states (each set, `forward`, rendered).", "",
              "| renderer | frames/s | ms/frame | vs dm-control |", "|---|---|---|---|"]
     for label, rate in rows:
         lines.append(f"| {label} | {rate:,.0f} | {1e3 / rate:.2f} | {rate / theirs:.1f}x |")
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from train.config import ExperimentConfig  # noqa: E402
 from train.sweep import load_metrics  # noqa: E402
 # isort: on
@@ -30,7 +30,7 @@ def main() -> None:
     args = parser.parse_args()
     metrics = load_metrics(args.run)
     config = ExperimentConfig.load(args.run / "config.yaml")
-    lines = [SECTION, "",
+    lines = [
              f"Table written {datetime.date.today().isoformat()} from `{args.run}` (sizes {config.sizes}, "
              f"{config.validation} validation and {config.test} test starts, {config.form} observer, L1 from "
              f"{config.l1_grid} chosen on validation). The paper's targets: ≥ 97% at 40 trajectories, 100% at 80.", "",
@@ -51,9 +51,7 @@ def main() -> None:
                          f"({entry['successes']}/{entry['rollouts']}) | {entry['error_median']:.3f} |")
     lines += ["", "Wall-clock of the sweep (2 cores): " + ", ".join(
         f"{phase} {seconds / 60:.1f} min" for phase, seconds in metrics["seconds"].items()) + "."]
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 
-from benchmarks.report import write_section  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
 from envs.closed_loop import run_closed_loop  # noqa: E402
 from envs.initial_states import BALANCE_SCALE, balance_box, box_corners, draw_initial_states  # noqa: E402
 from envs.pixel_cartpole import PixelCartPoleConfig  # noqa: E402
@@ -50,7 +50,7 @@ def main() -> None:
         rows.append((scale, int(corners.sum()), int(draws.sum()), peak_x, time.perf_counter() - started))
         print(rows[-1], flush=True)
     half = balance_box(1.0)
-    lines = [SECTION, "",
+    lines = [
              f"Run `python benchmarks/teacher_box.py --draws {args.draws}` on {datetime.date.today().isoformat()}. "
              "Paper's box at scale 1 for l = 1 m: "
              f"x ±{half[0]:.3f} m, θ ±{np.degrees(half[1]):.0f}°, ẋ ±{half[2]:.2f} m/s, "
@@ -62,9 +62,7 @@ def main() -> None:
     for scale, corners, draws, peak, seconds in rows:
         lines.append(f"| {scale:g} | {corners} | {draws} of {args.draws} | {peak:.2f} | {seconds:.0f} |")
     lines += ["", f"Default in `envs/initial_states.py`: `BALANCE_SCALE = {BALANCE_SCALE}`."]
-    table = "\n".join(lines) + "\n"
-    print(table)
-    write_section(SECTION, table)
+    publish(SECTION, lines)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ Core library: observers, solvers and control theory on torch, numpy, scipy and c
 from p2t_torch.certify import Certificate, certify, certify_dynamics
 from p2t_torch.errors import (
     DatasetError,
+    DtypeError,
     NonFiniteError,
     NotFittedError,
     OptionError,
@@ -20,6 +21,7 @@ from p2t_torch.policy import OutputFeedbackPolicy
 __all__ = [
     "Certificate",
     "DatasetError",
+    "DtypeError",
     "FitReport",
     "LinearObserver",
     "NonFiniteError",

@@ -11,6 +11,10 @@ class ShapeError(P2TError, ValueError):
     """A tensor argument has the wrong shape; the message names the argument, expected and found."""
 
 
+class DtypeError(ShapeError):
+    """A tensor argument has the wrong dtype (a :class:`ShapeError`, for code that caught those before)."""
+
+
 class NonFiniteError(P2TError, ValueError):
     """A tensor argument holds NaN or Inf; the message names the argument and where."""
 

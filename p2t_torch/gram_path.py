@@ -10,7 +10,7 @@ both products on a ``1024 x 384`` block of codes, once per process, and picks in
 exact and clearly faster (under 0.8x the float64 time).
 
 Forcing a path: ``P2T_INTEGER_GRAM=int8|float64|auto`` in the environment, or ``path=`` of
-:func:`~p2t_torch.linalg.integer_gram`. A fit's :class:`~p2t_torch.observers.report.FitReport` names the
+:func:`~p2t_torch.linalg.integer_gram`. A fit's :class:`~p2t_torch.observers.fit_report.FitReport` names the
 path that ran and why (``gram_path``, ``gram_path_reason``).
 """
 

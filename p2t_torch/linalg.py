@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from p2t_torch.errors import SolverError
+from p2t_torch.errors import DtypeError, OptionError
 from p2t_torch.gram_path import resolve_gram_path
 
 
@@ -81,9 +81,9 @@ def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16, path: str =
         path: ``"auto"`` (``P2T_INTEGER_GRAM``, else calibrated once per process), ``"int8"``, ``"float64"``.
     """
     if codes.dtype != torch.uint8 or codes.ndim != 2:
-        raise SolverError(f"codes: expected a uint8 matrix, found {codes.dtype} of shape {tuple(codes.shape)}")
+        raise DtypeError(f"codes: expected a uint8 matrix, found {codes.dtype} of shape {tuple(codes.shape)}")
     if not 0 < rows_per_block <= (1 << 31) // (128 * 128) - 1:
-        raise SolverError(f"rows_per_block: expected 1..{(1 << 31) // (128 * 128) - 1}, found {rows_per_block}")
+        raise OptionError(f"rows_per_block: expected 1..{(1 << 31) // (128 * 128) - 1}, found {rows_per_block}")
     chosen = resolve_gram_path(path, codes.device)
     if chosen.name == "int8" and codes.numel() > 0:
         try:
@@ -119,11 +119,15 @@ def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int) -> torch.Tensor
     return result.add_(128.0 * 128.0 * num_rows)
 
 
-def spd_power(matrix: torch.Tensor, power: float) -> torch.Tensor:
-    """``P^power`` of a symmetric positive-definite ``P``, shape ``(n, n)``, by its eigendecomposition."""
+def spd_power(matrix: torch.Tensor, power: float, name: str = "weight") -> torch.Tensor:
+    """``P^power`` of a symmetric positive-definite ``P``, shape ``(n, n)``, by its eigendecomposition.
+
+    Raises:
+        OptionError: naming ``name``, when ``P`` is not positive definite.
+    """
     eigenvalues, vectors = torch.linalg.eigh(matrix)
     if bool((eigenvalues <= 0).any()):
-        raise SolverError(f"weight: expected a positive-definite matrix, smallest eigenvalue "
+        raise OptionError(f"{name}: expected a positive-definite matrix, smallest eigenvalue "
                           f"{float(eigenvalues.min()):.3g}")
     return (vectors * eigenvalues.pow(power)) @ vectors.mT
 

@@ -13,7 +13,7 @@ import math
 
 import torch
 
-from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.errors import DtypeError, OptionError, ShapeError
 from p2t_torch.gram_path import GramPath, resolve_gram_path
 from p2t_torch.linalg import gram, integer_gram
 from p2t_torch.validation import check_finite
@@ -26,7 +26,7 @@ EXACT_ROUNDING_SIZE = 100_000  # K^2 u 255^2 < 0.1 below this: the rounded float
 def check_pixels(tensor: torch.Tensor, name: str) -> torch.Tensor:
     """Accept floating-point intensities or ``uint8`` codes; refuse other integer and boolean dtypes."""
     if not (tensor.is_floating_point() or tensor.dtype == torch.uint8):
-        raise ShapeError(f"{name}: expected floating-point intensities or uint8 codes (read as code / 255), "
+        raise DtypeError(f"{name}: expected floating-point intensities or uint8 codes (read as code / 255), "
                          f"found dtype {tensor.dtype}")
     return tensor
 

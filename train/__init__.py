@@ -1,1 +1,1 @@
-"""train package (placeholder until its issue lands)."""
+"""The experiment layer: the ``p2t`` CLI, the pipeline (collect, fit, evaluate), sweeps, plots and reports."""

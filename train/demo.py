@@ -1,4 +1,4 @@
-"""The main job for now: an end-to-end demo on synthetic data that fits observers and says what they learned.
+"""The synthetic demo (``make synthetic-demo``): fits observers on synthetic data and says what they learned.
 
 1. Recovery: data from a known Luenberger observer behind a wide random camera; the closed form
    recovers ``A, B, L, d``.

@@ -17,9 +17,16 @@ import torch
 from torch import nn
 from torch.func import jacrev, vmap
 
-from p2t_torch.control.riccati import as_matrices, check_system, check_weight
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.validation import as_tensor, check_finite, check_int, check_shape
+from p2t_torch.validation import (
+    as_matrices,
+    as_tensor,
+    check_finite,
+    check_int,
+    check_shape,
+    check_system,
+    check_weight,
+)
 
 
 class _GaussianFilter(nn.Module):

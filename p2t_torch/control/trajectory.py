@@ -13,9 +13,17 @@ import torch
 from torch import nn
 from torch.func import jacrev, vmap
 
-from p2t_torch.control.riccati import as_matrices, check_system, check_weight
 from p2t_torch.errors import OptionError, ShapeError, SolverError
-from p2t_torch.validation import as_tensor, check_finite, check_int, check_number, check_shape
+from p2t_torch.validation import (
+    as_matrices,
+    as_tensor,
+    check_finite,
+    check_int,
+    check_number,
+    check_shape,
+    check_system,
+    check_weight,
+)
 
 
 @dataclass(frozen=True)

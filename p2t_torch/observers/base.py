@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from p2t_torch.errors import NotFittedError, OptionError
-from p2t_torch.observers.report import FitReport
+from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import as_intensities, check_pixel_values
 from p2t_torch.validation import check_floating, check_int, check_shape
 

@@ -17,7 +17,7 @@ from p2t_torch.linalg import (
     weighted_spectral_norm,
 )
 from p2t_torch.observers.base import Observer, register_observer
-from p2t_torch.observers.report import FitReport
+from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import as_intensities, gram_path_of, varying_pixels
 from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors, objective
 from p2t_torch.solvers import SOLVERS, solve

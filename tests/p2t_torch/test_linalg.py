@@ -3,7 +3,7 @@ import pytest
 import scipy.linalg
 import torch
 
-from p2t_torch.errors import SolverError
+from p2t_torch.errors import DtypeError, OptionError
 from p2t_torch.linalg import (
     gram,
     integer_gram,
@@ -61,8 +61,10 @@ def test_psd_solve_is_pinv_for_singular_gram():
 def test_spd_power_and_range():
     p = torch.tensor([[4.0, 0.0], [0.0, 9.0]], dtype=torch.float64)
     torch.testing.assert_close(spd_power(p, 0.5), torch.diag(torch.tensor([2.0, 3.0], dtype=torch.float64)))
-    with pytest.raises(SolverError, match="positive-definite"):
+    with pytest.raises(OptionError, match="^weight: expected a positive-definite"):
         spd_power(-p, 0.5)
+    with pytest.raises(OptionError, match="^P: expected a positive-definite"):
+        spd_power(-p, 0.5, name="P")
     z = torch.tensor([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]], dtype=torch.float64)
     assert orthonormal_range(z).shape == (3, 1)
 
@@ -114,9 +116,9 @@ def test_integer_gram_is_exact(rows, columns, rows_per_block):
 
 
 def test_integer_gram_refuses_other_dtypes():
-    with pytest.raises(SolverError, match="codes: expected a uint8 matrix, found torch.int16"):
+    with pytest.raises(DtypeError, match="codes: expected a uint8 matrix, found torch.int16"):
         integer_gram(torch.zeros(3, 2, dtype=torch.int16))
-    with pytest.raises(SolverError, match="rows_per_block: expected 1..131071, found 131072"):
+    with pytest.raises(OptionError, match="rows_per_block: expected 1..131071, found 131072"):
         integer_gram(torch.zeros(3, 2, dtype=torch.uint8), rows_per_block=131072)
 
 

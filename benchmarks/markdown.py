@@ -1,10 +1,19 @@
-"""Writes one benchmark's section into BENCHMARKS.md, replacing that section and keeping the others."""
+"""The one table writer of the benchmarks: each script's section of BENCHMARKS.md, replaced in place."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+
+
+def publish(title: str, lines: Sequence[str], output: Path = BENCHMARKS) -> str:
+    """Print the section ``title`` + ``lines`` and write it into ``output`` (see :func:`write_section`)."""
+    text = "\n".join([title, "", *lines]) + "\n"
+    print(text)
+    write_section(title, text, output)
+    return text
 
 
 def write_section(title: str, table: str, output: Path = BENCHMARKS) -> None:
