@@ -40,3 +40,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/collect_speed.py
 	$(BIN)/python benchmarks/policy_latency.py
+	$(BIN)/python benchmarks/revision_speed.py

@@ -1,6 +1,7 @@
 """The README's Python blocks run verbatim, so the README cannot drift from the code."""
 
 import re
+import runpy
 from pathlib import Path
 
 import pytest
@@ -16,5 +17,7 @@ def test_the_readme_has_python_blocks():
 @pytest.mark.parametrize("index", range(len(BLOCKS)), ids=[f"block{i}" for i in range(len(BLOCKS))])
 def test_readme_block_runs_verbatim(index, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # the blocks write under runs/readme/
-    exec(compile(BLOCKS[index], f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
+    script = tmp_path / f"readme_block_{index}.py"  # a real file: TorchScript reads a class's source from it
+    script.write_text(BLOCKS[index])
+    runpy.run_path(str(script), run_name="__readme__")
     assert "Traceback" not in capsys.readouterr().err
