@@ -168,21 +168,27 @@ def solve_discrete_lyapunov(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Te
     return 0.5 * (solution + solution.mT)
 
 
-def psd_solve(gram: torch.Tensor, rhs: torch.Tensor, ridge: float = 0.0) -> torch.Tensor:
+def psd_solve(gram: torch.Tensor, rhs: torch.Tensor, ridge: float | torch.Tensor = 0.0) -> torch.Tensor:
     """Minimum-norm solution of ``(G + ridge I) X = R`` for symmetric PSD ``G (k, k)``, ``R (k, c)``.
 
-    Cholesky when ``ridge > 0`` makes the system definite; otherwise an eigendecomposition whose
-    eigenvalues below ``k * eps * max eig`` are treated as zero (the pseudo-inverse).
+    ``ridge`` may be one weight per row ``(k,)`` (``G + diag(ridge)``). Cholesky when the ridge makes
+    the system definite; otherwise an eigendecomposition whose eigenvalues below ``k * eps * max eig``
+    are treated as zero (the pseudo-inverse).
     """
     k = gram.shape[-1]
     if k == 0:
         return rhs.clone()
-    eye = torch.eye(k, dtype=gram.dtype, device=gram.device)
-    if ridge > 0:
-        factor, info = torch.linalg.cholesky_ex(gram + ridge * eye)
+    if isinstance(ridge, torch.Tensor):
+        system = gram + torch.diag(ridge.to(gram))
+        definite = bool((ridge > 0).all())
+    else:
+        system = gram + ridge * torch.eye(k, dtype=gram.dtype, device=gram.device)
+        definite = ridge > 0
+    if definite:
+        factor, info = torch.linalg.cholesky_ex(system)
         if int(info) == 0:
             return torch.cholesky_solve(rhs, factor)
-    eigenvalues, vectors = torch.linalg.eigh(gram + ridge * eye)
+    eigenvalues, vectors = torch.linalg.eigh(system)
     cutoff = max(float(eigenvalues.abs().max()), 1e-300) * k * torch.finfo(gram.dtype).eps
     inverse = torch.where(eigenvalues > cutoff, 1.0 / eigenvalues, torch.zeros_like(eigenvalues))
     return vectors @ (inverse.unsqueeze(-1) * (vectors.mT @ rhs))

@@ -6,7 +6,9 @@ Rows are samples (one per step of every trajectory). An observer poses
     subject to ||P^{1/2} M P^{-1/2}||_2 <= r,   M = C_c - sum_{b in feedback} C_b K_b   (optional)
 
 with named free regressor blocks ``z_b`` (coefficients ``C_b``, unpenalised), the pixel block ``y``
-(coefficient ``L``, penalised, constant pixels already screened out) and targets ``t``. The optional
+(coefficient ``L``, penalised, constant pixels already screened out), optional further penalised blocks
+``w_j`` (coefficients ``D_j``, each with its own ``l1_j ||D_j||_1 + ridge_j ||D_j||_F^2``, for instance
+a Koopman observer's dynamics) and targets ``t``. The optional
 ball constrains one square block ``c`` *less the feedback* through other blocks: the linear observer's
 ``A - B K`` is the block ``"states"`` less ``"inputs"`` times ``K``. Solvers know only these blocks;
 each observer maps its own matrices in and out (:mod:`p2t_torch.observers.linear`).
@@ -51,6 +53,20 @@ class PixelBlock:
 
 
 @dataclass
+class Penalised:
+    """A penalised non-pixel block: ``values (N, k)``, coefficient ``(t, k)`` with ``l1 ||.||_1 + ridge ||.||_F^2``.
+
+    The iterative solvers need ``l1 > 0`` on such a block (a block without L1 is a free block, or a ridge
+    block for the closed form, which takes ``l1 = 0`` everywhere).
+    """
+
+    name: str
+    values: torch.Tensor
+    l1: float = 0.0
+    ridge: float = 0.0
+
+
+@dataclass
 class BallConstraint:
     """``||P^{1/2} M P^{-1/2}||_2 <= radius`` with ``M = C_block - sum_b C_b K_b`` (square, ``t x t``).
 
@@ -75,9 +91,10 @@ class RegressionProblem:
     blocks: list[Regressors]
     pixels: PixelBlock
     constraint: BallConstraint | None = None
+    penalised: list[Penalised] = field(default_factory=list)
 
     def __post_init__(self):
-        names = [block.name for block in self.blocks]
+        names = [block.name for block in self.blocks] + [block.name for block in self.penalised]
         if len(set(names)) != len(names):
             raise OptionError(f"blocks: names must be unique, found {names}")
         if self.constraint is not None:
@@ -97,12 +114,70 @@ class RegressionProblem:
         return self.targets.shape[1]
 
     @property
-    def l1(self) -> float:
-        return self.pixels.l1
+    def l1(self) -> float | torch.Tensor:
+        """The L1 weight of every penalised column: a float when all blocks share one, else ``(q̂,)``."""
+        return self._weights("l1")
 
     @property
-    def ridge(self) -> float:
-        return self.pixels.ridge
+    def ridge(self) -> float | torch.Tensor:
+        """The ridge weight of every penalised column: a float when all blocks share one, else ``(q̂,)``."""
+        return self._weights("ridge")
+
+    @property
+    def has_l1(self) -> bool:
+        """Whether any penalised block carries an L1 term."""
+        return self.pixels.l1 > 0 or any(block.l1 > 0 for block in self.penalised)
+
+    def _weights(self, kind: str) -> float | torch.Tensor:
+        values = [getattr(block, kind) for block in self.penalised] + [getattr(self.pixels, kind)]
+        if all(value == values[-1] for value in values):
+            return values[-1]
+        widths = [block.values.shape[1] for block in self.penalised] + [self.pixels.values.shape[1]]
+        like = self.targets
+        return torch.cat([like.new_full((width,), float(value)) for value, width in zip(values, widths, strict=True)])
+
+    def penalised_values(self) -> torch.Tensor:
+        """``Ŷ = [w_1 .. w_j, y] (N, q̂)``: the penalised blocks side by side, pixels last (``y`` itself if alone)."""
+        if not self.penalised:
+            return self.pixels.values
+        return torch.cat([*(block.values for block in self.penalised), self.pixels.values], dim=1)
+
+    def penalised_gram(self, *, outer: bool = False) -> torch.Tensor:
+        """``Ŷ^T Ŷ`` (or ``Ŷ Ŷ^T`` with ``outer``); the pixel part exactly from ``uint8`` codes."""
+        if not self.penalised:
+            return self.pixels.gram(outer=outer)
+        others = torch.cat([block.values for block in self.penalised], dim=1)
+        pixels = self.pixels.values
+        if outer:
+            return self.pixels.gram(outer=True) + others @ others.mT
+        cross = others.mT @ pixels
+        top = torch.cat([others.mT @ others, cross], dim=1)
+        return torch.cat([top, torch.cat([cross.mT, self.pixels.gram()], dim=1)], dim=0)
+
+    def penalised_coefficient(self, solution: RegressionSolution) -> torch.Tensor:
+        """The penalised coefficients of ``solution`` side by side, ``(t, q̂)``, in :meth:`penalised_values`' order."""
+        if not self.penalised:
+            return solution.pixels
+        return torch.cat([*(solution.coefficients[block.name] for block in self.penalised), solution.pixels], dim=1)
+
+    def penalised_slices(self) -> list[tuple[slice, float]]:
+        """Each penalised block's columns in :meth:`penalised_values` and its ridge weight, pixels last."""
+        slices, start = [], 0
+        for block in [*self.penalised, self.pixels]:
+            width = block.values.shape[1]
+            slices.append((slice(start, start + width), float(block.ridge)))
+            start += width
+        return slices
+
+    def solution(self, free: dict[str, torch.Tensor], penalised: torch.Tensor, **facts) -> RegressionSolution:
+        """A :class:`RegressionSolution` from free coefficients by name and the penalised ``(t, q̂)``."""
+        coefficients = dict(free)
+        start = 0
+        for block in self.penalised:
+            width = block.values.shape[1]
+            coefficients[block.name] = penalised[:, start:start + width]
+            start += width
+        return RegressionSolution(coefficients=coefficients, pixels=penalised[:, start:], **facts)
 
     def block(self, name: str) -> Regressors:
         return next(block for block in self.blocks if block.name == name)
@@ -130,10 +205,17 @@ class RegressionProblem:
         """``x_c (N, t)``, the constrained block's regressors (a constraint must be set)."""
         return self.block(self.constraint.block).values
 
-    def relaxed(self, **pixel_changes) -> RegressionProblem:
-        """The same problem without the constraint (and with ``pixel_changes``, e.g. ``l1=0``)."""
-        return RegressionProblem(targets=self.targets, blocks=self.blocks,
-                                 pixels=dataclasses.replace(self.pixels, **pixel_changes), constraint=None)
+    def relaxed(self, *, l1: float | None = None, ridge: float | None = None) -> RegressionProblem:
+        """The same problem without the constraint; ``l1`` / ``ridge`` replace every penalised block's, and a
+        ``ridge`` applies only where a block has none (a warm start keeps the blocks' own ridges)."""
+        def changed(block):
+            changes = {} if l1 is None else {"l1": l1}
+            if ridge is not None and block.ridge == 0:
+                changes["ridge"] = ridge
+            return dataclasses.replace(block, **changes)
+
+        return RegressionProblem(targets=self.targets, blocks=self.blocks, pixels=changed(self.pixels),
+                                 constraint=None, penalised=[changed(block) for block in self.penalised])
 
     def split(self, coefficients: torch.Tensor, blocks: list[Regressors]) -> dict[str, torch.Tensor]:
         """``{name: (t, k_b)}`` from the stacked coefficients ``(t, sum k_b)`` of ``blocks``, in order."""
@@ -166,29 +248,35 @@ class RegressionSolution:
 
 def with_constrained(problem: RegressionProblem, matrix: torch.Tensor, free: dict[str, torch.Tensor],
                      pixels: torch.Tensor, **facts) -> RegressionSolution:
-    """The solution whose constrained block's coefficient is ``M + sum_b C_b K_b`` for the constrained ``matrix``."""
+    """The solution whose constrained block's coefficient is ``M + sum_b C_b K_b`` for the constrained ``matrix``;
+    ``pixels`` is the whole penalised coefficient ``(t, q̂)``."""
     constraint = problem.constraint
     constrained = matrix
     for name, gain in constraint.feedback.items():
         constrained = constrained + free[name] @ gain
     coefficients = {block.name: constrained if block.name == constraint.block else free[block.name]
                     for block in problem.blocks}
-    return RegressionSolution(coefficients=coefficients, pixels=pixels, **facts)
+    return problem.solution(coefficients, pixels, **facts)
 
 
 def predict(problem: RegressionProblem, solution: RegressionSolution) -> torch.Tensor:
-    """One-step predictions ``sum_b z_b C_b^T + Y L^T``, shape ``(N, t)``."""
+    """One-step predictions ``sum_b z_b C_b^T + Y L^T (+ sum_j w_j D_j^T)``, shape ``(N, t)``."""
     prediction = problem.pixels.values @ solution.pixels.mT
-    for block in problem.blocks:
+    for block in [*problem.blocks, *problem.penalised]:
         prediction = prediction + block.values @ solution.coefficients[block.name].mT
     return prediction
 
 
 def objective(problem: RegressionProblem, solution: RegressionSolution) -> float:
-    """The regression objective (sum of squares + ``l1 ||L||_1`` + ``ridge ||L||_F^2``) at ``solution``."""
+    """The regression objective (sum of squares + each penalised block's ``l1 ||.||_1 + ridge ||.||_F^2``)."""
     residual = predict(problem, solution) - problem.targets
-    return float(residual.square().sum() + problem.l1 * solution.pixels.abs().sum()
-                 + problem.ridge * solution.pixels.square().sum())
+    pixels = problem.pixels
+    value = (residual.square().sum() + pixels.l1 * solution.pixels.abs().sum()
+             + pixels.ridge * solution.pixels.square().sum())
+    for block in problem.penalised:
+        coefficient = solution.coefficients[block.name]
+        value = value + block.l1 * coefficient.abs().sum() + block.ridge * coefficient.square().sum()
+    return float(value)
 
 
 def projected_kernel(outer: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
@@ -207,7 +295,7 @@ class PartialRidgeFit:
 
 
 def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: torch.Tensor,
-                        ridge: float = 0.0, codes: torch.Tensor | None = None) -> PartialRidgeFit:
+                        ridge: float | torch.Tensor = 0.0, codes: torch.Tensor | None = None) -> PartialRidgeFit:
     """Exact ``min_{a,b} ||T - Z a - Y b||_F^2 + ridge ||b||_F^2`` with ``Z`` free and ``Y`` penalised.
 
     The free regressors are projected out first (Frisch-Waugh-Lovell, ``Π = I - U U^T`` with ``U`` an
@@ -220,17 +308,27 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
         free: ``Z``, shape ``(N, f)`` with ``f`` small.
         penalised: ``Y``, shape ``(N, p)``.
         targets: ``T``, shape ``(N, c)``.
-        ridge: ``>= 0``.
+        ridge: ``>= 0``; or one weight per penalised column ``(p,)`` (``ridge_j |b_j|^2``), solved in
+            the ``p x p`` space unless every weight is ``> 0``, when the wide form uses
+            ``b = D^{-1} Y^T Π (Π Y D^{-1} Y^T Π + I)^{-1} Π T``, ``D = diag(ridge)``.
         codes: ``uint8`` codes of ``Y`` (``Y = codes / 255``), for exact integer Grams; or ``None``.
     """
     basis = orthonormal_range(free)  # U (N, r)
     y_on_basis = basis.mT @ penalised  # U^T Y (r, p)
     t_on_basis = basis.mT @ targets  # U^T T (r, c)
     num_samples, num_penalised = penalised.shape
-    if num_penalised <= num_samples:
+    per_column = isinstance(ridge, torch.Tensor)
+    if num_penalised <= num_samples or (per_column and not bool((ridge > 0).all())):
         gram_matrix = pixel_gram(penalised, codes) - y_on_basis.mT @ y_on_basis  # Y^T Π Y
         rhs = penalised.mT @ targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
+    elif per_column:
+        scaled = penalised / ridge  # Y D^{-1}
+        kernel = projected_kernel(scaled @ penalised.mT, basis)  # Π Y D^{-1} Y^T Π
+        projected_targets = targets - basis @ t_on_basis  # Π T
+        dual = psd_solve(kernel, projected_targets, 1.0)
+        dual = dual - basis @ (basis.mT @ dual)
+        coef_penalised = scaled.mT @ dual
     else:
         kernel = projected_kernel(pixel_gram(penalised, codes, outer=True), basis)  # Π Y Y^T Π
         projected_targets = targets - basis @ t_on_basis  # Π T

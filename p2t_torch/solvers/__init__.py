@@ -50,7 +50,7 @@ def resolve_solver(solver: str, problem: RegressionProblem) -> str:
     """The concrete solver that ``solver`` names for ``problem`` (``"auto"`` resolved)."""
     check_choice(solver, SOLVERS, "solver")
     if solver == "auto":
-        return "lstsq" if problem.l1 == 0 and problem.constraint is None else "admm"
+        return "lstsq" if not problem.has_l1 and problem.constraint is None else "admm"
     return ALIASES.get(solver, solver)
 
 

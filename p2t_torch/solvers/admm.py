@@ -56,10 +56,17 @@ class _PixelSolve:
     measured to stall the iteration.)
     """
 
-    def __init__(self, reduced: ReducedProblem, tau: float, inverse_after: int | None | str = "auto"):
+    def __init__(self, reduced: ReducedProblem, tau: float | torch.Tensor, inverse_after: int | None | str = "auto"):
         self.reduced, self.tau, self.uses = reduced, tau, 0
-        system = 2.0 * (reduced.gram_ll if reduced.gram_ll is not None else reduced.sample_kernel())
-        system.diagonal().add_(tau)
+        # A per-column tau (penalised blocks with their own ridges) in sample space: Woodbury with
+        # D = diag(tau), through I + 2 Π Y D^{-1} Y^T Π.
+        self.scaled = isinstance(tau, torch.Tensor) and reduced.gram_ll is None
+        if self.scaled:
+            system = 2.0 * reduced.scaled_sample_kernel(tau)
+            system.diagonal().add_(1.0)
+        else:
+            system = 2.0 * (reduced.gram_ll if reduced.gram_ll is not None else reduced.sample_kernel())
+            system.diagonal().add_(tau)
         self.inverse_after = uses_before_inverse(system.shape[0]) if inverse_after == "auto" else inverse_after
         self.factor = torch.linalg.cholesky(system)
         self.inverse: torch.Tensor | None = None
@@ -79,6 +86,11 @@ class _PixelSolve:
         if self.reduced.gram_ll is not None:
             return self.apply(rows)
         reduced = self.reduced
+        if self.scaled:  # v D^{-1} - 2 ((Π Y D^{-1} v^T)^T (I + 2 K_D)^{-1}) Π Y D^{-1}
+            scaled_rows = rows / self.tau
+            inner = self.apply(reduced.project_pixels(scaled_rows).mT)
+            inner = inner - (inner @ reduced.basis) @ reduced.basis.mT
+            return scaled_rows - 2.0 * (inner @ reduced.pixels) / self.tau
         inner = self.apply(reduced.project_pixels(rows).mT)  # (Π Y v^T)^T (τ I + 2 Π Y Y^T Π)^{-1}
         inner = inner - (inner @ reduced.basis) @ reduced.basis.mT
         return (rows - 2.0 * inner @ reduced.pixels) / self.tau
@@ -142,23 +154,24 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
-    if problem.l1 == 0 and problem.constraint is None:
+    if not problem.has_l1 and problem.constraint is None:
         return dataclasses.replace(solve_closed_form(problem), gap=0.0)
-    if problem.l1 == 0:  # exact reduction to S alone: n^2 variables
+    if not problem.has_l1:  # exact reduction to S alone: n^2 variables
         return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)
-    pixels = problem.pixels.values
+    pixels = problem.penalised_values()
     tiny = 1e-6 * reduced.pixels_sq_sum() / max(pixels.shape[1], 1) + 1e-12
     n, k_state = problem.target_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
     start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)
     if rho is None:
         typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
+        l1 = problem.l1 if not isinstance(problem.l1, torch.Tensor) else float(problem.l1.mean())
         # Wide problems (more kept pixels q than samples N) start lower, by sqrt(N / q). Measured over six
         # wide problems (dense noisy frames, sketches, random sparse; q/N 2.3-23): 26% less time in all,
         # five of six faster (510 -> 250 steps on 750 x 5,000 dense), one slower (1,120 -> 1,430 steps).
         wide = math.sqrt(min(1.0, problem.num_samples / max(pixels.shape[1], 1)))
-        rho = wide * problem.l1 / max(typical, 1e-12)
+        rho = wide * l1 / max(typical, 1e-12)
     theta_step = _ThetaStep(reduced, rho)
     psi = reduced.prox(*start, 1.0 / rho)  # ψ0 = prox(θ0), as if θ0 were a first θ-step with w = 0
     dual = tuple(torch.zeros_like(v) for v in psi)

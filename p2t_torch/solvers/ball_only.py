@@ -26,7 +26,7 @@ def solve_ball_only(problem: RegressionProblem, warm: RegressionSolution, *, tol
     metric = Metric.of(problem)
     states, targets = problem.constrained_regressors(), problem.targets
     free = problem.free_regressors()
-    pixels = problem.pixels.values
+    pixels = problem.penalised_values()
     residuals = partial_ridge_lstsq(free, pixels, torch.cat([targets, states], dim=1), problem.ridge).residual
     q_targets, q_states = residuals[:, :n], residuals[:, n:]
     gram = states.mT @ q_states

@@ -7,12 +7,17 @@ from p2t_torch.regression import RegressionProblem, RegressionSolution, partial_
 
 
 def solve_closed_form(problem: RegressionProblem) -> RegressionSolution:
-    """Every free block unpenalised and ``L`` ridge-penalised, by :func:`partial_ridge_lstsq`."""
-    if problem.l1 != 0 or problem.constraint is not None:
+    """Every free block unpenalised and the penalised ones ridge-penalised, by :func:`partial_ridge_lstsq`.
+
+    With penalised blocks besides the pixels, their Gram is formed in float64 (the pixel part is then
+    not the exact integer product of the codes).
+    """
+    if problem.has_l1 or problem.constraint is not None:
         raise OptionError("solver 'lstsq' solves only l1=0 without max_norm; use 'admm', 'fista' or 'cvxpy'")
-    fit = partial_ridge_lstsq(problem.free_regressors(), problem.pixels.values, problem.targets, problem.ridge,
-                              codes=problem.pixels.codes)
-    return RegressionSolution(coefficients=problem.split(fit.free.mT, problem.blocks), pixels=fit.penalised.mT)
+    codes = problem.pixels.codes if not problem.penalised else None
+    fit = partial_ridge_lstsq(problem.free_regressors(), problem.penalised_values(), problem.targets, problem.ridge,
+                              codes=codes)
+    return problem.solution(problem.split(fit.free.mT, problem.blocks), fit.penalised.mT)
 
 
 def warm_start(problem: RegressionProblem) -> RegressionSolution:
@@ -22,8 +27,6 @@ def warm_start(problem: RegressionProblem) -> RegressionSolution:
     factorisation instead of a pseudo-inverse by eigendecomposition: a start need not be exact, and
     on wide pixel data the eigendecomposition costs far more than the iterations it saves.
     """
-    ridge = problem.ridge
-    pixels = problem.pixels.values
-    if ridge == 0 and pixels.numel():
-        ridge = 1e-6 * float(pixels.square().sum()) / pixels.shape[1]
-    return solve_closed_form(problem.relaxed(l1=0.0, ridge=ridge))
+    values = problem.penalised_values()
+    tiny = 1e-6 * float(values.square().sum()) / values.shape[1] if values.numel() else 0.0
+    return solve_closed_form(problem.relaxed(l1=0.0, ridge=tiny))  # the tiny ridge only where a block has none

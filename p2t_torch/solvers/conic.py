@@ -47,11 +47,16 @@ def solve_cvxpy(problem: RegressionProblem, *, backend: ConicSolver = "CLARABEL"
     for block in problem.blocks:
         if block.name in variables:
             prediction = prediction + to_numpy(block.values) @ variables[block.name].T
+    penalised = {block.name: cp.Variable((t, block.values.shape[1]), name=block.name) for block in problem.penalised}
+    for block in problem.penalised:
+        prediction = prediction + to_numpy(block.values) @ penalised[block.name].T
     cost = cp.sum_squares(prediction - targets)
-    if problem.l1:
-        cost = cost + problem.l1 * cp.norm1(gain_l)
-    if problem.ridge:
-        cost = cost + problem.ridge * cp.sum_squares(gain_l)
+    weighted = [(problem.pixels, gain_l), *((block, penalised[block.name]) for block in problem.penalised)]
+    for weights, variable in weighted:
+        if weights.l1:
+            cost = cost + weights.l1 * cp.norm1(variable)
+        if weights.ridge:
+            cost = cost + weights.ridge * cp.sum_squares(variable)
     constraints = []
     constraint = problem.constraint
     if constraint is not None:
@@ -77,6 +82,7 @@ def solve_cvxpy(problem: RegressionProblem, *, backend: ConicSolver = "CLARABEL"
     as_tensor = lambda v: torch.as_tensor(v, dtype=like.dtype, device=like.device)  # noqa: E731
     coefficients = {block.name: (as_tensor(variables[block.name].value) if block.name in variables
                                  else like.new_zeros(t, 0)) for block in problem.blocks}
+    coefficients.update({name: as_tensor(variable.value) for name, variable in penalised.items()})
     if constraint is not None:
         coefficients[constraint.block] = _snap_to_ball(problem, coefficients)
     iterations = int(program.solver_stats.num_iters or 0)

@@ -26,10 +26,10 @@ from p2t_torch.solvers.reduced import ReducedProblem
 def solve_fista(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000,
                 check_every: int = 10) -> RegressionSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from the closed form."""
-    if problem.l1 == 0 and problem.constraint is None:
+    if not problem.has_l1 and problem.constraint is None:
         return dataclasses.replace(solve_closed_form(problem), gap=0.0)
     warm = warm_start(problem)
-    if problem.l1 == 0:
+    if not problem.has_l1:
         return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
     reduced = ReducedProblem(problem)
     lipschitz = 1.05 * reduced.hessian_norm() + 1e-12

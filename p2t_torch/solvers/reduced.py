@@ -92,9 +92,15 @@ class ReducedProblem:
         self.constrained = problem.constraint is not None
         self.radius = float(problem.constraint.radius) if self.constrained else 0.0
         self.l1, self.ridge = problem.l1, problem.ridge
+        if isinstance(self.l1, torch.Tensor) and not bool((self.l1 > 0).all()):
+            # A column without L1 among L1 columns leaves no dual point with a finite gap: refuse it.
+            unpenalised = [block.name for block in problem.penalised if block.l1 == 0]
+            unpenalised += ["pixels"] if problem.pixels.l1 == 0 else []
+            raise OptionError(f"l1: the iterative solvers need l1 > 0 on every penalised block when any has one; "
+                              f"found l1 = 0 on {unpenalised} (make such a block free, or give it an L1 weight)")
         self.basis = orthonormal_range(problem.free_regressors())  # U (N, r)
         project = lambda v: v - self.basis @ (self.basis.mT @ v)  # noqa: E731 - Π v
-        self.pixels = problem.pixels.values  # Y (N, q)
+        self.pixels = problem.penalised_values()  # Y (N, q): the pixels, or every penalised block (pixels last)
         targets = project(problem.targets)  # Π T
         self.targets_sq_rows = targets.square().sum(dim=0)  # ||Π T_i||^2 per target component (n,)
         self.targets_sq = float(self.targets_sq_rows.sum())
@@ -113,15 +119,30 @@ class ReducedProblem:
         if space not in ("auto", "pixel", "sample"):
             raise OptionError(f"space: expected 'auto', 'pixel' or 'sample', found {space!r}")
         if space == "pixel" or (space == "auto" and pixel_space_is_cheaper(num_samples, width, n)):
-            self.gram_ll = problem.pixels.gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
+            self.gram_ll = problem.penalised_gram() - self.pixels_on_basis.mT @ self.pixels_on_basis
         self.state_dim = n
         self._sample_kernel: torch.Tensor | None = None
+        self._block_kernels: list | None = None
 
     def sample_kernel(self) -> torch.Tensor:
         """``Π Y Y^T Π (N, N)``, formed on first use and kept: every ``ρ`` of ADMM factorises it again."""
         if self._sample_kernel is None:
-            self._sample_kernel = projected_kernel(self.problem.pixels.gram(outer=True), self.basis)
+            self._sample_kernel = projected_kernel(self.problem.penalised_gram(outer=True), self.basis)
         return self._sample_kernel
+
+    def scaled_sample_kernel(self, tau: torch.Tensor) -> torch.Tensor:
+        """``Π Y D^{-1} Y^T Π (N, N)`` for per-column ``D = diag(tau)``, constant on each penalised block:
+        the blocks' own kernels ``Π Y_b Y_b^T Π`` are formed once and summed with weights ``1 / tau_b``."""
+        if self._block_kernels is None:
+            slices = self.problem.penalised_slices()
+            self._block_kernels = []
+            for columns, _ in slices[:-1]:
+                block = self.pixels[:, columns]
+                self._block_kernels.append((columns, projected_kernel(block @ block.mT, self.basis)))
+            pixel_columns = slices[-1][0]  # the pixels: their exact Gram from the codes
+            self._block_kernels.append((pixel_columns, projected_kernel(self.problem.pixels.gram(outer=True),
+                                                                        self.basis)))
+        return sum(kernel / float(tau[columns][0]) for columns, kernel in self._block_kernels)
 
     def pixels_sq_sum(self) -> float:
         """``||Y||_F^2``, from the Gram's trace when there is one (no pass over ``Y``)."""
@@ -190,7 +211,7 @@ class ReducedProblem:
         part_m, part_l = self.hessian_apply(m, gain_l)
         linear = (m * self.cross_m).sum(1) + (gain_l * self.cross_l).sum(1)
         quadratic = (m * part_m).sum(1) + (gain_l * part_l).sum(1)
-        smooth = quadratic - 2.0 * linear + self.targets_sq_rows + self.ridge * gain_l.square().sum(1)
+        smooth = quadratic - 2.0 * linear + self.targets_sq_rows + self._ridge_rows(gain_l)
         grad_l = 2.0 * (part_l - self.cross_l) + 2.0 * self.ridge * gain_l
         grad_m = 2.0 * (part_m - self.cross_m)
         return smooth, linear, grad_m, grad_l
@@ -205,12 +226,18 @@ class ReducedProblem:
         Any point gives a valid bound; the closer to optimal, the tighter.
         """
         smooth, linear, grad_m, grad_l = self._smooth_parts(s, gain_l)
-        primal = float(smooth.sum()) + self.l1 * float(gain_l.abs().sum())
+        primal = float(smooth.sum()) + self._l1_value(gain_l)
         if dual_from is not None:
             smooth, linear, grad_m, grad_l = self._smooth_parts(*dual_from)
         slope = 2.0 * (linear - self.targets_sq_rows)
-        grad_inf = grad_l.abs().amax(1) if grad_l.shape[1] else torch.zeros_like(slope)
-        alpha_max = torch.where(grad_inf > 0, self.l1 / grad_inf.clamp(min=1e-300), torch.full_like(slope, math.inf))
+        if isinstance(self.l1, torch.Tensor):  # per column: alpha_i |grad_ij| <= l1_j for every j
+            ratios = torch.where(grad_l != 0, self.l1 / grad_l.abs().clamp(min=1e-300),
+                                 torch.full_like(grad_l, math.inf))
+            alpha_max = ratios.amin(1) if grad_l.shape[1] else torch.full_like(slope, math.inf)
+        else:
+            grad_inf = grad_l.abs().amax(1) if grad_l.shape[1] else torch.zeros_like(slope)
+            alpha_max = torch.where(grad_inf > 0, self.l1 / grad_inf.clamp(min=1e-300),
+                                    torch.full_like(slope, math.inf))
         alpha = torch.where(smooth > 0, -slope / (2.0 * smooth).clamp(min=1e-300), alpha_max)
         candidates = [alpha.clamp(min=0.0).minimum(alpha_max)]
         if self.constrained:  # the ball term couples the components: also try one common alpha
@@ -234,21 +261,36 @@ class ReducedProblem:
         """Prox of ``step * g``: clip ``S`` onto the ball, soft-threshold ``L``."""
         if self.constrained:
             s = project_spectral_ball(s, self.radius)
+        if isinstance(self.l1, torch.Tensor):
+            return s, torch.sign(gain_l) * (gain_l.abs() - step * self.l1).clamp(min=0.0)
         return s, soft_threshold(gain_l, step * self.l1)
+
+    def _ridge_rows(self, gain_l: torch.Tensor) -> torch.Tensor:
+        """``sum_j ridge_j L_ij^2`` per row ``i``."""
+        if isinstance(self.ridge, torch.Tensor):
+            return (gain_l.square() * self.ridge).sum(1)
+        return self.ridge * gain_l.square().sum(1)
+
+    def _l1_value(self, gain_l: torch.Tensor) -> float:
+        """``sum_j l1_j |L_j|_1``."""
+        if isinstance(self.l1, torch.Tensor):
+            return float((gain_l.abs() * self.l1).sum())
+        return self.l1 * float(gain_l.abs().sum())
 
     def start(self, warm: RegressionSolution) -> tuple[torch.Tensor, torch.Tensor]:
         """``(S, L)`` of a warm start (a fit of the relaxed problem)."""
         n = self.state_dim
+        penalised = self.problem.penalised_coefficient(warm)
         if not self.constrained:
-            return warm.pixels.new_zeros(n, 0), warm.pixels
-        return self.metric.to_scaled(warm.constrained_matrix(self.problem)), warm.pixels
+            return penalised.new_zeros(n, 0), penalised
+        return self.metric.to_scaled(warm.constrained_matrix(self.problem)), penalised
 
     def recover(self, s: torch.Tensor, gain_l: torch.Tensor, *, iterations: int, gap: float,
                 converged: bool) -> RegressionSolution:
         """Least-squares free blocks given the penalised ones (and ``M``, mapped back through the feedback)."""
         problem = self.problem
         facts = dict(iterations=iterations, gap=gap, converged=converged)
-        remainder = problem.targets - problem.pixels.values @ gain_l.mT
+        remainder = problem.targets - self.pixels @ gain_l.mT
         dynamics = self.dynamics(s) if self.constrained else None
         if dynamics is not None:
             remainder = remainder - problem.constrained_regressors() @ dynamics.mT
@@ -256,5 +298,5 @@ class ReducedProblem:
         coef = (torch.linalg.pinv(problem.free_regressors()) @ remainder).mT  # (t, f)
         free = problem.split(coef, free_blocks)
         if dynamics is None:
-            return RegressionSolution(coefficients=free, pixels=gain_l, **facts)
+            return problem.solution(free, gain_l, **facts)
         return with_constrained(problem, dynamics, free, gain_l, **facts)
