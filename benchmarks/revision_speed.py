@@ -78,6 +78,8 @@ def main() -> None:
     parser.add_argument("--turns", type=int, default=3, help="processes per revision and case, in turns")
     parser.add_argument("--repeats", type=int, default=3, help="fits per process (the best is kept)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--only", default="", help="run only the cases whose description contains this text")
+    parser.add_argument("--no-write", action="store_true", help="print the table without writing BENCHMARKS.md")
     args = parser.parse_args()
     base_rev = subprocess.run(["git", "rev-parse", "--short", args.base], cwd=ROOT, capture_output=True, text=True,
                               check=True).stdout.strip()
@@ -88,7 +90,7 @@ def main() -> None:
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(base), args.base], cwd=ROOT, check=True)
         try:
             rows = []
-            for case in CASES:
+            for case in [case for case in CASES if args.only in describe(case)]:
                 results = {"base": [], "head": []}
                 for _ in range(args.turns):
                     results["base"].append(run(base, case, args.repeats, args.threads))
@@ -108,6 +110,9 @@ def main() -> None:
              "frames of 150 steps; 'identical' compares every fitted parameter bit for bit.", "",
              "| samples x pixels (frames) | options | before (s) | now (s) | now / before | iterations | identical |",
              "|---|---|---|---|---|---|---|", *rows]
+    if args.no_write:
+        print("\n".join(lines))
+        return
     publish(SECTION, lines)
 
 

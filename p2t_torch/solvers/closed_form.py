@@ -27,6 +27,9 @@ def warm_start(problem: RegressionProblem) -> RegressionSolution:
     factorisation instead of a pseudo-inverse by eigendecomposition: a start need not be exact, and
     on wide pixel data the eigendecomposition costs far more than the iterations it saves.
     """
+    blocks = [problem.pixels, *problem.penalised]
+    if all(block.ridge > 0 for block in blocks):  # every block keeps its own ridge: no pass over the data
+        return solve_closed_form(problem.relaxed(l1=0.0))
     values = problem.penalised_values()
     tiny = 1e-6 * float(values.square().sum()) / values.shape[1] if values.numel() else 0.0
     return solve_closed_form(problem.relaxed(l1=0.0, ridge=tiny))  # the tiny ridge only where a block has none
