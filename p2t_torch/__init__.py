@@ -15,7 +15,7 @@ from p2t_torch.errors import (
     SolverError,
     UnstableError,
 )
-from p2t_torch.observers import FitReport, LinearObserver
+from p2t_torch.observers import FitReport, KoopmanObserver, LinearObserver, Observer
 from p2t_torch.policy import OutputFeedbackPolicy
 
 __all__ = [
@@ -23,9 +23,11 @@ __all__ = [
     "DatasetError",
     "DtypeError",
     "FitReport",
+    "KoopmanObserver",
     "LinearObserver",
     "NonFiniteError",
     "NotFittedError",
+    "Observer",
     "OptionError",
     "OutputFeedbackPolicy",
     "P2TError",

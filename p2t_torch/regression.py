@@ -198,8 +198,11 @@ class RegressionProblem:
         return shifted
 
     def free_regressors(self) -> torch.Tensor:
-        """The :meth:`free_blocks` side by side, ``(N, f)``."""
-        return torch.cat([block.values for block in self.free_blocks()], dim=1)
+        """The :meth:`free_blocks` side by side, ``(N, f)`` (``f = 0`` when every block is penalised)."""
+        blocks = self.free_blocks()
+        if not blocks:
+            return self.targets.new_zeros(self.num_samples, 0)
+        return torch.cat([block.values for block in blocks], dim=1)
 
     def constrained_regressors(self) -> torch.Tensor:
         """``x_c (N, t)``, the constrained block's regressors (a constraint must be set)."""

@@ -20,8 +20,9 @@ from torch import nn
 
 from p2t_torch.errors import NotFittedError, OptionError
 from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import as_intensities, check_pixel_values
-from p2t_torch.validation import check_floating, check_int, check_shape
+from p2t_torch.pixels import as_intensities, check_pixel_values, varying_pixels
+from p2t_torch.regression import PixelBlock
+from p2t_torch.validation import check_finite, check_floating, check_int, check_shape
 
 _REGISTRY: dict[str, type[Observer]] = {}
 ObserverType = TypeVar("ObserverType", bound="type[Observer]")
@@ -183,6 +184,29 @@ class Observer(nn.Module):
             u = inputs[:, k] if inputs is not None else None
             estimates.append(self(estimates[-1], u, observations[:, k + 1]))
         return torch.stack(estimates, dim=1)
+
+    # -- shared by subclasses --------------------------------------------------------------------
+
+    @staticmethod
+    def _pixel_block(observations: torch.Tensor, *, l1: float, ridge: float) -> tuple[PixelBlock, torch.Tensor]:
+        """The regression's pixel block from checked ``observations (B, T, p)``: ``y_2..y_T`` stacked
+        ``(N, q)`` on the ``q`` pixels that vary (the others get ``L = 0``; their value lives in ``d``),
+        ``uint8`` codes kept for exact Grams; and the mask ``(p,)`` of the kept pixels.
+
+        Raises:
+            NonFiniteError: for NaN or Inf anywhere in ``observations``.
+        """
+        batch, horizon, _ = observations.shape
+        future_images = observations[:, 1:]
+        kept = varying_pixels(future_images)
+        if kept is None or not bool(torch.isfinite(observations[:, 0]).all()):
+            check_finite(observations, "observations")  # raises, naming the first bad index
+        kept_index = kept.nonzero().squeeze(1)
+        kept_images = torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
+        kept_images = kept_images.reshape(batch * (horizon - 1), -1)
+        block = PixelBlock(values=as_intensities(kept_images, torch.float64),
+                           codes=kept_images if kept_images.dtype == torch.uint8 else None, l1=l1, ridge=ridge)
+        return block, kept
 
     # -- input checks shared by subclasses -------------------------------------------------------
 

@@ -18,8 +18,8 @@ from p2t_torch.linalg import (
 )
 from p2t_torch.observers.base import Observer, register_observer
 from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import as_intensities, gram_path_of, varying_pixels
-from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors, objective
+from p2t_torch.pixels import gram_path_of
+from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors, objective
 from p2t_torch.solvers import SOLVERS, solve
 from p2t_torch.validation import check_choice, check_finite, check_floating, check_nonnegative, check_shape
 
@@ -195,14 +195,8 @@ class LinearObserver(Observer):
         if inputs is not None:
             check_finite(inputs, "inputs")
         work = dict(dtype=torch.float64, device=observations.device)
-        future_images = observations[:, 1:]
-        kept = varying_pixels(future_images)
-        if kept is None or not bool(torch.isfinite(observations[:, 0]).all()):
-            check_finite(observations, "observations")  # raises, naming the first bad index
+        pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         n, m = self.state_dim, self.input_dim
-        kept_index = kept.nonzero().squeeze(1)
-        kept_images = torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
-        kept_images = kept_images.reshape(batch * (horizon - 1), -1)
         regressors = states[:, :-1].reshape(-1, n).to(**work)
         blocks = [Regressors("states", regressors),
                   Regressors("inputs", inputs.reshape(-1, m).to(**work) if inputs is not None
@@ -213,8 +207,6 @@ class LinearObserver(Observer):
             constraint = BallConstraint(block="states", radius=float(max_norm),
                                         weight=weight.to(**work) if weight is not None else None,
                                         feedback={"inputs": gain.to(**work)} if gain is not None else {})
-        pixels = PixelBlock(values=as_intensities(kept_images, torch.float64),
-                            codes=kept_images if kept_images.dtype == torch.uint8 else None, l1=l1, ridge=ridge)
         problem = RegressionProblem(targets=states[:, 1:].reshape(-1, n).to(**work), blocks=blocks, pixels=pixels,
                                     constraint=constraint)
         return problem, kept, (gain.to(**work) if gain is not None else None)

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
 from tests.observer_for_tests import PixelSubsetObserver
 
@@ -17,6 +18,8 @@ OBSERVER_FACTORIES = {
     "linear-folded": lambda: LinearObserver(state_dim=4, obs_dim=30),
     "test-pixel-subset": lambda: PixelSubsetObserver(state_dim=4, obs_dim=30, input_dim=1,
                                                      pixels=list(range(0, 30, 3))),
+    "koopman": lambda: KoopmanObserver(obs_dim=30, input_dim=1, lifting=StateLifting(4) + ChebyshevLifting(
+        orders=[2, 3], ranges=[(-2.0, 2.0)] * 2, components=[0, 1])),
 }
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 

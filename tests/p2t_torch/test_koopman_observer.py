@@ -1,0 +1,106 @@
+"""The bilinear Koopman observer: recovery on a known bilinear system, the closed form against numpy's
+least squares on the explicit design, the L1 fit against cvxpy, and bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from p2t_torch import KoopmanObserver
+from p2t_torch.errors import NonFiniteError, OptionError, ShapeError
+from p2t_torch.lifting import ChebyshevLifting, FourierLifting, StateLifting
+
+f64 = dict(dtype=torch.float64)
+
+
+def _known_bilinear_data(*, batch=6, horizon=30, n=3, m=2, p=12, seed=0):
+    """x_{k+1} = A x + B u + Σ_i u_i C_i x + L y_{k+1} + d with random images and controls."""
+    g = torch.Generator().manual_seed(seed)
+    draw = lambda *shape: torch.randn(*shape, generator=g, **f64)  # noqa: E731
+    a, b, c = 0.3 * draw(n, n), draw(n, m), 0.1 * draw(m, n, n)
+    gain_l, d = 0.2 * draw(n, p), draw(n)
+    inputs, images = 0.5 * draw(batch, horizon - 1, m), torch.rand(batch, horizon, p, generator=g, **f64)
+    states = [draw(batch, n)]
+    for k in range(horizon - 1):
+        x, u = states[-1], inputs[:, k]
+        states.append(x @ a.T + u @ b.T + torch.einsum("bi,ijk,bk->bj", u, c, x) + images[:, k + 1] @ gain_l.T + d)
+    return torch.stack(states, 1), inputs, images, (a, b, c, gain_l, d)
+
+
+def test_the_closed_form_recovers_a_known_bilinear_system():
+    states, inputs, images, (a, b, c, gain_l, d) = _known_bilinear_data()
+    observer = KoopmanObserver(lifting=StateLifting(3), obs_dim=12, input_dim=2).double()
+    observer.fit(states, inputs, images)
+    for fitted, true in ((observer.A, a), (observer.B, b), (observer.C, c), (observer.L, gain_l), (observer.d, d)):
+        torch.testing.assert_close(fitted.detach(), true, rtol=1e-9, atol=1e-9)
+    # Its rollout reproduces the data, through the forward pass the policy uses.
+    torch.testing.assert_close(observer.rollout(states[:, 0], inputs, images), states, rtol=1e-8, atol=1e-8)
+
+
+def _lifted_problem(seed=1):
+    lifting = (StateLifting(2) + FourierLifting(orders=[1, 2], periods=[6.0, 4.0], components=[0, 1])
+               + ChebyshevLifting(orders=[2, 3], ranges=[(-3.0, 3.0)], components=[1]))
+    g = torch.Generator().manual_seed(seed)
+    states = torch.randn(5, 25, 2, generator=g, **f64)
+    inputs = torch.randn(5, 24, 1, generator=g, **f64)
+    images = torch.rand(5, 25, 8, generator=g, **f64)
+    return lifting, states, inputs, images
+
+
+def test_the_closed_form_equals_least_squares_on_the_explicit_design():
+    lifting, states, inputs, images = _lifted_problem()
+    observer = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double().fit(states, inputs, images,
+                                                                                      ridge=0.1)
+    z = lifting(states).numpy()
+    z_now, z_next = z[:, :-1].reshape(-1, lifting.output_dim), z[:, 1:].reshape(-1, lifting.output_dim)
+    u = inputs.reshape(-1, 1).numpy()
+    y = images[:, 1:].reshape(-1, 8).numpy()
+    design = np.hstack([z_now, u, u * z_now, y, np.ones((len(u), 1))])
+    weights = np.concatenate([np.zeros(z.shape[-1] * 2 + 1), np.full(8, 0.1), [0.0]])  # ridge on L only
+    augmented = np.vstack([design, np.diag(np.sqrt(weights))])
+    rhs = np.vstack([z_next, np.zeros((design.shape[1], z.shape[-1]))])
+    theta = np.linalg.lstsq(augmented, rhs, rcond=None)[0].T
+    zd = lifting.output_dim
+    np.testing.assert_allclose(observer.A.detach().numpy(), theta[:, :zd], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(observer.B.detach().numpy()[:, 0], theta[:, zd], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(observer.C.detach().numpy()[0], theta[:, zd + 1:2 * zd + 1], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(observer.L.detach().numpy(), theta[:, 2 * zd + 1:2 * zd + 9], rtol=1e-7, atol=1e-9)
+
+
+def test_the_l1_fit_on_every_block_agrees_with_cvxpy():
+    lifting, states, inputs, images = _lifted_problem(seed=2)
+    options = dict(l1=2e-3, l1_dynamics=1e-3)  # the authors' weights
+    admm = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    admm.fit(states, inputs, images, **options, tol=1e-6, max_iter=100_000)
+    reference = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    reference.fit(states, inputs, images, **options, solver="cvxpy", tol=1e-10)
+    assert admm.fit_report.objective == pytest.approx(reference.fit_report.objective, rel=1e-5)
+    assert admm.fit_report.solver == "admm" and admm.fit_report.converged
+
+
+def test_unfolded_internal_dynamics_is_a_minus_b_k_g():
+    states, inputs, images, _ = _known_bilinear_data()
+    lifting = StateLifting(3) + ChebyshevLifting(orders=[2], ranges=[(-5.0, 5.0)], components=[0])
+    observer = KoopmanObserver(lifting=lifting, obs_dim=12, input_dim=2).double().fit(states, inputs, images)
+    gain = torch.ones(2, 3, **f64)
+    expected = observer.A.detach() - observer.B.detach() @ gain @ lifting.G
+    torch.testing.assert_close(observer.internal_dynamics(gain), expected)
+    assert observer.internal_dynamics(gain).shape == (4, 4)
+
+
+def test_bad_input_is_refused_by_name():
+    states, inputs, images, _ = _known_bilinear_data()
+    with pytest.raises(OptionError, match="lifting: must hold the state first"):
+        KoopmanObserver(lifting=FourierLifting(orders=[1], periods=[1.0], components=[0]), obs_dim=12)
+    with pytest.raises(OptionError, match="lifting: expected a Lifting"):
+        KoopmanObserver(lifting="authors", obs_dim=12)
+    observer = KoopmanObserver(lifting=StateLifting(4), obs_dim=12, input_dim=2)
+    with pytest.raises(ShapeError, match=r"states: expected shape \(6, 30, 4\), found \(6, 30, 3\)"):
+        observer.fit(states, inputs, images)  # a lifting whose state width differs from the data's
+    observer = KoopmanObserver(lifting=StateLifting(3), obs_dim=12, input_dim=2)
+    with pytest.raises(OptionError, match=r"inputs: required, shape \(6, 29, 2\)"):
+        observer.fit(states, None, images)
+    with pytest.raises(NonFiniteError, match="states: 1 non-finite"):
+        observer.fit(states.index_put((torch.tensor(0), torch.tensor(3), torch.tensor(1)), torch.tensor(float("nan"),
+                                      **f64)), inputs, images)
+    with pytest.raises(OptionError, match="l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too"):
+        observer.fit(states, inputs, images, l1_dynamics=1e-3)
