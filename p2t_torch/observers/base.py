@@ -210,6 +210,13 @@ class Observer(nn.Module):
 
     # -- input checks shared by subclasses -------------------------------------------------------
 
+    def _check_feedback_gain(self, gain) -> torch.Tensor:
+        """The teacher's ``K (m, n)`` for :meth:`internal_dynamics` (refused when folded)."""
+        if self.folded:
+            raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+        gain = check_floating(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain")
+        return check_finite(gain, "gain")
+
     def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
         check_shape(observations, (None, None, self.obs_dim), name)
         check_pixel_values(observations, name)

@@ -84,10 +84,7 @@ class KoopmanObserver(Observer):
         ``z = 0`` of the policy's own dynamics, detached."""
         dynamics = self.A.detach()
         if gain is not None:
-            if self.folded:
-                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-            gain = check_finite(check_floating(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain"),
-                                "gain")
+            gain = self._check_feedback_gain(gain)
             unlift = self.lifting.unlift_matrix().to(dynamics)
             dynamics = dynamics - self.B.detach() @ gain.to(dynamics) @ unlift
         return dynamics

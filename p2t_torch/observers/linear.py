@@ -130,11 +130,7 @@ class LinearObserver(Observer):
         """``A - B K`` (``A`` when folded or without a gain), shape ``(n, n)``, detached."""
         dynamics = self.A.detach()
         if gain is not None:
-            if self.folded:
-                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-            gain = check_finite(check_floating(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain"),
-                                "gain")
-            dynamics = dynamics - self.B.detach() @ gain.to(dynamics)
+            dynamics = dynamics - self.B.detach() @ self._check_feedback_gain(gain).to(dynamics)
         return dynamics
 
     @torch.no_grad()
