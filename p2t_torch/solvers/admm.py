@@ -104,8 +104,8 @@ class _ThetaStep:
     the Schur complement ``H_s = X^T Π X - 2 X^T Π Y R Y^T Π X``.
     """
 
-    def __init__(self, reduced: ReducedProblem, rho: float, inverse_after: int | None | str = "auto"):
-        self.reduced, self.rho = reduced, rho
+    def __init__(self, reduced: ReducedProblem, rho: float | torch.Tensor, inverse_after: int | None | str = "auto"):
+        self.reduced, self.rho = reduced, rho  # a tensor: one ρ per penalised column (unconstrained only)
         self.solve_pixels = _PixelSolve(reduced, rho + 2.0 * reduced.ridge, inverse_after)
         if reduced.constrained:
             metric = reduced.metric
@@ -122,6 +122,8 @@ class _ThetaStep:
 
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         reduced, rho = self.reduced, self.rho
+        if isinstance(rho, torch.Tensor):
+            return a, self.solve_pixels(self.twice_cross_l + rho * b)
         base_l = self.solve_pixels(torch.add(self.twice_cross_l, b, alpha=rho))  # L0 (n, q)
         if not reduced.constrained:
             return a, base_l
@@ -164,14 +166,22 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
     n, k_state = problem.target_dim, reduced.states.shape[1]
     zeros = (pixels.new_zeros(n, k_state), pixels.new_zeros(n, pixels.shape[1]))
     start = _ThetaStep(reduced, tiny, inverse_after=None)(*zeros)
+    # Blocks with their own L1 weights (a Koopman observer's dynamics beside its pixels) get one ρ each,
+    # so that every block's soft threshold l1_b / ρ_b sits at its own coefficients' typical size.
+    per_block = isinstance(problem.l1, torch.Tensor) and problem.constraint is None
     if rho is None:
-        typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
-        l1 = problem.l1 if not isinstance(problem.l1, torch.Tensor) else float(problem.l1.mean())
         # Wide problems (more kept pixels q than samples N) start lower, by sqrt(N / q). Measured over six
         # wide problems (dense noisy frames, sketches, random sparse; q/N 2.3-23): 26% less time in all,
         # five of six faster (510 -> 250 steps on 750 x 5,000 dense), one slower (1,120 -> 1,430 steps).
         wide = math.sqrt(min(1.0, problem.num_samples / max(pixels.shape[1], 1)))
-        rho = wide * l1 / max(typical, 1e-12)
+        if per_block:
+            rho = _block_rhos(problem, start[1], wide)
+        else:
+            typical = float(start[1].abs().mean()) if start[1].numel() else 1.0
+            l1 = problem.l1 if not isinstance(problem.l1, torch.Tensor) else float(problem.l1.mean())
+            rho = wide * l1 / max(typical, 1e-12)
+    elif per_block:
+        rho = torch.full_like(problem.l1, float(rho))
     theta_step = _ThetaStep(reduced, rho)
     psi = reduced.prox(*start, 1.0 / rho)  # ψ0 = prox(θ0), as if θ0 were a first θ-step with w = 0
     dual = tuple(torch.zeros_like(v) for v in psi)
@@ -195,15 +205,18 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
             primal, gap = upper, max(upper - lower, 0.0)
             if refactorisations < 20:  # balance at every check: early ρ changes save the most steps
                 primal_residual = math.sqrt(sum(float((t - p).square().sum()) for t, p in zip(theta, psi, strict=True)))
-                dual_residual = rho * math.sqrt(sum(float((p - q).square().sum())
-                                                    for p, q in zip(psi, previous, strict=True)))
+                if per_block:  # unconstrained: psi = (empty S, L)
+                    dual_residual = math.sqrt(float(((psi[1] - previous[1]) * rho).square().sum()))
+                else:
+                    dual_residual = rho * math.sqrt(sum(float((p - q).square().sum())
+                                                        for p, q in zip(psi, previous, strict=True)))
                 factor = 1.0
                 if primal_residual > 10.0 * dual_residual:
                     factor = 4.0
                 elif dual_residual > 10.0 * primal_residual:
                     factor = 0.25
                 if factor != 1.0:
-                    rho *= factor
+                    rho = rho * factor
                     dual = tuple(w / factor for w in dual)
                     theta_step = _ThetaStep(reduced, rho)
                     refactorisations += 1
@@ -212,3 +225,13 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
         warnings.warn(f"admm: stopped after {iteration} iterations with relative duality gap "
                       f"{gap / max(primal, floor):.2e} > tol={tol:.1e}", RuntimeWarning, stacklevel=2)
     return reduced.recover(*best, iterations=iteration, gap=gap, converged=converged)
+
+
+def _block_rhos(problem: RegressionProblem, start_l: torch.Tensor, wide: float) -> torch.Tensor:
+    """One ``ρ_b = wide · l1_b / mean|L_b|`` per penalised block (``L_b`` its warm-start columns), per column."""
+    rhos = torch.empty_like(problem.l1)
+    for columns, _ in problem.penalised_slices():
+        block = start_l[:, columns]
+        typical = float(block.abs().mean()) if block.numel() else 1.0
+        rhos[columns] = wide * float(problem.l1[columns][0]) / max(typical, 1e-12)
+    return rhos

@@ -1,0 +1,96 @@
+"""Koopman-observer fit time on swing-up-sized data (issue 15's target: under 10 s with L1 on 2 cores).
+
+Synthetic swing-ups: the pole of a sketched cart-pole (125x160, 8-bit) swept from hanging to upright over
+90 samples, the cart moving, 20 trajectories with different noise; the estimates lift by the authors'
+48-dimensional lifting (or the paper's 56). Varying pixels then outnumber samples (wide: the fit works
+in the sample space). Each fit is timed in its own process turn, best of ``--repeats``.
+
+    python benchmarks/koopman_fit.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from benchmarks.markdown import publish  # noqa: E402
+from p2t_torch import KoopmanObserver  # noqa: E402
+from p2t_torch.lifting import authors_lifting, paper_lifting  # noqa: E402
+from p2t_torch.synthetic import sketch_cartpole  # noqa: E402
+
+SECTION = "## Koopman fit on swing-up-sized data (`benchmarks/koopman_fit.py`)"
+
+
+def swing_ups(trajectories: int, samples: int, seed: int = 0):
+    """``(states (B, T, 4), inputs (B, T-1, 1), frames (B, T, 125*160) uint8)`` of sketched swing-ups."""
+    generator = torch.Generator().manual_seed(seed)
+    phase = torch.linspace(0.0, 1.0, samples, dtype=torch.float64)
+    noise = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)  # noqa: E731
+    angle = math.pi * (1.0 - phase) * (1.0 + 0.05 * noise(trajectories, 1)) + 0.4 * torch.sin(
+        3 * math.pi * phase) * (1 + 0.1 * noise(trajectories, 1))
+    position = 0.5 * torch.sin(2 * math.pi * phase) * (1 + 0.2 * noise(trajectories, 1))
+    dt = 1.0 / 30.0
+    velocity = torch.gradient(position, spacing=dt, dim=1)[0]
+    rate = torch.gradient(angle, spacing=dt, dim=1)[0]
+    states = torch.stack([position, angle, velocity, rate], dim=2)
+    frames = (sketch_cartpole(position, angle) * 255).round().to(torch.uint8).flatten(2)
+    inputs = 3.0 * torch.sin(2 * math.pi * phase[:-1]).expand(trajectories, -1).unsqueeze(2) + 0.1 * noise(
+        trajectories, samples - 1, 1)
+    return states, inputs, frames
+
+
+def time_fit(lifting, data, options, repeats):
+    best, observer = math.inf, None
+    for _ in range(repeats):
+        observer = KoopmanObserver(lifting=lifting, obs_dim=data[2].shape[-1], input_dim=1).double()
+        started = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            observer.fit(*data, **options)
+        best = min(best, time.perf_counter() - started)
+    return best, observer.fit_report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--trajectories", type=int, default=20)
+    parser.add_argument("--samples", type=int, default=90)
+    parser.add_argument("--repeats", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    data = swing_ups(args.trajectories, args.samples)
+    rows = []
+    cases = [("authors (48)", authors_lifting, dict(ridge=1e-2)),
+             ("authors (48)", authors_lifting, dict(l1=2e-3, l1_dynamics=1e-3)),
+             ("authors (48)", authors_lifting, dict(l1=2e-3)),
+             ("paper (56)", paper_lifting, dict(l1=2e-3, l1_dynamics=1e-3))]
+    for label, make, options in cases:
+        seconds, report = time_fit(make(), data, options, args.repeats)
+        described = ", ".join(f"{key}={value}" for key, value in options.items())
+        gap = "" if report.gap is None else f"{report.gap / max(report.objective, 1e-300):.1e}"
+        rows.append(f"| {label} | {described} | {report.solver} | {seconds:.2f} | {report.iterations} | {gap} | "
+                    f"{'yes' if report.converged else 'no'} |")
+        print(rows[-1], flush=True)
+    samples = args.trajectories * (args.samples - 1)
+    lines = [f"`python benchmarks/koopman_fit.py` on {os.cpu_count()} cores (2 threads): {args.trajectories} "
+             f"sketched swing-ups x {args.samples} samples = {samples} regression rows, 125x160 8-bit frames, "
+             f"{report.kept_pixels} of 20,000 pixels varying (wide: the solve runs in the {samples}-sample space). "
+             "Time of `fit` (lifting, screening, assembly and solve), best of "
+             f"{args.repeats}; relative duality gap at the stop (tol 1e-3).", "",
+             "| lifting | options | solver | seconds | iterations | gap | converged |", "|---|---|---|---|---|---|---|",
+             *rows]
+    publish(SECTION, lines)
+
+
+if __name__ == "__main__":
+    main()
