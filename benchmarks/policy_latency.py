@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import torch  # noqa: E402
 
 from benchmarks.markdown import publish  # noqa: E402
-from p2t_torch import LinearObserver, OutputFeedbackPolicy  # noqa: E402
+from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, TrackingPolicy  # noqa: E402
+from p2t_torch.lifting import authors_lifting  # noqa: E402
 
 SECTION = "## Policy latency (`benchmarks/policy_latency.py`)"
 PIXELS = 125 * 160
@@ -48,6 +49,20 @@ def student(dtype: torch.dtype) -> OutputFeedbackPolicy:
     return OutputFeedbackPolicy(observer, gain, limit=10.0)
 
 
+def koopman_tracker(dtype: torch.dtype) -> TrackingPolicy:
+    """The swing-up student: the authors' 48-dim Koopman observer on 20,000 pixels with a 75-step TVLQR
+    reference, random parameters of realistic size (latency does not depend on the values)."""
+    observer = KoopmanObserver(lifting=authors_lifting(), obs_dim=PIXELS, input_dim=1).to(dtype)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for parameter in observer.parameters():
+            parameter.copy_(0.01 * torch.randn(parameter.shape, generator=generator, dtype=dtype))
+    horizon = 75
+    return TrackingPolicy(observer, states=torch.zeros(horizon + 1, 4, dtype=dtype),
+                          controls=torch.zeros(horizon, 1, dtype=dtype), gains=torch.ones(horizon, 1, 4, dtype=dtype),
+                          final_gain=torch.ones(1, 4, dtype=dtype), limit=10.0)
+
+
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
     from envs.teachers import lqg_teacher
@@ -67,6 +82,18 @@ def main() -> None:
             with torch.no_grad():
                 rows.append((f"student exported TorchScript ({str(dtype)[6:]})", batch,
                              median_seconds(exported.step, images, repeats)))
+        tracker = koopman_tracker(torch.float32)
+        images = torch.rand(batch, PIXELS, dtype=torch.float32)
+        tracker.reset(torch.zeros(batch, 4))
+        with torch.no_grad():
+            rows.append(("Koopman tracking student module (float32, 48 lifted)", batch,
+                         median_seconds(tracker.step, images, repeats)))
+        with tempfile.TemporaryDirectory() as folder:
+            exported = torch.jit.load(str(tracker.export(Path(folder) / "tracking.pt")))
+        exported.reset(torch.zeros(batch, 4))
+        with torch.no_grad():
+            rows.append(("Koopman tracking exported TorchScript (float32)", batch,
+                         median_seconds(exported.step, images, repeats)))
         teacher = lqg_teacher()
         teacher.reset(torch.zeros(batch, 4, dtype=torch.float64))
         readings = torch.zeros(batch, 2, dtype=torch.float64)
@@ -75,8 +102,9 @@ def main() -> None:
     lines = [
              f"Run `python benchmarks/policy_latency.py` on {datetime.date.today().isoformat()}: {platform.machine()}, "
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads. Student: "
-             "unfolded `OutputFeedbackPolicy` (125x160 = 20,000 pixels, clipped torque); one `step` call for the "
-             "whole batch; median of repeated calls.", "",
+             "unfolded `OutputFeedbackPolicy` (125x160 = 20,000 pixels, clipped torque); the swing-up student: "
+             "`TrackingPolicy` on a `KoopmanObserver` with the authors' 48-dim lifting (a 75-step reference; the "
+             "clock does not change the cost). One `step` call for the whole batch; median of repeated calls.", "",
              "| policy | batch | µs per call | µs per closed loop | time vs teacher (same batch) |",
              "|---|---|---|---|---|"]
     teacher_time = {batch: seconds for name, batch, seconds in rows if name.startswith("teacher")}

@@ -16,7 +16,7 @@ from p2t_torch.errors import (
     UnstableError,
 )
 from p2t_torch.observers import FitReport, KoopmanObserver, LinearObserver, Observer
-from p2t_torch.policy import OutputFeedbackPolicy
+from p2t_torch.policy import OutputFeedbackPolicy, Policy, TrackingPolicy
 
 __all__ = [
     "Certificate",
@@ -30,9 +30,11 @@ __all__ = [
     "Observer",
     "OptionError",
     "OutputFeedbackPolicy",
+    "Policy",
     "P2TError",
     "ShapeError",
     "SolverError",
+    "TrackingPolicy",
     "UnstableError",
     "certify",
     "certify_dynamics",

@@ -84,6 +84,7 @@ class OutputFeedbackPolicy(nn.Module):
                                  f"{tuple(initial_estimate.shape)}")
             check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.K)
+        self._clock(True)
         self.last_control = self._torque(self.estimate)
         return self.last_control
 
@@ -107,8 +108,13 @@ class OutputFeedbackPolicy(nn.Module):
         # pixels.as_intensities inline: TorchScript needs it here, and .to(self.K) also moves the device
         intensities = image.to(self.K) / 255.0 if image.dtype == torch.uint8 else image.to(self.K)
         self.estimate = self.observer.advance(self.estimate, self.last_control, intensities)
+        self._clock(False)
         self.last_control = self._torque(self.estimate)
         return self.last_control
+
+    def _clock(self, reset: bool) -> None:
+        """Steps since :meth:`reset`, for policies that follow a schedule (none here)."""
+        pass
 
     def _torque(self, estimate: torch.Tensor) -> torch.Tensor:
         return (-estimate @ self.K.t()).clamp(-self.limit, self.limit)
@@ -129,3 +135,50 @@ class OutputFeedbackPolicy(nn.Module):
             scripted = torch.jit.script(self)
         scripted.save(str(path))
         return path
+
+
+class TrackingPolicy(OutputFeedbackPolicy):
+    """Pixels in, torques out, along a reference: ``u_k = clip(ū_k - K_k (x̂_k - x̄_k))`` for ``k < T``, then
+    the stabilising ``u = clip(-K x̂)``, with ``x̂`` from any observer (the Koopman one for swing-up).
+
+    The clipped torque is what the observer is fed (``B u``, and ``Σ u_i C_i z`` in the Koopman observer), as
+    in the teacher's loop, so the observer must take inputs (``input_dim = m``; the folded form holds a
+    fixed feedback and cannot track). Batched over closed loops; exports like :class:`OutputFeedbackPolicy`.
+
+    Args:
+        observer: a fitted observer with ``input_dim = m``.
+        states: the reference ``x̄_0..x̄_T``, shape ``(T + 1, n)``.
+        controls: ``ū_0..ū_{T-1}``, shape ``(T, m)``.
+        gains: ``K_0..K_{T-1}`` (TVLQR), shape ``(T, m, n)``.
+        final_gain: ``K (m, n)``, the hand-over LQR once the reference ends.
+        limit: actuator limit ``> 0``, or ``None``.
+    """
+
+    def __init__(self, observer: Observer, *, states: torch.Tensor, controls: torch.Tensor, gains: torch.Tensor,
+                 final_gain: torch.Tensor, limit: float | None = None):
+        if isinstance(observer, Observer) and observer.folded:
+            raise OptionError("observer: a tracking policy feeds its torques back to the observer, which needs "
+                              "input_dim = m (the folded form has the teacher's fixed feedback inside A)")
+        super().__init__(observer, final_gain, limit)
+        m, n = self.K.shape
+        controls = check_finite(check_floating(check_shape(controls, (None, m), "controls"), "controls"), "controls")
+        horizon = controls.shape[0]
+        if horizon < 1:
+            raise ShapeError("controls: expected a reference of at least one step, found shape (0, m)")
+        states = check_finite(check_floating(check_shape(states, (horizon + 1, n), "states"), "states"), "states")
+        gains = check_finite(check_floating(check_shape(gains, (horizon, m, n), "gains"), "gains"), "gains")
+        self.register_buffer("x_ref", states.detach().to(self.K).clone())
+        self.register_buffer("u_ref", controls.detach().to(self.K).clone())
+        self.register_buffer("gains", gains.detach().to(self.K).clone())
+        self.register_buffer("time", torch.zeros((), dtype=torch.long), persistent=False)  # steps since reset
+
+    def _clock(self, reset: bool) -> None:
+        self.time = torch.zeros_like(self.time) if reset else self.time + 1
+
+    def _torque(self, estimate: torch.Tensor) -> torch.Tensor:
+        k = int(self.time)
+        if k < self.u_ref.shape[0]:
+            u = self.u_ref[k] - (estimate - self.x_ref[k]) @ self.gains[k].t()
+        else:
+            u = -estimate @ self.K.t()
+        return u.clamp(-self.limit, self.limit)

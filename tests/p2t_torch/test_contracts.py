@@ -140,3 +140,17 @@ def test_an_unknown_kind_is_refused_by_name():
 
     with pytest.raises(OptionError, match=r"spec: unknown observer kind 'koopman-v9'; registered: \[.*'linear'"):
         Observer.from_spec({"kind": "koopman-v9", "state_dim": 4})
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_a_policy_on_an_observer_never_fitted_exports(name, tmp_path):
+    # Trained by gradient descent (here: set by hand), an observer has no fit report; export must still work.
+    observer = OBSERVER_FACTORIES[name]().double()
+    with torch.no_grad():
+        for parameter in observer.parameters():
+            parameter.fill_(0.01)
+    assert getattr(observer, "fit_report", None) is None
+    policy = OutputFeedbackPolicy(observer, torch.ones(1, 4, dtype=torch.float64))
+    loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")))
+    torch.testing.assert_close(loaded.reset(torch.ones(2, 4, dtype=torch.float64)),
+                               policy.reset(torch.ones(2, 4, dtype=torch.float64)))
