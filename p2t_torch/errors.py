@@ -23,12 +23,8 @@ class OptionError(P2TError, ValueError):
     """An unknown option, or a combination of options that does not make sense."""
 
 
-class NotFittedError(P2TError, RuntimeError, AttributeError):
-    """A result that only a fit produces was read before any fit.
-
-    Also an ``AttributeError`` (as scikit-learn's), so ``getattr(observer, "fit_report", None)`` and
-    TorchScript's export of a policy whose observer was trained by gradient descent see "no such attribute".
-    """
+class NotFittedError(P2TError, RuntimeError):
+    """A result that only a fit produces was read before any fit."""
 
 
 class UnstableError(P2TError, ValueError):

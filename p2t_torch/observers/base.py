@@ -61,9 +61,16 @@ class Observer(nn.Module):
     """
 
     kind: ClassVar[str] = ""
-    # Python-side facts, not part of what TorchScript compiles for the exported policy:
-    __jit_ignored_attributes__: ClassVar[list[str]] = ["_fit_report"]
+    # Python-side facts, not part of what TorchScript compiles for the exported policy. TorchScript skips
+    # only the ignored properties found in a class's own ``vars``, so __init_subclass__ puts them there.
+    __jit_ignored_attributes__: ClassVar[list[str]] = ["_fit_report", "fit_report", "folded"]
     __jit_unused_properties__: ClassVar[list[str]] = ["fit_report", "folded"]
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for name in ("fit_report", "folded"):
+            if name not in vars(cls):
+                setattr(cls, name, vars(Observer)[name])
 
     def __init__(self, *, state_dim: int, obs_dim: int, input_dim: int = 0):
         super().__init__()

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
 from tests.observer_for_tests import PixelSubsetObserver
@@ -149,7 +150,8 @@ def test_a_policy_on_an_observer_never_fitted_exports(name, tmp_path):
     with torch.no_grad():
         for parameter in observer.parameters():
             parameter.fill_(0.01)
-    assert getattr(observer, "fit_report", None) is None
+    with pytest.raises(NotFittedError):
+        _ = observer.fit_report
     policy = OutputFeedbackPolicy(observer, torch.ones(1, 4, dtype=torch.float64))
     loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")))
     torch.testing.assert_close(loaded.reset(torch.ones(2, 4, dtype=torch.float64)),
