@@ -217,6 +217,18 @@ class Observer(nn.Module):
 
     # -- input checks shared by subclasses -------------------------------------------------------
 
+    def _check_fit_data(self, states, inputs, observations):
+        """``(states, inputs, observations, batch, horizon)`` checked for a fit: shapes, dtypes, finiteness
+        of the states and inputs (the images' finiteness is checked by :meth:`_pixel_block`)."""
+        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
+        batch, horizon = self._check_observations(observations, "observations")
+        states = check_floating(check_shape(states, (batch, horizon, self.state_dim), "states"), "states")
+        inputs = self._check_inputs(inputs, batch, horizon)
+        check_finite(states, "states")
+        if inputs is not None:
+            check_finite(inputs, "inputs")
+        return states, inputs, observations, batch, horizon
+
     def _check_feedback_gain(self, gain) -> torch.Tensor:
         """The teacher's ``K (m, n)`` for :meth:`internal_dynamics` (refused when folded)."""
         if self.folded:

@@ -23,7 +23,7 @@ from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import gram_path_of
 from p2t_torch.regression import Penalised, RegressionProblem, Regressors, objective
 from p2t_torch.solvers import SOLVERS, solve
-from p2t_torch.validation import check_choice, check_finite, check_floating, check_nonnegative, check_shape
+from p2t_torch.validation import check_choice, check_nonnegative
 
 
 @register_observer("koopman")
@@ -135,16 +135,10 @@ class KoopmanObserver(Observer):
         return self
 
     def _build_problem(self, states, inputs, observations, *, l1, l1_dynamics, ridge):
-        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
-        batch, horizon = self._check_observations(observations, "observations")
-        states = check_floating(check_shape(states, (batch, horizon, self.state_dim), "states"), "states")
-        inputs = self._check_inputs(inputs, batch, horizon)
+        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
         ridge = check_nonnegative(ridge, "ridge")
-        check_finite(states, "states")
-        if inputs is not None:
-            check_finite(inputs, "inputs")
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         work = dict(dtype=torch.float64, device=observations.device)
         lifted = self.lifting(states.to(**work))  # (B, T, z)

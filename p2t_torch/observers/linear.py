@@ -21,7 +21,7 @@ from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import gram_path_of
 from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors, objective
 from p2t_torch.solvers import SOLVERS, solve
-from p2t_torch.validation import check_choice, check_finite, check_floating, check_nonnegative, check_shape
+from p2t_torch.validation import check_choice, check_finite, check_nonnegative, check_shape
 
 
 @register_observer("linear")
@@ -180,16 +180,10 @@ class LinearObserver(Observer):
         return gain, weight
 
     def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight):
-        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
-        batch, horizon = self._check_observations(observations, "observations")
-        states = check_floating(check_shape(states, (batch, horizon, self.state_dim), "states"), "states")
-        inputs = self._check_inputs(inputs, batch, horizon)
+        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         ridge = check_nonnegative(ridge, "ridge")
         gain, weight = self._check_constraint(max_norm, gain, weight)
-        check_finite(states, "states")
-        if inputs is not None:
-            check_finite(inputs, "inputs")
         work = dict(dtype=torch.float64, device=observations.device)
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         n, m = self.state_dim, self.input_dim

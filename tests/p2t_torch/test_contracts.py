@@ -12,6 +12,7 @@ from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, cer
 from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
+from tests.exported_policy import torques_without_the_package
 from tests.observer_for_tests import PixelSubsetObserver
 
 OBSERVER_FACTORIES = {
@@ -97,18 +98,8 @@ def test_exported_policy_gives_the_same_torques_without_the_package(name, tmp_pa
     states, _, images = _inputs(observer, batch=6, horizon=8, dtype=torch.float64)
     torques = [policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 8)]
     path = policy.export(tmp_path / "policy.pt")
-    torch.save({"x0": states[:, 0], "images": images}, tmp_path / "data.pt")
-    script = textwrap.dedent(f"""
-        import sys
-        sys.modules["p2t_torch"] = None  # the exported file must not need this package
-        import torch
-        policy = torch.jit.load("{path}")
-        data = torch.load("{tmp_path}/data.pt")
-        torques = [policy.reset(data["x0"])] + [policy.step(data["images"][:, k]) for k in range(1, 8)]
-        torch.save(torch.stack(torques), "{tmp_path}/torques.pt")
-    """)
-    subprocess.run([sys.executable, "-W", "ignore", "-c", script], check=True)
-    torch.testing.assert_close(torch.load(tmp_path / "torques.pt"), torch.stack(torques), rtol=0, atol=1e-12)
+    exported = torques_without_the_package(path, states[:, 0], images, tmp_path)
+    torch.testing.assert_close(exported, torch.stack(torques), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)

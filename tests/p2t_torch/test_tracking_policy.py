@@ -1,8 +1,5 @@
 """The tracking policy: equal to a hand-written loop, handing over to the LQR, exported without the package."""
 
-import subprocess
-import sys
-import textwrap
 
 import pytest
 import torch
@@ -11,6 +8,7 @@ from p2t_torch import KoopmanObserver, LinearObserver
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.policy import TrackingPolicy
+from tests.exported_policy import torques_without_the_package
 
 f64 = dict(dtype=torch.float64)
 
@@ -57,19 +55,8 @@ def test_the_exported_tracking_policy_runs_without_the_package(tmp_path):
     x0 = torch.zeros(3, 2, **f64)
     images = torch.rand(3, 8, 6, generator=torch.Generator().manual_seed(3), **f64)
     torques = [policy.reset(x0)] + [policy.step(images[:, k]) for k in range(1, 8)]
-    path = policy.export(tmp_path / "tracking.pt")
-    torch.save({"x0": x0, "images": images}, tmp_path / "data.pt")
-    script = textwrap.dedent(f"""
-        import sys
-        sys.modules["p2t_torch"] = None
-        import torch
-        policy = torch.jit.load("{path}")
-        data = torch.load("{tmp_path}/data.pt")
-        torques = [policy.reset(data["x0"])] + [policy.step(data["images"][:, k]) for k in range(1, 8)]
-        torch.save(torch.stack(torques), "{tmp_path}/torques.pt")
-    """)
-    subprocess.run([sys.executable, "-W", "ignore", "-c", script], check=True)
-    torch.testing.assert_close(torch.load(tmp_path / "torques.pt"), torch.stack(torques), rtol=0, atol=1e-12)
+    exported = torques_without_the_package(policy.export(tmp_path / "tracking.pt"), x0, images, tmp_path)
+    torch.testing.assert_close(exported, torch.stack(torques), rtol=0, atol=1e-12)
 
 
 def test_bad_references_are_refused_by_name():
