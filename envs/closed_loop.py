@@ -8,6 +8,7 @@ stop early outside the paper's limits (see :mod:`envs.scoring`) unless told not 
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
@@ -59,8 +60,10 @@ def start_estimate(env: PixelCartPole, how: StartEstimate) -> np.ndarray:
 
 
 def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
-                    horizon: int = 601, observe: Observe = "pixels", initial_estimate: StartEstimate = "encoders",
-                    stop_outside: bool = True, record_images: bool = False, progress: bool = False,
+                    horizon: int = 601, observe: Observe = "pixels",
+                    initial_estimate: StartEstimate | np.ndarray = "encoders", stop_outside: bool = True,
+                    outside: Callable[[np.ndarray], np.ndarray] = outside_limits,
+                    scorer: Callable[..., Score] = score, record_images: bool = False, progress: bool = False,
                     envs: list[PixelCartPole] | None = None) -> ClosedLoop:
     """Run ``policy`` from each initial state (``(B, 4)``) for ``horizon`` states (601: 10 s at 60 Hz).
 
@@ -69,11 +72,19 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
             :class:`~p2t_torch.OutputFeedbackPolicy` on flattened float pixels, or an LQG teacher on encoders).
         observe: ``"pixels"`` (frames through :func:`~envs.rendering.to_float`, flattened row-major) or
             ``"encoders"`` (quantised ``(x, θ)``).
-        initial_estimate: the policy's ``x̂_0``.
-        stop_outside: stop a rollout once outside the paper's limits (then its last state is repeated).
+        initial_estimate: the policy's ``x̂_0``: ``"encoders"`` (with zero rates), ``"zero"``, or given,
+            ``(4,)`` or ``(B, 4)`` (a swing-up student starts from the reference's hanging state).
+        stop_outside: stop a rollout once ``outside`` (then its last state is repeated).
+        outside: which states ``(..., 4)`` stop a rollout: the paper's balance limits by default,
+            :func:`~envs.scoring.off_rail` for swing-up.
+        scorer: ``scorer(states, steps, horizon=...) -> Score`` (the balance score by default).
     """
     check_choice(observe, ("encoders", "pixels"), "observe")
-    check_choice(initial_estimate, ("encoders", "zero"), "initial_estimate")
+    given_estimate = None
+    if isinstance(initial_estimate, str):
+        check_choice(initial_estimate, ("encoders", "zero"), "initial_estimate")
+    else:
+        given_estimate = np.asarray(initial_estimate, dtype=np.float64)
     config = config or PixelCartPoleConfig()
     initial_states = np.asarray(initial_states, dtype=np.float64)
     seeds = list(seeds)
@@ -83,6 +94,11 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
     if not np.isfinite(initial_states).all():
         raise OptionError("initial_states: expected finite numbers, found NaN or Inf")
     check_int(horizon, "horizon", low=2)
+    if given_estimate is not None:
+        if given_estimate.shape not in ((4,), (len(seeds), 4)) or not np.isfinite(given_estimate).all():
+            raise OptionError(f"initial_estimate: expected 'encoders', 'zero' or finite (4,) or ({len(seeds)}, 4), "
+                              f"found shape {given_estimate.shape}")
+        given_estimate = np.broadcast_to(given_estimate, (len(seeds), 4))
     if not isinstance(policy, Policy):
         raise OptionError(f"policy: expected an object with reset(x0) and step(observation), found "
                           f"{type(policy).__name__}")
@@ -93,7 +109,8 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
         render = observe == "pixels" or record_images
         frames = [env.reset(x0) for env, x0 in zip(envs, initial_states, strict=True)]
         dtype = dict(dtype=torch.float64)
-        x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs]), **dtype)
+        x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs])
+                          if given_estimate is None else given_estimate, **dtype)
         command = policy.reset(x0.to(_policy_dtype(policy)))
         states = np.zeros((batch, horizon, 4))
         states[:, 0] = [env.state for env in envs]
@@ -106,7 +123,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
         steps = np.full(batch, horizon)
         active = np.ones(batch, dtype=bool)
         if stop_outside:
-            active &= ~outside_limits(states[:, 0])
+            active &= ~outside(states[:, 0])
             steps[~active] = 1
         for k in tqdm(range(1, horizon), desc="closed loop", unit="step", disable=not progress, leave=False):
             force = command.detach().to(torch.float64).numpy()[:, 0]
@@ -123,14 +140,14 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
             command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
             estimates[:, k] = _estimate(policy, None)
             if stop_outside:
-                left = active & outside_limits(states[:, k])
+                left = active & outside(states[:, k])
                 steps[left] = k + 1
                 active &= ~left
                 if not active.any():
                     states[:, k + 1:] = states[:, k:k + 1]
                     break
         return ClosedLoop(states=states, forces=forces, saturated=saturated, steps=steps,
-                          score=score(states, steps, horizon=horizon), images=images, estimates=estimates)
+                          score=scorer(states, steps, horizon=horizon), images=images, estimates=estimates)
     finally:
         if made_here:  # close the renderer here, not in a finaliser, so Ctrl-C is never swallowed by it
             for env in envs:
@@ -144,7 +161,7 @@ def _evaluate_chunk(job: tuple) -> ClosedLoop:
 
 
 def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
-                     workers: int = 1, **options) -> ClosedLoop:
+                     workers: int = 1, scorer: Callable[..., Score] = score, **options) -> ClosedLoop:
     """:func:`run_closed_loop` split over ``workers`` processes (spawned; the policy is pickled to each).
 
     Each rollout depends only on its own start and seed, so the result does not depend on ``workers``.
@@ -152,9 +169,13 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
     initial_states = np.asarray(initial_states, dtype=np.float64)
     seeds = list(seeds)
     if workers <= 1 or len(seeds) < 2:
-        return run_closed_loop(policy, initial_states, seeds, config=config, **options)
+        return run_closed_loop(policy, initial_states, seeds, config=config, scorer=scorer, **options)
     chunks = np.array_split(np.arange(len(seeds)), min(workers, len(seeds)))
-    jobs = [(policy, initial_states[c], [seeds[i] for i in c], config, options) for c in chunks]
+    estimate = options.pop("initial_estimate", "encoders")
+    per_start = not isinstance(estimate, str) and np.ndim(estimate) == 2  # split with the starts
+    jobs = [(policy, initial_states[c], [seeds[i] for i in c], config,
+             {**options, "scorer": scorer, "initial_estimate": np.asarray(estimate)[c] if per_start else estimate})
+            for c in chunks]
     with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
         parts = list(pool.map(_evaluate_chunk, jobs))
     horizon = parts[0].states.shape[1]
@@ -163,7 +184,8 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
     steps = join("steps")
     states = join("states")
     return ClosedLoop(states=states, forces=join("forces"), saturated=join("saturated"), steps=steps,
-                      score=score(states, steps, horizon=horizon), images=join("images"), estimates=join("estimates"))
+                      score=scorer(states, steps, horizon=horizon), images=join("images"),
+                      estimates=join("estimates"))
 
 
 def _policy_dtype(policy) -> torch.dtype:

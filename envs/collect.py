@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from envs.demonstrations import Demonstrations, package_versions
 from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
-from envs.teachers import lqg_teacher
+from envs.teachers import LQGRecipe, TeacherRecipe
 from p2t_torch.errors import NonFiniteError, OptionError
 from p2t_torch.validation import check_path
 
@@ -53,36 +53,41 @@ def rollout(env: PixelCartPole, teacher, initial_state: np.ndarray, horizon: int
                           seeds=np.array([0]), config={})
 
 
-TEACHER = "lqg_teacher()"
-
-
-def part_identity(initial_state: np.ndarray, seed: int, horizon: int, config: PixelCartPoleConfig) -> dict:
+def part_identity(initial_state: np.ndarray, seed: int, horizon: int, config: PixelCartPoleConfig,
+                  teacher: TeacherRecipe | None = None) -> dict:
     """What makes one trajectory: its start, seed, horizon, environment, teacher and package versions.
 
     Stored with every part, so that a resumed collection reuses a part only if the same settings made it.
     """
+    teacher = teacher or LQGRecipe()
     return {"initial_state": [float(v) for v in initial_state], "seed": int(seed), "horizon": int(horizon),
-            "env": config.to_dict(), "teacher": TEACHER, "versions": package_versions()}
+            "env": config.to_dict(), "teacher": teacher.identity, "versions": package_versions()}
 
 
 def _work(job: tuple) -> Path:
-    index, initial_state, seed, horizon, config, part = job
+    index, initial_state, seed, horizon, config, teacher, part = job
     torch.set_num_threads(1)
     with PixelCartPole(config, seed=seed) as env:  # closed here: an interrupt never lands in a finaliser
-        demo = rollout(env, lqg_teacher(dt=config.dt, substeps=config.substeps), initial_state, horizon)
+        demo = rollout(env, teacher.build(config), initial_state, horizon)
     demo.seeds[:] = seed
-    demo.config = {"part": part_identity(initial_state, seed, horizon, config)}
+    demo.config = {"part": part_identity(initial_state, seed, horizon, config, teacher)}
     return demo.save(part)
 
 
 def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int = 151,
             config: PixelCartPoleConfig | None = None, workers: int = 1, progress: bool = True,
-            worker: Callable[[tuple], Path] = _work) -> Demonstrations:
-    """Collect one LQG-teacher trajectory per initial state (``(B, 4)``) and seed into ``path``.
+            teacher: TeacherRecipe | None = None, worker: Callable[[tuple], Path] = _work) -> Demonstrations:
+    """Collect one teacher trajectory per initial state (``(B, 4)``) and seed into ``path``.
 
-    Returns the whole collection (also written to ``path``).
+    ``teacher``: the recipe that builds it in each worker (default :class:`~envs.teachers.LQGRecipe`, the
+    stabilisation LQG; :class:`~envs.teachers.SwingUpRecipe` for swing-up). Returns the whole collection
+    (also written to ``path``).
     """
     config = config or PixelCartPoleConfig()
+    teacher = teacher or LQGRecipe()
+    if not isinstance(getattr(teacher, "identity", None), str) or not callable(getattr(teacher, "build", None)):
+        raise OptionError(f"teacher: expected a recipe with build(config) and identity (LQGRecipe, SwingUpRecipe), "
+                          f"found {type(teacher).__name__}")
     initial_states, seeds = _check_jobs(initial_states, seeds, horizon, workers)
     path = check_path(path, "path")
     parts = path.with_name(path.name + ".parts")
@@ -90,10 +95,10 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
         parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
     except OSError as error:
         raise OptionError(f"path: cannot create {parts} ({error.strerror})") from None
-    jobs = [(i, x0, seed, horizon, config, parts / f"{i:06d}.npz")
+    jobs = [(i, x0, seed, horizon, config, teacher, parts / f"{i:06d}.npz")
             for i, (x0, seed) in enumerate(zip(initial_states, seeds, strict=True))]
     _remove_temporaries(parts)  # a write that was killed (SIGKILL, power loss) left its temporary file
-    todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:5]))]
+    todo = [job for job in jobs if not _reusable(job[-1], part_identity(*job[1:6]))]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="collect", unit="traj", disable=not progress)
     with _deferred_interrupt() as interrupted:
         if workers > 1 and todo:
@@ -118,7 +123,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
                     raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
     bar.close()
     demos = Demonstrations.concatenate([Demonstrations.load(job[-1]) for job in jobs])
-    demos.config = {"env": config.to_dict(), "teacher": TEACHER, "horizon": horizon,
+    demos.config = {"env": config.to_dict(), "teacher": teacher.identity, "horizon": horizon,
                     "initial_states": np.asarray(initial_states).tolist()}
     demos.save(path)
     for job in jobs:

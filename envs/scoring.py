@@ -69,3 +69,74 @@ def score(states: np.ndarray, steps: np.ndarray, *, horizon: int, pole_length: f
     completed = steps >= horizon
     success = completed & (np.abs(final[:, 0]) <= pole_length / 2) & (np.abs(final[:, 1]) <= SUCCESS_ANGLE)
     return Score(success=success, error=np.linalg.norm(final, axis=1), final_mean=final, steps=steps.copy())
+
+
+# Swing-up: the rail's end stops a rollout (the slider's joint limit in cartpole.xml is ±1.8 m).
+RAIL_LIMIT = 1.8
+UPRIGHT_HOLD_ANGLE = math.radians(30.0)  # "upright" for the time to upright and the final window
+UPRIGHT_REACHED = math.radians(10.0)
+
+
+def off_rail(states: np.ndarray) -> np.ndarray:
+    """``|x| >= 1.8 m`` (the slider's end) for states ``(..., 4)``; shape ``(...)``."""
+    return np.abs(states[..., 0]) >= RAIL_LIMIT - 1e-9
+
+
+@dataclass
+class SwingUpScore(Score):
+    """:class:`Score` plus, per rollout, ``tracking_error (B,)``: the RMS of ``(x - x̄, θ - θ̄)`` along the
+    reference, and ``time_to_upright (B,)`` (s): the first time within 10° of upright after which the pole
+    stays within 30°, NaN if it never does."""
+
+    tracking_error: np.ndarray | None = None
+    time_to_upright: np.ndarray | None = None
+
+    def summary(self) -> dict:
+        finite = self.time_to_upright[np.isfinite(self.time_to_upright)]
+        return {**super().summary(), "tracking_error_median": float(np.median(self.tracking_error)),
+                "time_to_upright_median": float(np.median(finite)) if finite.size else math.nan}
+
+
+def wrapped(theta: np.ndarray) -> np.ndarray:
+    """Angles wrapped to ``[-π, π)``."""
+    return (theta + math.pi) % (2 * math.pi) - math.pi
+
+
+def score_swing_up(states: np.ndarray, steps: np.ndarray, *, horizon: int, reference: np.ndarray, dt: float,
+                   pole_length: float = 1.0) -> SwingUpScore:
+    """Score swing-up rollouts ``states (B, T, 4)`` (true states, ``θ`` wrapped), valid for ``steps[b]`` states.
+
+    Success as the stabilisation score (mean of the last 30 states within 2° of upright and half a pole
+    length of the centre, and the rollout ran to the end without reaching the rail's end), and every one
+    of those 30 states within 30° of upright: the balance rollouts stop outside 30°, and a spinning pole's
+    mean angle can land near upright by chance. ``reference``: ``x̄_0..x̄_R``, ``(R + 1, 4)``.
+    """
+    base = score(states, steps, horizon=horizon, pole_length=pole_length)
+    states = np.asarray(states, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
+    if reference.ndim != 2 or reference.shape[1] != 4:
+        raise ShapeError(f"reference: expected shape (R + 1, 4), found {reference.shape}")
+    angle = np.abs(wrapped(states[..., 1]))
+    window_upright = np.array([(angle[b, max(int(n) - FINAL_WINDOW, 0):max(int(n), 1)] <= UPRIGHT_HOLD_ANGLE).all()
+                               for b, n in enumerate(steps)])
+    final = base.final_mean.copy()
+    for b, count in enumerate(steps):  # the window's mean angle, nearest upright, without the wrap's jump
+        window = wrapped(states[b, max(int(count) - FINAL_WINDOW, 0):max(int(count), 1), 1])
+        final[b, 1] = window.mean()
+    success = (steps >= horizon) & window_upright & (np.abs(final[:, 0]) <= pole_length / 2) & (
+        np.abs(final[:, 1]) <= SUCCESS_ANGLE)
+    length = min(reference.shape[0], states.shape[1])
+    error = np.stack([states[:, :length, 0] - reference[None, :length, 0],
+                      wrapped(states[:, :length, 1] - reference[None, :length, 1])], axis=-1)
+    tracking = np.sqrt((error**2).sum(-1).mean(1))
+    time_to_upright = np.full(states.shape[0], math.nan)
+    for b, count in enumerate(steps):
+        within = angle[b, :int(count)] <= UPRIGHT_HOLD_ANGLE
+        # the last time the pole was outside 30°, then the first time within 10° after it
+        outside = np.flatnonzero(~within)
+        first = outside[-1] + 1 if outside.size else 0
+        reached = np.flatnonzero(angle[b, first:int(count)] <= UPRIGHT_REACHED)
+        if reached.size and int(count) >= horizon:
+            time_to_upright[b] = (first + reached[0]) * dt
+    return SwingUpScore(success=success, error=np.linalg.norm(final, axis=1), final_mean=final, steps=base.steps,
+                        tracking_error=tracking, time_to_upright=time_to_upright)

@@ -1,11 +1,20 @@
-"""Teachers for the pixel cart-pole, designed on the nominal model (the plant differs: see PixelCartPole)."""
+"""Teachers for the pixel cart-pole, designed on the nominal model (the plant differs: see PixelCartPole), and
+the recipes by which collection workers build them."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
 import torch
+from torch import nn
 
 from envs.cartpole_model import CartPoleParameters, discrete_cartpole
-from p2t_torch.control import KalmanFilter, LQGPolicy, dlqr, linearize
+from envs.pixel_cartpole import PixelCartPoleConfig
+from envs.swing_up import SwingUpReference
+from p2t_torch.control import ExtendedKalmanFilter, KalmanFilter, LQGPolicy, TrajectoryTracker, dlqr, linearize
+from p2t_torch.errors import OptionError
 
 f64 = dict(dtype=torch.float64)
 
@@ -22,3 +31,85 @@ def lqg_teacher(nominal: CartPoleParameters | None = None, *, dt: float = 1.0 / 
     kalman = KalmanFilter(a, b, c, torch.diag(torch.tensor(process_cov, **f64)),
                           torch.diag(torch.tensor(measurement_cov, **f64)))
     return LQGPolicy(kalman, gain, limit=nominal.force_limit)
+
+
+class SwingUpTeacher(TrajectoryTracker):
+    """The swing-up teacher: TVLQR along a :class:`~envs.swing_up.SwingUpReference` with an EKF on the encoders,
+    then the LQR at upright.
+
+    The encoders read ``θ`` wrapped to ``[-π, π)`` while the reference runs from ``π`` down to ``0``, so each
+    encoder angle is unwrapped to within ``π`` of the estimate (at reset: of the reference's start), and
+    the estimates stay continuous along the swing; the student regresses on them.
+    """
+
+    def reset(self, initial_estimate: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
+        start = initial_estimate.clone()
+        start[..., 1] = _unwrap(start[..., 1], self.x_ref[0, 1])
+        return super().reset(start, cov)
+
+    def step(self, measurement: torch.Tensor) -> torch.Tensor:
+        measurement = measurement.clone()
+        measurement[..., 1] = _unwrap(measurement[..., 1], self.filter.mean[..., 1])
+        return super().step(measurement)
+
+
+def _unwrap(angle: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
+    """``angle + 2π j`` with the integer ``j`` that brings it within ``π`` of ``near``."""
+    return angle + 2 * math.pi * torch.round((near - angle) / (2 * math.pi))
+
+
+def swing_up_teacher(reference: SwingUpReference, nominal: CartPoleParameters | None = None, *,
+                     substeps: int = 3, process_cov=(0.1, 0.1, 1.0, 1.0),
+                     measurement_cov=(0.01, 0.01)) -> SwingUpTeacher:
+    """The authors' swing-up teacher on the nominal model at the reference's rate: EKF with process
+    covariance ``diag(0.1, 0.1, 1, 1)`` and measurement covariance ``diag(0.01, 0.01)``; ``|u| <= 10 N``."""
+    nominal = nominal or CartPoleParameters.dm_control()
+    dynamics = discrete_cartpole(nominal, 1.0 / reference.rate, substeps)
+    ekf = ExtendedKalmanFilter(dynamics, _encoders, state_dim=4,
+                               process_cov=torch.diag(torch.tensor(process_cov, **f64)),
+                               measurement_cov=torch.diag(torch.tensor(measurement_cov, **f64)))
+    return SwingUpTeacher(ekf, reference.states, reference.controls, reference.gains, limit=nominal.force_limit,
+                          final_gain=reference.final_gain)
+
+
+def _encoders(x: torch.Tensor) -> torch.Tensor:
+    return x[:2]
+
+
+@runtime_checkable
+class TeacherRecipe(Protocol):
+    """Builds a teacher in a collection worker (a recipe pickles; a filter with autograd closures does not).
+
+    ``identity`` names what it builds, and is stored with every collected trajectory.
+    """
+
+    identity: str
+
+    def build(self, config: PixelCartPoleConfig) -> nn.Module: ...
+
+
+@dataclass(frozen=True)
+class LQGRecipe:
+    """How a collection worker builds the stabilisation teacher, :func:`lqg_teacher`, at the config's rate."""
+
+    identity = "lqg_teacher()"
+
+    def build(self, config: PixelCartPoleConfig) -> LQGPolicy:
+        return lqg_teacher(dt=config.dt, substeps=config.substeps)
+
+
+@dataclass(frozen=True)
+class SwingUpRecipe:
+    """How a collection worker builds :func:`swing_up_teacher` on ``reference`` (planned once, shipped as arrays)."""
+
+    reference: SwingUpReference
+
+    @property
+    def identity(self) -> str:
+        return f"swing_up_teacher({self.reference.fingerprint()})"
+
+    def build(self, config: PixelCartPoleConfig) -> SwingUpTeacher:
+        if abs(config.control_rate - self.reference.rate) > 1e-9:
+            raise OptionError(f"control_rate: the reference was planned at {self.reference.rate:g} Hz, the "
+                              f"environment runs at {config.control_rate:g} Hz")
+        return swing_up_teacher(self.reference, substeps=config.substeps)

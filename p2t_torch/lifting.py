@@ -275,27 +275,31 @@ def lifting_from_spec(spec: dict) -> Lifting:
 CARTPOLE_RANGES = [(-1.0, 1.0), (0.0, 2.0 * math.pi), (-10.0, 10.0), (-20.0, 20.0)]
 
 
-def authors_lifting() -> ConcatenatedLifting:
+def authors_lifting(ranges: list[tuple[float, float]] | None = None) -> ConcatenatedLifting:
     """The authors' code's 48 dimensions: the state (4), Fourier orders 1..3 of every component (24) and
-    Chebyshev ``T_2..T_6`` of every component (20), on :data:`CARTPOLE_RANGES`."""
-    return _cartpole_lifting(fourier_orders=[1, 2, 3])
+    Chebyshev ``T_2..T_6`` of every component (20), on ``ranges`` (default :data:`CARTPOLE_RANGES`; the
+    Fourier periods are the ranges' widths)."""
+    return _cartpole_lifting(fourier_orders=[1, 2, 3], ranges=ranges)
 
 
-def paper_lifting() -> ConcatenatedLifting:
-    """The paper's text: 4th-order Fourier and 6th-order Chebyshev, on :data:`CARTPOLE_RANGES`.
+def paper_lifting(ranges: list[tuple[float, float]] | None = None) -> ConcatenatedLifting:
+    """The paper's text: 4th-order Fourier and 6th-order Chebyshev, on ``ranges`` (as :func:`authors_lifting`).
 
     The text says 76 dimensions, but these features count 4 (state) + 32 (Fourier orders 1..4, sin and
     cos of 4 components) + 20 (Chebyshev ``T_2..T_6`` of 4 components) = 56; this is what is built (no
     padding to reach a number).
     """
-    return _cartpole_lifting(fourier_orders=[1, 2, 3, 4])
+    return _cartpole_lifting(fourier_orders=[1, 2, 3, 4], ranges=ranges)
 
 
-def _cartpole_lifting(*, fourier_orders: list[int]) -> ConcatenatedLifting:
+def _cartpole_lifting(*, fourier_orders: list[int], ranges: list[tuple[float, float]] | None) -> ConcatenatedLifting:
     components = [0, 1, 2, 3]
-    periods = [high - low for low, high in CARTPOLE_RANGES]
+    ranges = CARTPOLE_RANGES if ranges is None else [tuple(r) for r in ranges]
+    if len(ranges) != 4:
+        raise OptionError(f"ranges: expected one (low, high) per cart-pole component (4), found {len(ranges)}")
+    periods = [high - low for low, high in ranges]
     return (StateLifting(4) + FourierLifting(orders=fourier_orders, periods=periods, components=components)
-            + ChebyshevLifting(orders=[2, 3, 4, 5, 6], ranges=CARTPOLE_RANGES, components=components))
+            + ChebyshevLifting(orders=[2, 3, 4, 5, 6], ranges=ranges, components=components))
 
 
 __all__ = ["CARTPOLE_RANGES", "ChebyshevLifting", "ConcatenatedLifting", "FourierLifting", "Lifting", "StateLifting",

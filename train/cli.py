@@ -5,6 +5,7 @@
     p2t evaluate --out DIR --observer DIR/observers/none_40.pt
     p2t sweep    --out DIR [--preset main]      the whole sweep, analysis, plots, robustness, report
     p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
+    p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
 Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--test", type=int, help="number of test rollouts (default: the config's)")
     common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"))
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
+    common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
     return parser
 
 
@@ -66,9 +68,25 @@ def load_config(args) -> ExperimentConfig:
     return base
 
 
+def run_swingup_command(args) -> int:
+    from train.swingup import SwingUpConfig, run_swingup
+    from train.swingup_report import swingup_headline, write_swingup_report
+
+    base = SwingUpConfig.preset(args.preset)
+    config = SwingUpConfig.load(args.config, base=base) if args.config is not None else base
+    metrics = run_swingup(config, args.out, progress=not args.quiet)
+    print(f"report: {write_swingup_report(args.out)}")
+    for line in swingup_headline(metrics):
+        print(line)
+    print("wall-clock: " + ", ".join(f"{k} {v:.0f} s" for k, v in metrics["seconds"].items()))
+    return 0
+
+
 def run(args) -> int:
     from train import pipeline, report, sweep
 
+    if args.command == "swingup":
+        return run_swingup_command(args)
     config = load_config(args)
     progress = not args.quiet
     out: Path = args.out
@@ -121,7 +139,7 @@ def run(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    args.out = args.out or Path("runs") / args.preset
+    args.out = args.out or Path("runs") / (f"swingup-{args.preset}" if args.command == "swingup" else args.preset)
     try:
         return run(args)
     except (P2TError, OSError) as error:

@@ -21,8 +21,41 @@ VARIANTS = ("none", "spectral", "lyapunov")
 FORMS = ("unfolded", "folded")
 
 
+class ConfigFile:
+    """YAML reading and writing for the experiments' setting dataclasses (each with an ``env`` mapping)."""
+
+    def save(self, path: Path) -> Path:
+        path.write_text(yaml.safe_dump(dataclasses.asdict(self), sort_keys=False))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, base=None):
+        """Read YAML; fields it leaves out keep ``base``'s values (default: the class's defaults)."""
+        path = Path(path)
+        if not path.is_file():
+            raise OptionError(f"config: no such file {str(path)!r}")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as error:
+            raise OptionError(f"config: {path} is not valid YAML ({str(error).splitlines()[0]})") from None
+        if not isinstance(data, dict):
+            raise OptionError(f"config: {path} must hold a mapping of settings")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise OptionError(f"config: unknown setting(s) {unknown} in {path}; expected some of {sorted(known)}")
+        merged = dataclasses.asdict(base or cls())
+        if "env" in data:
+            env = data.pop("env") or {}
+            if not isinstance(env, dict):
+                raise OptionError(f"env: expected a mapping of camera and plant settings, found {env!r}")
+            merged["env"] = {**merged["env"], **env}
+        merged.update(data)
+        return cls(**merged)
+
+
 @dataclass
-class ExperimentConfig:
+class ExperimentConfig(ConfigFile):
     """Every choice of a run (defaults: the paper's setting on dm-control's cart-pole).
 
     Attributes:
@@ -99,32 +132,3 @@ class ExperimentConfig:
             return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
                        horizon=31, workers=1, robustness=True)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
-
-    def save(self, path: Path) -> Path:
-        path.write_text(yaml.safe_dump(dataclasses.asdict(self), sort_keys=False))
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path, base: ExperimentConfig | None = None) -> ExperimentConfig:
-        """Read YAML; fields it leaves out keep ``base``'s values (default: the paper's)."""
-        path = Path(path)
-        if not path.is_file():
-            raise OptionError(f"config: no such file {str(path)!r}")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as error:
-            raise OptionError(f"config: {path} is not valid YAML ({str(error).splitlines()[0]})") from None
-        if not isinstance(data, dict):
-            raise OptionError(f"config: {path} must hold a mapping of settings")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise OptionError(f"config: unknown setting(s) {unknown} in {path}; expected some of {sorted(known)}")
-        merged = dataclasses.asdict(base or cls())
-        if "env" in data:
-            env = data.pop("env") or {}
-            if not isinstance(env, dict):
-                raise OptionError(f"env: expected a mapping of camera and plant settings, found {env!r}")
-            merged["env"] = {**merged["env"], **env}
-        merged.update(data)
-        return cls(**merged)

@@ -226,24 +226,29 @@ class TrajectoryTracker(nn.Module):
     """``u_k = clip(u_ref_k - K_k (x̂_k - x_ref_k))`` with ``x̂`` from a filter (an EKF for swing-up).
 
     Interface as :class:`~p2t_torch.control.LQGPolicy`: ``reset(x̂_0) -> u_0``, ``step(y_{k+1}) -> u_{k+1}``;
-    after the reference ends it keeps the last gain and reference.
+    after the reference ends it hands over to ``u = clip(-K x̂)`` when ``final_gain`` is given (the policy
+    :class:`~p2t_torch.TrackingPolicy` does the same), else it keeps the last gain and reference.
 
     Args:
         filter: a Kalman filter or EKF with ``reset``/``step(u, y)``.
         states: ``x_ref (T + 1, n)``; controls: ``u_ref (T, m)``; gains: ``K_k (T, m, n)``.
         limit: ``|u| <= limit`` or ``None``.
+        final_gain: ``K (m, n)`` of the stabilising LQR at the reference's end, or ``None``.
     """
 
     def __init__(self, filter: nn.Module, states: torch.Tensor, controls: torch.Tensor, gains: torch.Tensor,
-                 limit: float | None = None):
+                 limit: float | None = None, final_gain: torch.Tensor | None = None):
         super().__init__()
+        controls = check_shape(controls, (None, None), "controls")
         horizon, m = controls.shape
-        check_shape(states, (horizon + 1, None), "states")
-        check_shape(gains, (horizon, m, states.shape[1]), "gains")
+        states = check_shape(states, (horizon + 1, None), "states")
+        gains = check_shape(gains, (horizon, m, states.shape[1]), "gains")
         self.filter, self.limit = filter, limit
         self.register_buffer("x_ref", states.clone())
         self.register_buffer("u_ref", controls.clone())
         self.register_buffer("K", gains.clone())
+        self.final_gain = None if final_gain is None else check_shape(final_gain, (m, states.shape[1]),
+                                                                      "final_gain").clone()
         self.time = 0
         self.register_buffer("last_control", controls.new_zeros(0, m), persistent=False)
 
@@ -252,8 +257,11 @@ class TrajectoryTracker(nn.Module):
         return self.filter.mean
 
     def _control(self) -> torch.Tensor:
-        k = min(self.time, self.u_ref.shape[0] - 1)
-        u = self.u_ref[k] - (self.filter.mean - self.x_ref[min(self.time, self.x_ref.shape[0] - 1)]) @ self.K[k].mT
+        if self.final_gain is not None and self.time >= self.u_ref.shape[0]:
+            u = -self.filter.mean @ self.final_gain.mT
+        else:
+            k = min(self.time, self.u_ref.shape[0] - 1)
+            u = self.u_ref[k] - (self.filter.mean - self.x_ref[min(self.time, self.x_ref.shape[0] - 1)]) @ self.K[k].mT
         if self.limit is not None:
             u = u.clamp(-self.limit, self.limit)
         self.last_control = u

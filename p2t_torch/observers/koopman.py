@@ -90,13 +90,16 @@ class KoopmanObserver(Observer):
         return dynamics
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
-            l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, solver: str = "auto",
-            **solver_options) -> KoopmanObserver:
+            l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, ridge_dynamics: float = 0.0,
+            solver: str = "auto", **solver_options) -> KoopmanObserver:
         """Regress ``φ(x̂_{k+1})`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` over every step of every trajectory.
 
-        Minimises the plain sum of squares ``+ l1 ||L||_1 + ridge ||L||_F^2 + l1_dynamics ||[A B C d]||_1``
-        (the authors use ``l1 = 2e-3`` and ``l1_dynamics = 1e-3``). With ``l1_dynamics = 0`` the dynamics
-        blocks are free. Pixels that never change are dropped inside the solve (``L = 0`` there).
+        Minimises the plain sum of squares ``+ l1 ||L||_1 + ridge ||L||_F^2 + l1_dynamics ||[A B C d]||_1
+        + ridge_dynamics ||[A B C]||_F^2`` (the authors use ``l1 = 2e-3`` and ``l1_dynamics = 1e-3``). With
+        both dynamics weights 0 the dynamics blocks are free. Shrinking the dynamics makes the estimate lean
+        on the pixels: on swing-up demonstrations, which all follow one reference, free dynamics learn that
+        path and the observer trusts its prediction over the camera once the closed loop leaves it.
+        Pixels that never change are dropped inside the solve (``L = 0`` there).
 
         Args:
             states: the teacher's estimates ``x̂_1..x̂_T``, shape ``(B, T, n)``, ``T >= 2``.
@@ -109,7 +112,8 @@ class KoopmanObserver(Observer):
         """
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")
-        problem, kept = self._build_problem(states, inputs, observations, l1=l1, l1_dynamics=l1_dynamics, ridge=ridge)
+        problem, kept = self._build_problem(states, inputs, observations, l1=l1, l1_dynamics=l1_dynamics, ridge=ridge,
+                                            ridge_dynamics=ridge_dynamics)
         solution, solver_name = solve(problem, solver, **solver_options)
         gram_path = gram_path_of(problem.pixels.codes)
         if solver_name.startswith("cvxpy"):
@@ -134,11 +138,12 @@ class KoopmanObserver(Observer):
             gram_path=gram_path.name, gram_path_reason=gram_path.reason)
         return self
 
-    def _build_problem(self, states, inputs, observations, *, l1, l1_dynamics, ridge):
+    def _build_problem(self, states, inputs, observations, *, l1, l1_dynamics, ridge, ridge_dynamics=0.0):
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
         ridge = check_nonnegative(ridge, "ridge")
+        ridge_dynamics = check_nonnegative(ridge_dynamics, "ridge_dynamics")
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         work = dict(dtype=torch.float64, device=observations.device)
         lifted = self.lifting(states.to(**work))  # (B, T, z)
@@ -152,10 +157,15 @@ class KoopmanObserver(Observer):
         dynamics = [("lifted", z_now), ("inputs", u_now), ("bilinear", products), ("offset", ones)]
         dynamics = [(name, values) for name, values in dynamics if values.shape[1] > 0]  # no empty blocks
         if l1_dynamics > 0:  # the authors' L1 on every dynamics block and d
-            blocks, penalised = [], [Penalised(name, values, l1=l1_dynamics) for name, values in dynamics]
+            blocks = []
+            penalised = [Penalised(name, values, l1=l1_dynamics, ridge=0.0 if name == "offset" else ridge_dynamics)
+                         for name, values in dynamics]
             if l1 == 0:
                 raise OptionError("l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too (the iterative "
                                   "solvers certify only problems with L1 on every penalised block)")
+        elif ridge_dynamics > 0:  # ridge on A, B, C; the offset stays free
+            blocks = [Regressors(name, values) for name, values in dynamics if name == "offset"]
+            penalised = [Penalised(name, values, ridge=ridge_dynamics) for name, values in dynamics if name != "offset"]
         else:
             blocks, penalised = [Regressors(name, values) for name, values in dynamics], []
         problem = RegressionProblem(targets=lifted[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
