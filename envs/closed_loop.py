@@ -74,7 +74,8 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
             ``"encoders"`` (quantised ``(x, θ)``).
         initial_estimate: the policy's ``x̂_0``: ``"encoders"`` (with zero rates), ``"zero"``, or given,
             ``(4,)`` or ``(B, 4)`` (a swing-up student starts from the reference's hanging state).
-        stop_outside: stop a rollout once ``outside`` (then its last state is repeated).
+        stop_outside: stop a rollout once ``outside`` (then its last state is repeated). A rollout whose
+            command is not finite (a diverged estimate) always stops there, and counts as not completed.
         outside: which states ``(..., 4)`` stop a rollout: the paper's balance limits by default,
             :func:`~envs.scoring.off_rail` for swing-up.
         scorer: ``scorer(states, steps, horizon=...) -> Score`` (the balance score by default).
@@ -127,6 +128,10 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
             steps[~active] = 1
         for k in tqdm(range(1, horizon), desc="closed loop", unit="step", disable=not progress, leave=False):
             force = command.detach().to(torch.float64).numpy()[:, 0]
+            # A policy whose estimate diverged commands NaN or Inf: that rollout ends there, as a failure.
+            broken = active & ~np.isfinite(force)
+            steps[broken] = k
+            active &= ~broken
             observations = []
             for b, env in enumerate(envs):
                 if active[b]:
@@ -143,9 +148,9 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
                 left = active & outside(states[:, k])
                 steps[left] = k + 1
                 active &= ~left
-                if not active.any():
-                    states[:, k + 1:] = states[:, k:k + 1]
-                    break
+            if not active.any():
+                states[:, k + 1:] = states[:, k:k + 1]
+                break
         return ClosedLoop(states=states, forces=forces, saturated=saturated, steps=steps,
                           score=scorer(states, steps, horizon=horizon), images=images, estimates=estimates)
     finally:

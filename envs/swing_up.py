@@ -124,17 +124,23 @@ class SwingUpReference:
 
 
 def swing_up_reference(params: CartPoleParameters | None = None, *, seconds: float = 3.0, rate: float = 30.0,
-                       substeps: int = 3, planning_limit: float = 8.0, max_iter: int = 300) -> SwingUpReference:
+                       substeps: int = 3, planning_limit: float = 8.0, max_iter: int = 300,
+                       terminal: str = "lqr") -> SwingUpReference:
     """Plan from hanging to upright on the nominal model within ``planning_limit`` and design its tracking.
 
     The plan keeps ``|ū| <= planning_limit`` (8 N of the motor's 10 N by default: measured, a plan at the
     full 10 N left TVLQR no authority and the teacher held 6 of 10 noisy rollouts, at 8 N 20 of 20). TVLQR
-    uses the authors' ``Q = diag(100, 10, 1, 1)``, ``R = 1``, ``Q_f = 1000 Q`` on the plan's linearisations;
-    the hand-over LQR the same ``Q, R`` at upright.
+    uses the authors' ``Q = diag(100, 10, 1, 1)`` and ``R = 1`` on the plan's linearisations; the hand-over
+    LQR the same ``Q, R`` at upright. ``terminal``: the TVLQR's final weight ``Q_f``, ``"lqr"`` (the hand-over
+    LQR's cost-to-go ``S``, so the gains run smoothly into the LQR's) or ``"1000Q"`` (the authors'; on this
+    plan their gains peak at norm 195 in the last half second, against 66 with ``"lqr"``, and multiply an
+    estimate's error by as much).
     """
     params = params or CartPoleParameters.dm_control()
     check_number(seconds, "seconds", low=0.0, strict=True)
     check_number(planning_limit, "planning_limit", low=0.0, strict=True)
+    if terminal not in ("lqr", "1000Q"):
+        raise OptionError(f"terminal: unknown option {terminal!r}; expected 'lqr' or '1000Q'")
     if math.isfinite(params.force_limit) and planning_limit > params.force_limit:
         raise OptionError(f"planning_limit: {planning_limit} N is above the motor's {params.force_limit} N")
     plan = plan_swing_up(dataclasses.replace(params, force_limit=planning_limit), seconds=seconds, rate=rate,
@@ -143,8 +149,8 @@ def swing_up_reference(params: CartPoleParameters | None = None, *, seconds: flo
     a, b = vmap(jacrev(dynamics, argnums=(0, 1)))(plan.states[:-1], plan.controls)
     f64 = dict(dtype=torch.float64)
     q, r = torch.diag(torch.tensor(TRACKING_WEIGHTS, **f64)), torch.eye(1, **f64)
-    tracking = tvlqr(a, b, q, r, 1000.0 * q)
-    upright = linearize(dynamics, torch.zeros(4, **f64), torch.zeros(1, **f64))
+    upright = dlqr(*linearize(dynamics, torch.zeros(4, **f64), torch.zeros(1, **f64)), q, r)
+    tracking = tvlqr(a, b, q, r, upright.S if terminal == "lqr" else 1000.0 * q)
     return SwingUpReference(states=plan.states.detach().clone(), controls=plan.controls.detach().clone(),
-                            gains=tracking.K.detach().clone(), final_gain=dlqr(*upright, q, r).K.detach().clone(),
+                            gains=tracking.K.detach().clone(), final_gain=upright.K.detach().clone(),
                             rate=float(rate), planning_limit=float(planning_limit), converged=plan.converged)

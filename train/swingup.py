@@ -74,7 +74,8 @@ class SwingUpConfig(ConfigFile):
     Attributes:
         env: the pixel cart-pole at 30 Hz (dm-control's swing-up model, the stabilisation camera and blur).
         seconds: the reference's length (3.0 s: the shortest the dm-control pole swings up in within the
-            force bound); planning_limit: its force bound (N); plan_iterations: iLQR's limit.
+            force bound); planning_limit: its force bound (N); plan_iterations: iLQR's limit; terminal: the
+            TVLQR's final weight (see :func:`~envs.swing_up.swing_up_reference`).
         demo_hold: samples recorded after the reference in each demonstration (near upright).
         test_hold: test steps after the reference (150: 5 s held upright).
         sizes: demonstrations of the success-against-data sweep (the main student only);
@@ -91,7 +92,8 @@ class SwingUpConfig(ConfigFile):
     seconds: float = 3.0
     planning_limit: float = 8.0
     plan_iterations: int = 300
-    demo_hold: int = 30
+    terminal: str = "lqr"
+    demo_hold: int = 90
     test_hold: int = 150
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
@@ -118,6 +120,8 @@ class SwingUpConfig(ConfigFile):
             check_number(getattr(self, name), name, low=0.0, strict=True)
         for name in ("start_noise", "ridge", "ridge_dynamics"):
             check_number(getattr(self, name), name, low=0.0)
+        if self.terminal not in ("lqr", "1000Q"):
+            raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")
         if not isinstance(self.env, dict):
             raise OptionError(f"env: expected a mapping of camera and plant settings, found {self.env!r}")
         task = self.env_config().task
@@ -162,14 +166,15 @@ def load_or_plan_reference(config: SwingUpConfig, out: Path) -> SwingUpReference
     """The run's reference: ``out/reference.npz`` when it was planned with these settings, else planned now."""
     path = out / "reference.npz"
     settings = {"seconds": config.seconds, "planning_limit": config.planning_limit,
-                "plan_iterations": config.plan_iterations, "rate": config.env_config().control_rate,
-                "substeps": config.env_config().substeps}
+                "plan_iterations": config.plan_iterations, "terminal": config.terminal,
+                "rate": config.env_config().control_rate, "substeps": config.env_config().substeps}
     stamp = out / "reference.json"
     if path.is_file() and stamp.is_file() and _read_json(stamp) == settings:
         return SwingUpReference.load(path)
     env = config.env_config()
     reference = swing_up_reference(seconds=config.seconds, rate=env.control_rate, substeps=env.substeps,
-                                   planning_limit=config.planning_limit, max_iter=config.plan_iterations)
+                                   planning_limit=config.planning_limit, max_iter=config.plan_iterations,
+                                   terminal=config.terminal)
     reference.save(path)
     write_json(stamp, settings)
     return reference
