@@ -23,9 +23,11 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri; \
 	fi
 
-# The main job: the pixels-to-torques sweep on dm-control's cart-pole, reduced to minutes (see README).
+# The main job: the pixels-to-torques sweep on dm-control's cart-pole and the pixel swing-up, reduced to
+# minutes (see README).
 demo: $(STAMP)
 	$(BIN)/p2t sweep --preset main --out runs/main
+	$(BIN)/p2t swingup --preset main --out runs/swingup-main
 
 synthetic-demo: $(STAMP)
 	$(BIN)/python -m train.demo

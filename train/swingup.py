@@ -50,7 +50,9 @@ from train.pipeline import FORCE_LIMIT, write_json
 SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), (-20.0, 20.0)]
 
 STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear")
-TRAIN_SEED, TEST_SEED = 11, 13
+# The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
+# rollouts seeded from 13; the test rollouts are seeded from 17 and were not used to choose anything.
+TRAIN_SEED, DESIGN_SEED, TEST_SEED = 11, 13, 17
 
 
 def make_observer(name: str, obs_dim: int) -> Observer:
@@ -155,7 +157,7 @@ class SwingUpConfig(ConfigFile):
 def hanging_starts(config: SwingUpConfig, purpose: str, count: int) -> tuple[np.ndarray, list[int]]:
     """Starts ``(count, 4)``: hanging at rest plus ``start_noise`` times a uniform draw from the hanging box,
     and one seed each (training and test never share a seed)."""
-    offset = {"train": TRAIN_SEED, "test": TEST_SEED}[purpose]
+    offset = {"train": TRAIN_SEED, "design": DESIGN_SEED, "test": TEST_SEED}[purpose]
     rng = np.random.default_rng(1000 * config.seed + offset)
     starts = np.tile([0.0, math.pi, 0.0, 0.0], (count, 1))
     starts += config.start_noise * rng.uniform(-SWING_UP_NOISE, SWING_UP_NOISE, size=(count, 4))

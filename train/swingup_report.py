@@ -41,7 +41,10 @@ def fig5_plot(path: Path, dt: float, reference: np.ndarray, reference_controls: 
             axis.plot(time_ref, ref, "k--", label="reference")
             axis.plot(t, true_values, label="true state")
             axis.plot(t, estimated, alpha=0.8, label="estimate")
-            axis.set(ylabel=label)
+            # a diverged estimate (it reaches 1e300) would flatten everything else: keep the true range in view
+            low, high = min(ref.min(), true_values.min()), max(ref.max(), true_values.max())
+            margin = 0.25 * (high - low) + 0.1
+            axis.set(ylabel=label, ylim=(low - margin, high + margin))
             axis.grid(alpha=0.3)
         axes[0, column].set_title(title)
         axes[0, column].legend(fontsize=8)
