@@ -68,7 +68,7 @@ def _work(job: tuple) -> Path:
     index, initial_state, seed, horizon, config, teacher, part = job
     torch.set_num_threads(1)
     with PixelCartPole(config, seed=seed) as env:  # closed here: an interrupt never lands in a finaliser
-        demo = rollout(env, teacher.build(config), initial_state, horizon)
+        demo = rollout(env, teacher.build(config, seed), initial_state, horizon)
     demo.seeds[:] = seed
     demo.config = {"part": part_identity(initial_state, seed, horizon, config, teacher)}
     return demo.save(part)

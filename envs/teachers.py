@@ -15,6 +15,7 @@ from envs.pixel_cartpole import PixelCartPoleConfig
 from envs.swing_up import SwingUpReference
 from p2t_torch.control import ExtendedKalmanFilter, KalmanFilter, LQGPolicy, TrajectoryTracker, dlqr, linearize
 from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_number
 
 f64 = dict(dtype=torch.float64)
 
@@ -40,12 +41,33 @@ class SwingUpTeacher(TrajectoryTracker):
     The encoders read ``θ`` wrapped to ``[-π, π)`` while the reference runs from ``π`` down to ``0``, so each
     encoder angle is unwrapped to within ``π`` of the estimate (at reset: of the reference's start), and
     the estimates stay continuous along the swing; the student regresses on them.
+
+    ``excitation``: the standard deviation (N) of white noise added to the command once the reference has
+    ended (seeded by ``seed`` at every reset; the noisy, clipped command is what the filter is fed and what
+    a demonstration records). Demonstrations that only hold the pole still leave the images near upright
+    almost constant, and a student fitted on them trusts its own prediction there over the camera.
     """
+
+    def __init__(self, *args, excitation: float = 0.0, seed: int = 0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.excitation, self.seed = float(check_number(excitation, "excitation", low=0.0)), int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
 
     def reset(self, initial_estimate: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
         start = initial_estimate.clone()
         start[..., 1] = _unwrap(start[..., 1], self.x_ref[0, 1])
+        self.generator.manual_seed(self.seed)
         return super().reset(start, cov)
+
+    def _control(self) -> torch.Tensor:
+        u = super()._control()
+        if self.excitation > 0 and self.time >= self.u_ref.shape[0]:
+            noise = torch.randn(u.shape, generator=self.generator, dtype=torch.float64).to(u)
+            u = u + self.excitation * noise
+            if self.limit is not None:
+                u = u.clamp(-self.limit, self.limit)
+            self.last_control = u
+        return u
 
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
         measurement = measurement.clone()
@@ -59,17 +81,18 @@ def _unwrap(angle: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
 
 
 def swing_up_teacher(reference: SwingUpReference, nominal: CartPoleParameters | None = None, *,
-                     substeps: int = 3, process_cov=(0.1, 0.1, 1.0, 1.0),
-                     measurement_cov=(0.01, 0.01)) -> SwingUpTeacher:
+                     substeps: int = 3, process_cov=(0.1, 0.1, 1.0, 1.0), measurement_cov=(0.01, 0.01),
+                     excitation: float = 0.0, seed: int = 0) -> SwingUpTeacher:
     """The authors' swing-up teacher on the nominal model at the reference's rate: EKF with process
-    covariance ``diag(0.1, 0.1, 1, 1)`` and measurement covariance ``diag(0.01, 0.01)``; ``|u| <= 10 N``."""
+    covariance ``diag(0.1, 0.1, 1, 1)`` and measurement covariance ``diag(0.01, 0.01)``; ``|u| <= 10 N``;
+    ``excitation`` and ``seed`` as :class:`SwingUpTeacher`."""
     nominal = nominal or CartPoleParameters.dm_control()
     dynamics = discrete_cartpole(nominal, 1.0 / reference.rate, substeps)
     ekf = ExtendedKalmanFilter(dynamics, _encoders, state_dim=4,
                                process_cov=torch.diag(torch.tensor(process_cov, **f64)),
                                measurement_cov=torch.diag(torch.tensor(measurement_cov, **f64)))
     return SwingUpTeacher(ekf, reference.states, reference.controls, reference.gains, limit=nominal.force_limit,
-                          final_gain=reference.final_gain)
+                          final_gain=reference.final_gain, excitation=excitation, seed=seed)
 
 
 def _encoders(x: torch.Tensor) -> torch.Tensor:
@@ -85,7 +108,7 @@ class TeacherRecipe(Protocol):
 
     identity: str
 
-    def build(self, config: PixelCartPoleConfig) -> nn.Module: ...
+    def build(self, config: PixelCartPoleConfig, seed: int = 0) -> nn.Module: ...
 
 
 @dataclass(frozen=True)
@@ -94,22 +117,24 @@ class LQGRecipe:
 
     identity = "lqg_teacher()"
 
-    def build(self, config: PixelCartPoleConfig) -> LQGPolicy:
+    def build(self, config: PixelCartPoleConfig, seed: int = 0) -> LQGPolicy:
         return lqg_teacher(dt=config.dt, substeps=config.substeps)
 
 
 @dataclass(frozen=True)
 class SwingUpRecipe:
-    """How a collection worker builds :func:`swing_up_teacher` on ``reference`` (planned once, shipped as arrays)."""
+    """How a collection worker builds :func:`swing_up_teacher` on ``reference`` (planned once, shipped as arrays),
+    with ``excitation`` (N) after the reference, seeded by the trajectory's seed."""
 
     reference: SwingUpReference
+    excitation: float = 0.0
 
     @property
     def identity(self) -> str:
-        return f"swing_up_teacher({self.reference.fingerprint()})"
+        return f"swing_up_teacher({self.reference.fingerprint()}, excitation={self.excitation:g})"
 
-    def build(self, config: PixelCartPoleConfig) -> SwingUpTeacher:
+    def build(self, config: PixelCartPoleConfig, seed: int = 0) -> SwingUpTeacher:
         if abs(config.control_rate - self.reference.rate) > 1e-9:
             raise OptionError(f"control_rate: the reference was planned at {self.reference.rate:g} Hz, the "
                               f"environment runs at {config.control_rate:g} Hz")
-        return swing_up_teacher(self.reference, substeps=config.substeps)
+        return swing_up_teacher(self.reference, substeps=config.substeps, excitation=self.excitation, seed=seed)

@@ -78,7 +78,9 @@ class SwingUpConfig(ConfigFile):
         seconds: the reference's length (3.0 s: the shortest the dm-control pole swings up in within the
             force bound); planning_limit: its force bound (N); plan_iterations: iLQR's limit; terminal: the
             TVLQR's final weight (see :func:`~envs.swing_up.swing_up_reference`).
-        demo_hold: samples recorded after the reference in each demonstration (near upright).
+        demo_hold: samples recorded after the reference in each demonstration (near upright);
+            hold_excitation: the teacher's white command noise (N) in that hold (see
+            :class:`~envs.teachers.SwingUpTeacher`).
         test_hold: test steps after the reference (150: 5 s held upright).
         sizes: demonstrations of the success-against-data sweep (the main student only);
             size: demonstrations of every student's row (the paper's 20).
@@ -96,6 +98,7 @@ class SwingUpConfig(ConfigFile):
     plan_iterations: int = 300
     terminal: str = "lqr"
     demo_hold: int = 90
+    hold_excitation: float = 0.0
     test_hold: int = 150
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
@@ -120,7 +123,7 @@ class SwingUpConfig(ConfigFile):
             check_int(getattr(self, name), name, low=low)
         for name in ("seconds", "planning_limit"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
-        for name in ("start_noise", "ridge", "ridge_dynamics"):
+        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation"):
             check_number(getattr(self, name), name, low=0.0)
         if self.terminal not in ("lqr", "1000Q"):
             raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")
@@ -188,7 +191,7 @@ def collect_demonstrations(config: SwingUpConfig, reference: SwingUpReference, o
     starts, seeds = hanging_starts(config, "train", config.demonstrations)
     return collect(out / "data" / "train.npz", starts, seeds, horizon=reference.horizon + 1 + config.demo_hold,
                    config=config.env_config(), workers=config.workers, progress=progress,
-                   teacher=SwingUpRecipe(reference))
+                   teacher=SwingUpRecipe(reference, excitation=config.hold_excitation))
 
 
 def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpConfig) -> tuple[Observer, dict]:
@@ -213,12 +216,13 @@ def tracking_policy(observer: Observer, reference: SwingUpReference, limit: floa
 
 
 def evaluate(policy, config: SwingUpConfig, reference: SwingUpReference, *, observe: str, indices=None,
-             record_images: bool = False) -> ClosedLoop:
-    """Closed loops from the test starts (or those at ``indices``), stopped at the rail's end, scored for swing-up.
+             record_images: bool = False, purpose: str = "test") -> ClosedLoop:
+    """Closed loops from the ``purpose`` starts (``"test"``, or ``"design"`` for choosing settings; those at
+    ``indices`` when given), stopped at the rail's end, scored for swing-up.
 
     A student starts from the reference's hanging state (as the authors' do); the teacher from its encoders.
     """
-    starts, seeds = hanging_starts(config, "test", config.test)
+    starts, seeds = hanging_starts(config, purpose, config.test)
     if indices is not None:
         starts, seeds = starts[indices], [seeds[i] for i in indices]
     scorer = functools.partial(score_swing_up, reference=reference.states.numpy(), dt=1.0 / reference.rate)

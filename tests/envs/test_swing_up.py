@@ -144,3 +144,22 @@ def test_a_diverged_policy_ends_its_rollout_as_a_failure():
     loop = run_closed_loop(Diverging(), np.zeros((2, 4)), [0, 1], config=config, horizon=40, observe="encoders")
     assert loop.steps.tolist() == [40, 3] and loop.score.success.tolist() == [True, False]
     assert np.isfinite(loop.forces).all()
+
+
+def test_excitation_only_after_the_reference_seeded_and_clipped():
+    reference = small_reference()
+
+    def commands(seed, excitation):
+        teacher = swing_up_teacher(reference, excitation=excitation, seed=seed)
+        out = [teacher.reset(torch.tensor([[0.0, math.pi, 0.0, 0.0]], **f64))]
+        for _ in range(reference.horizon + 5):
+            out.append(teacher.step(torch.tensor([[0.0, math.pi]], **f64)))
+        return torch.cat(out)
+
+    plain, noisy, again, other = commands(0, 0.0), commands(0, 50.0), commands(0, 50.0), commands(1, 50.0)
+    steps = reference.horizon
+    torch.testing.assert_close(noisy[:steps], plain[:steps])  # the reference part is untouched
+    assert not torch.equal(noisy[steps:], plain[steps:]) and torch.equal(noisy, again)
+    assert not torch.equal(noisy, other) and noisy.abs().max() <= 10.0
+    with pytest.raises(OptionError, match="excitation"):
+        swing_up_teacher(reference, excitation=-1.0)
