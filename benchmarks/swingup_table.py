@@ -36,15 +36,15 @@ def main() -> None:
              f"held; students fitted in closed form (ridge {config.ridge} on `L`) on demonstrations of the "
              f"reference + {config.demo_hold} samples. Target: ≥ 90/100 from 20 demonstrations.", "",
              "| policy | demos | success | tracking error median | time to upright median (s) | fit (s) | "
-             "evaluate (s) | parameters |", "|---|---|---|---|---|---|---|---|"]
+             "evaluate (s) | parameters |", "|---|---|---|---|---|---|---|---|---|"]
     teacher = metrics["teacher"]["test"]
     lines.append(f"| teacher (EKF on encoders) | – | {100 * teacher['success_rate']:.0f}% ({teacher['successes']}/"
-                 f"{teacher['rollouts']}) | {teacher['tracking_error_median']:.3f} | "
+                 f"{teacher['rollouts']}) | {teacher['reached_upright']} | {teacher['tracking_error_median']:.3f} | "
                  f"{teacher['time_to_upright_median']:.2f} | – | – | – |")
     for row in metrics["students"]:
         test = row["test"]
         lines.append(f"| {row['student']} | {row['size']} | {100 * test['success_rate']:.0f}% ({test['successes']}/"
-                     f"{test['rollouts']}) | {test['tracking_error_median']:.3f} | "
+                     f"{test['rollouts']}) | {test['reached_upright']} | {test['tracking_error_median']:.3f} | "
                      f"{test['time_to_upright_median']:.2f} | {row['fit_seconds']:.2f} | "
                      f"{row['evaluate_seconds']:.0f} | {row['parameters']:,} |")
     lines += ["", "Wall-clock (2 cores): " + ", ".join(f"{phase} {seconds:.0f} s"

@@ -85,16 +85,19 @@ def off_rail(states: np.ndarray) -> np.ndarray:
 @dataclass
 class SwingUpScore(Score):
     """:class:`Score` plus, per rollout, ``tracking_error (B,)``: the RMS of ``(x - x̄, θ - θ̄)`` along the
-    reference, and ``time_to_upright (B,)`` (s): the first time within 10° of upright after which the pole
-    stays within 30°, NaN if it never does."""
+    reference, ``time_to_upright (B,)`` (s): the first time within 10° of upright after which the pole
+    stays within 30°, NaN if it never does, and ``reached_upright (B,)``: whether it was ever within 10°
+    (a failure that reached upright lost the pole while holding it)."""
 
     tracking_error: np.ndarray | None = None
     time_to_upright: np.ndarray | None = None
+    reached_upright: np.ndarray | None = None
 
     def summary(self) -> dict:
         finite = self.time_to_upright[np.isfinite(self.time_to_upright)]
         return {**super().summary(), "tracking_error_median": float(np.median(self.tracking_error)),
-                "time_to_upright_median": float(np.median(finite)) if finite.size else math.nan}
+                "time_to_upright_median": float(np.median(finite)) if finite.size else math.nan,
+                "reached_upright": int(self.reached_upright.sum())}
 
 
 def wrapped(theta: np.ndarray) -> np.ndarray:
@@ -138,5 +141,6 @@ def score_swing_up(states: np.ndarray, steps: np.ndarray, *, horizon: int, refer
         reached = np.flatnonzero(angle[b, first:int(count)] <= UPRIGHT_REACHED)
         if reached.size and int(count) >= horizon:
             time_to_upright[b] = (first + reached[0]) * dt
+    reached = np.array([(angle[b, :max(int(n), 1)] <= UPRIGHT_REACHED).any() for b, n in enumerate(steps)])
     return SwingUpScore(success=success, error=np.linalg.norm(final, axis=1), final_mean=final, steps=base.steps,
-                        tracking_error=tracking, time_to_upright=time_to_upright)
+                        tracking_error=tracking, time_to_upright=time_to_upright, reached_upright=reached)

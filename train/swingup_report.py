@@ -158,18 +158,21 @@ def write_swingup_report(out: Path) -> Path:
              f"pixels alone. {config.test} test rollouts, {start}, of {reference['steps']} + {config.test_hold} "
              "steps; success: the last 30 states average within 2° of upright and l/2 of the centre, all within "
              "30°, and the cart never reached the rail's end (±1.8 m).", "",
-             "| policy | demos | success | tracking error median | time to upright median (s) | "
-             "fit (s) | parameters |", "|---|---|---|---|---|---|---|"]
+             "| policy | demos | success | reached upright | tracking error median | time to upright median (s) | "
+             "fit (s) | parameters |", "|---|---|---|---|---|---|---|---|"]
     teacher = metrics["teacher"]["test"]
-    lines.append(f"| teacher (EKF on encoders) | – | {_percent(teacher)} | {teacher['tracking_error_median']:.3f} | "
-                 f"{teacher['time_to_upright_median']:.2f} | – | – |")
+    lines.append(f"| teacher (EKF on encoders) | – | {_percent(teacher)} | {teacher['reached_upright']} | "
+                 f"{teacher['tracking_error_median']:.3f} | {teacher['time_to_upright_median']:.2f} | – | – |")
     for row in metrics["students"]:
         test = row["test"]
-        lines.append(f"| {row['student']} | {row['size']} | {_percent(test)} | {test['tracking_error_median']:.3f} | "
-                     f"{test['time_to_upright_median']:.2f} | {row['fit_seconds']:.2f} | {row['parameters']:,} |")
+        lines.append(f"| {row['student']} | {row['size']} | {_percent(test)} | {test['reached_upright']} | "
+                     f"{test['tracking_error_median']:.3f} | {test['time_to_upright_median']:.2f} | "
+                     f"{row['fit_seconds']:.2f} | {row['parameters']:,} |")
     plots = metrics["plots"]
-    lines += ["", "Tracking error: RMS of (x − x̄, θ − θ̄) along the reference; time to upright: first time within "
-              "10° after which the pole stays within 30° (median over the rollouts that get there).", "",
+    lines += ["", "Reached upright: rollouts ever within 10° of upright (those that fail after it lost the pole "
+              "while holding it). Tracking error: RMS of (x − x̄, θ − θ̄) along the reference; time to upright: "
+              "first time within 10° after which the pole stays within 30° (median over the rollouts that get "
+              "there).", "",
               "## Fig. 5: best and worst test rollouts of the first student, and the teacher", "",
               f"![fig5]({plots['fig5']})", "", "## Camera frames of the worst rollout", "",
               f"![filmstrip]({plots['filmstrip']})", "", "## Success against demonstrations", "",

@@ -41,6 +41,7 @@ def test_swing_up_score_by_hand():
     result = score_swing_up(states, np.full(4, 60), horizon=60, reference=reference, dt=0.1)
     assert result.success.tolist() == [True, False, False, True]
     assert result.time_to_upright[0] == 0.0 and math.isnan(result.time_to_upright[1])
+    assert result.reached_upright.tolist() == [True, False, True, True]
     np.testing.assert_allclose(result.tracking_error[0], math.hypot(0.1, math.radians(1.0)))
     summary = result.summary()
     assert summary["successes"] == 2 and "tracking_error_median" in summary
