@@ -81,7 +81,8 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
 
     ``teacher``: the recipe that builds it in each worker (default :class:`~envs.teachers.LQGRecipe`, the
     stabilisation LQG; :class:`~envs.teachers.SwingUpRecipe` for swing-up). Returns the whole collection
-    (also written to ``path``).
+    (also written to ``path``). When ``path`` already holds the collection these settings make (starts,
+    seeds, horizon, env, teacher, package versions), it is returned as it is, without collecting.
     """
     config = config or PixelCartPoleConfig()
     teacher = teacher or LQGRecipe()
@@ -90,6 +91,11 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
                           f"found {type(teacher).__name__}")
     initial_states, seeds = _check_jobs(initial_states, seeds, horizon, workers)
     path = check_path(path, "path")
+    made_by = {"env": config.to_dict(), "teacher": teacher.identity, "horizon": horizon,
+               "initial_states": np.asarray(initial_states).tolist(), "seeds": seeds, "versions": package_versions()}
+    finished = _finished_collection(path, made_by)
+    if finished is not None:  # this very collection is already there: reuse it
+        return finished
     parts = path.with_name(path.name + ".parts")
     try:
         parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
@@ -123,8 +129,7 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
                     raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
     bar.close()
     demos = Demonstrations.concatenate([Demonstrations.load(job[-1]) for job in jobs])
-    demos.config = {"env": config.to_dict(), "teacher": teacher.identity, "horizon": horizon,
-                    "initial_states": np.asarray(initial_states).tolist()}
+    demos.config = made_by
     demos.save(path)
     for job in jobs:
         job[-1].unlink(missing_ok=True)
@@ -151,6 +156,17 @@ def _deferred_interrupt():
         yield lambda: bool(arrived)
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def _finished_collection(path: Path, made_by: dict) -> Demonstrations | None:
+    """The collection at ``path`` if the same settings made it (start, seeds, horizon, env, teacher, versions)."""
+    if not path.is_file():
+        return None
+    try:
+        demos = Demonstrations.load(path)
+    except Exception:  # not a collection (or a corrupt one): collected again, and replaced
+        return None
+    return demos if demos.config == json.loads(json.dumps(made_by)) else None
 
 
 def _remove_temporaries(parts: Path) -> None:

@@ -205,3 +205,21 @@ def test_leftovers_of_a_killed_write_are_cleaned_on_resume(tmp_path):
     fresh = collect(tmp_path / "fresh.npz", starts, seeds, horizon=10, config=CONFIG, progress=False)
     assert np.array_equal(resumed.images, fresh.images)
     assert not parts.exists()
+
+
+def test_a_finished_collection_is_reused_only_for_the_same_settings(tmp_path):
+    starts, seeds = _starts(2)
+    path = tmp_path / "d.npz"
+    first = collect(path, starts, seeds, horizon=6, config=CONFIG, progress=False)
+    ran = []
+
+    def counting(job):
+        ran.append(job[0])
+        return collect_module._work(job)
+
+    again = collect(path, starts, seeds, horizon=6, config=CONFIG, progress=False, worker=counting)
+    assert ran == [] and np.array_equal(again.images, first.images)
+    collect(path, starts, [seeds[0], seeds[1] + 1], horizon=6, config=CONFIG, progress=False, worker=counting)
+    assert ran == [0, 1]  # another seed: collected again (parts are only reused by a resume)
+    collect(path, starts, seeds, horizon=7, config=CONFIG, progress=False, worker=counting)
+    assert ran == [0, 1, 0, 1]
