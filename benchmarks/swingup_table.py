@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
 from train.swingup import SwingUpConfig  # noqa: E402
+from train.swingup_report import demos_cell  # noqa: E402
 # isort: on
 
 SECTION = "## Pixel swing-up (`p2t swingup`, `benchmarks/swingup_table.py`)"
@@ -43,7 +44,7 @@ def main() -> None:
                  f"{teacher['time_to_upright_median']:.2f} | – | – | – |")
     for row in metrics["students"]:
         test = row["test"]
-        lines.append(f"| {row['student']} | {row['size']} | {100 * test['success_rate']:.0f}% ({test['successes']}/"
+        lines.append(f"| {row['student']} | {demos_cell(row)} | {100 * test['success_rate']:.0f}% ({test['successes']}/"
                      f"{test['rollouts']}) | {test['reached_upright']} | {test['tracking_error_median']:.3f} | "
                      f"{test['time_to_upright_median']:.2f} | {row['fit_seconds']:.2f} | "
                      f"{row['evaluate_seconds']:.0f} | {row['parameters']:,} |")

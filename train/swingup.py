@@ -30,11 +30,11 @@ from envs.closed_loop import ClosedLoop, run_closed_loop, run_closed_loops
 from envs.collect import collect
 from envs.demonstrations import Demonstrations
 from envs.image_ops import GaussianBlur
-from envs.initial_states import SWING_UP_NOISE
+from envs.initial_states import SWING_UP_NOISE, draw_initial_states
 from envs.pixel_cartpole import PixelCartPoleConfig
 from envs.scoring import off_rail, score_swing_up
 from envs.swing_up import SwingUpReference, swing_up_reference
-from envs.teachers import SwingUpRecipe, swing_up_teacher
+from envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
 from p2t_torch import KoopmanObserver, LinearObserver, TrackingPolicy
 from p2t_torch.errors import OptionError
 from p2t_torch.lifting import authors_lifting, paper_lifting
@@ -49,15 +49,18 @@ from train.pipeline import FORCE_LIMIT, write_json
 # x = 1.1 with x = -0.9 in the Fourier features).
 SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), (-20.0, 20.0)]
 
-STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear")
+STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear", "koopman-authors+balance")
+WITH_BALANCE = "+balance"  # a student also fitted on the balance demonstrations (see SwingUpConfig)
 # The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
 # rollouts seeded from 13; the test rollouts are seeded from 17 and were not used to choose anything.
-TRAIN_SEED, DESIGN_SEED, TEST_SEED = 11, 13, 17
+TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
 
 
 def make_observer(name: str, obs_dim: int) -> Observer:
     """A fresh student observer: the Koopman observer on the authors' 48-dim or the paper's 56-dim lifting
-    (bilinear, or without the ``u C_i z`` terms), or the linear observer (what the lifting buys)."""
+    (bilinear, or without the ``u C_i z`` terms), or the linear observer (what the lifting buys); a
+    ``"+balance"`` name is the same observer (it differs in its data)."""
+    name = name.removesuffix(WITH_BALANCE) if name in STUDENTS else name
     if name == "koopman-authors":
         return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
     if name == "koopman-paper":
@@ -85,6 +88,11 @@ class SwingUpConfig(ConfigFile):
         sizes: demonstrations of the success-against-data sweep (the main student only);
             size: demonstrations of every student's row (the paper's 20).
         students: which of :data:`STUDENTS` to fit and score.
+        balance_demos, balance_scale: for the ``"+balance"`` students, this many demonstrations of the
+            stabilisation teacher (LQG at the swing-up rate) from the balance box ×``balance_scale``, added
+            to the swing-up ones: swing-ups alone show the camera little of the pole near upright, and
+            the students that fail reach upright and lose the pole there. Demonstrations in which that
+            teacher leaves 30° of upright are dropped (the report says how many).
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
@@ -103,6 +111,8 @@ class SwingUpConfig(ConfigFile):
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
     students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    balance_demos: int = 40
+    balance_scale: float = 1.0
     test: int = 100
     start_noise: float = 0.0
     ridge: float = 1e-2
@@ -118,10 +128,10 @@ class SwingUpConfig(ConfigFile):
             raise OptionError("students: expected at least one student")
         if not self.sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
-        for name, low in (("size", 1), ("test", 1), ("workers", 1), ("demo_hold", 0), ("test_hold", 30),
-                          ("plan_iterations", 1), ("seed", 0)):
+        for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
+                          ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
             check_int(getattr(self, name), name, low=low)
-        for name in ("seconds", "planning_limit"):
+        for name in ("seconds", "planning_limit", "balance_scale"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
         for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation"):
             check_number(getattr(self, name), name, low=0.0)
@@ -150,7 +160,7 @@ class SwingUpConfig(ConfigFile):
             env = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=24,
                                       width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
             return cls(env=env, plan_iterations=3, demo_hold=5, test_hold=30, sizes=[2, 3], size=3, test=2,
-                       students=["koopman-authors", "linear"], workers=1)
+                       students=["koopman-authors", "linear", "koopman-authors+balance"], balance_demos=2, workers=1)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 
 
@@ -194,9 +204,28 @@ def collect_demonstrations(config: SwingUpConfig, reference: SwingUpReference, o
                    teacher=SwingUpRecipe(reference, excitation=config.hold_excitation))
 
 
-def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpConfig) -> tuple[Observer, dict]:
-    """Fit student ``name`` on the first ``size`` demonstrations (closed form, ridge); returns it and its cost."""
+def collect_balance_demonstrations(config: SwingUpConfig, horizon: int, out: Path,
+                                   progress: bool = True) -> tuple[Demonstrations, int]:
+    """The stabilisation teacher's demonstrations from the balance box, at the swing-up rate and length;
+    returns those where it kept the pole within 30° of upright, and how many were dropped."""
+    starts = draw_initial_states(config.balance_demos, seed=1000 * config.seed + BALANCE_SEED, task="balance",
+                                 scale=config.balance_scale)
+    seeds = [100_000 * BALANCE_SEED + 1000 * config.seed + i for i in range(config.balance_demos)]
+    demos = collect(out / "data" / "balance.npz", starts, seeds, horizon=horizon, config=config.env_config(),
+                    workers=config.workers, progress=progress, teacher=LQGRecipe())
+    kept = np.flatnonzero((np.abs(demos.true_states[:, :, 1]) <= math.radians(30.0)).all(axis=1))
+    return demos.select(kept), config.balance_demos - len(kept)
+
+
+def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpConfig,
+                 balance: Demonstrations | None = None) -> tuple[Observer, dict]:
+    """Fit student ``name`` on the first ``size`` demonstrations (and on ``balance`` for a ``"+balance"``
+    student), in closed form with ridge; returns it and its cost."""
     data = demos.select(range(size))
+    if name.endswith(WITH_BALANCE):
+        if balance is None:
+            raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
+        data = Demonstrations.concatenate([data, balance])
     states = torch.from_numpy(data.estimates)
     images = torch.from_numpy(data.observation_codes())
     inputs = torch.from_numpy(data.commanded)
@@ -204,7 +233,7 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     started = time.perf_counter()
     extra = {} if isinstance(observer, LinearObserver) else {"ridge_dynamics": config.ridge_dynamics}
     observer.fit(states, inputs, images, ridge=config.ridge, **extra)
-    info = {"student": name, "size": size, "fit_seconds": time.perf_counter() - started,
+    info = {"student": name, "size": size, "demonstrations": len(data), "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples}
     return observer, info
@@ -247,6 +276,9 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
     seconds["plan"] = time.perf_counter() - started
     started = time.perf_counter()
     demos = collect_demonstrations(config, reference, out, progress)
+    balance, dropped = None, 0
+    if any(name.endswith(WITH_BALANCE) for name in config.students):
+        balance, dropped = collect_balance_demonstrations(config, demos.images.shape[1], out, progress)
     seconds["collect"] = time.perf_counter() - started
     limit = FORCE_LIMIT
     started = time.perf_counter()
@@ -258,7 +290,7 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
     jobs = [(name, config.size) for name in config.students]
     jobs += [(config.students[0], size) for size in config.sizes if size != config.size]
     for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
-        observer, info = fit_observer(name, demos, size, config)
+        observer, info = fit_observer(name, demos, size, config, balance)
         started = time.perf_counter()
         loop = evaluate(tracking_policy(observer, reference, limit), config, reference, observe="pixels")
         info["evaluate_seconds"] = time.perf_counter() - started
@@ -269,7 +301,8 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
                              "planning_limit": reference.planning_limit,
                              "max_cart": float(reference.states[:, 0].abs().max())},
                "teacher": {"test": teacher_loop.score.summary(), "success": teacher_loop.score.success.tolist()},
-               "students": rows, "seconds": seconds}
+               "students": rows, "seconds": seconds,
+               "balance": None if balance is None else {"kept": len(balance), "dropped": dropped}}
     main_observer, main_loop = loops[(config.students[0], config.size)]
     metrics["plots"] = swingup_plots(out / "plots", config, reference, teacher_loop, main_loop,
                                      tracking_policy(main_observer, reference, limit), rows)

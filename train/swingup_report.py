@@ -126,6 +126,12 @@ def swingup_plots(plots: Path, config, reference, teacher_loop: ClosedLoop, main
             "best": best, "worst": worst}
 
 
+def demos_cell(row: dict) -> str:
+    """A row's demonstrations: the swing-ups, and the balance ones a ``+balance`` student adds."""
+    extra = row.get("demonstrations", row["size"]) - row["size"]
+    return f"{row['size']}" + (f" + {extra} balance" if extra else "")
+
+
 def _percent(summary: dict) -> str:
     return f"{100 * summary['success_rate']:.0f}% ({summary['successes']}/{summary['rollouts']})"
 
@@ -165,7 +171,7 @@ def write_swingup_report(out: Path) -> Path:
                  f"{teacher['tracking_error_median']:.3f} | {teacher['time_to_upright_median']:.2f} | – | – |")
     for row in metrics["students"]:
         test = row["test"]
-        lines.append(f"| {row['student']} | {row['size']} | {_percent(test)} | {test['reached_upright']} | "
+        lines.append(f"| {row['student']} | {demos_cell(row)} | {_percent(test)} | {test['reached_upright']} | "
                      f"{test['tracking_error_median']:.3f} | {test['time_to_upright_median']:.2f} | "
                      f"{row['fit_seconds']:.2f} | {row['parameters']:,} |")
     plots = metrics["plots"]

@@ -9,6 +9,7 @@ from envs.collect import collect
 from p2t_torch.errors import OptionError
 from train.cli import main
 from train.swingup import SWING_UP_RANGES, SwingUpConfig, hanging_starts, make_observer
+from train.swingup_report import demos_cell
 
 
 def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
@@ -17,12 +18,16 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     config = SwingUpConfig.preset("tiny")
     students = [(row["student"], row["size"]) for row in metrics["students"]]
-    assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors", 2)]
+    assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3), ("koopman-authors", 2)]
+    balance_row = metrics["students"][2]
+    assert balance_row["demonstrations"] == 3 + metrics["balance"]["kept"]
+    assert metrics["balance"]["kept"] + metrics["balance"]["dropped"] == config.balance_demos
     for row in metrics["students"]:
         assert row["test"]["rollouts"] == config.test and row["fit_seconds"] > 0
     assert metrics["teacher"]["test"]["rollouts"] == config.test
     report = (out / "report.md").read_text()
     assert "| koopman-authors | 3 |" in report and "| teacher (EKF on encoders) |" in report
+    assert f"| koopman-authors+balance | {demos_cell(balance_row)} |" in report
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out
