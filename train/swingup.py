@@ -286,7 +286,7 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
                             observe="encoders")
     seconds["teacher"] = time.perf_counter() - started
     rows, loops = [], {}
-    started = time.perf_counter()
+    students_started = time.perf_counter()
     jobs = [(name, config.size) for name in config.students]
     jobs += [(config.students[0], size) for size in config.sizes if size != config.size]
     for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
@@ -296,7 +296,7 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
         info["evaluate_seconds"] = time.perf_counter() - started
         rows.append({**info, "test": loop.score.summary(), "success": loop.score.success.tolist()})
         loops[(name, size)] = (observer, loop)
-    seconds["students"] = time.perf_counter() - started
+    seconds["students"] = time.perf_counter() - students_started
     metrics = {"reference": {"steps": reference.horizon, "rate": reference.rate, "converged": reference.converged,
                              "planning_limit": reference.planning_limit,
                              "max_cart": float(reference.states[:, 0].abs().max())},
