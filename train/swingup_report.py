@@ -74,8 +74,10 @@ def filmstrip(path: Path, images: np.ndarray, estimates: np.ndarray, truth: np.n
         centre = width / 2 + x / 4.0 * width  # dm-control's fixed camera sees about ±2 m across the width
         length = 0.3 * height
         pivot = 0.55 * height
-        axis.plot([centre, centre + length * math.sin(theta)], [pivot, pivot - length * math.cos(theta)],
-                  color="tab:red", linewidth=1.5)
+        if math.isfinite(centre) and math.isfinite(theta):
+            axis.plot([centre, centre + length * math.sin(theta)], [pivot, pivot - length * math.cos(theta)],
+                      color="tab:red", linewidth=1.5)
+        axis.set(xlim=(-0.5, width - 0.5), ylim=(height - 0.5, -0.5))  # a diverged estimate stays off the frame
         shown = (math.degrees(truth[k, 1]), math.degrees(wrapped(theta)))
         axis.set_title(f"t={k * dt:.1f}s\nθ {shown[0]:.0f}° / {shown[1]:.0f}°", fontsize=7)
         axis.axis("off")
