@@ -36,8 +36,8 @@ def main() -> None:
              f"{start} (process noise and +5% masses), {config.seconds:g} s reference + {config.test_hold} steps "
              f"held; students fitted in closed form (ridge {config.ridge} on `L`) on demonstrations of the "
              f"reference + {config.demo_hold} samples. Target: ≥ 90/100 from 20 demonstrations.", "",
-             "| policy | demos | success | tracking error median | time to upright median (s) | fit (s) | "
-             "evaluate (s) | parameters |", "|---|---|---|---|---|---|---|---|---|"]
+             "| policy | demos | success | reached upright | tracking error median | time to upright median (s) | "
+             "fit (s) | evaluate (s) | parameters |", "|---|---|---|---|---|---|---|---|---|"]
     teacher = metrics["teacher"]["test"]
     lines.append(f"| teacher (EKF on encoders) | – | {100 * teacher['success_rate']:.0f}% ({teacher['successes']}/"
                  f"{teacher['rollouts']}) | {teacher['reached_upright']} | {teacher['tracking_error_median']:.3f} | "
@@ -48,8 +48,9 @@ def main() -> None:
                      f"{test['rollouts']}) | {test['reached_upright']} | {test['tracking_error_median']:.3f} | "
                      f"{test['time_to_upright_median']:.2f} | {row['fit_seconds']:.2f} | "
                      f"{row['evaluate_seconds']:.0f} | {row['parameters']:,} |")
-    lines += ["", "Wall-clock (2 cores): " + ", ".join(f"{phase} {seconds:.0f} s"
-                                                       for phase, seconds in metrics["seconds"].items()) + "."]
+    lines += ["", "Wall-clock (2 cores; a phase near 0 s reused the plan or the data of an earlier run of the same "
+              "settings): " + ", ".join(f"{phase} {seconds:.0f} s" for phase, seconds in metrics["seconds"].items())
+              + "."]
     publish(SECTION, lines)
 
 
