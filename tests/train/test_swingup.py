@@ -8,7 +8,7 @@ import pytest
 from envs.collect import collect
 from p2t_torch.errors import OptionError
 from train.cli import main
-from train.swingup import SWING_UP_RANGES, SwingUpConfig, hanging_starts, make_observer
+from train.swingup import SWING_UP_RANGES, SwingUpConfig, fit_observer, hanging_starts, make_observer
 from train.swingup_report import demos_cell
 
 
@@ -66,3 +66,19 @@ def test_unknown_student_and_bad_teacher():
         make_observer("resnet", obs_dim=4)
     with pytest.raises(OptionError, match="teacher"):
         collect("unused.npz", np.zeros((1, 4)), [0], teacher=object())
+
+
+def test_bad_reference_options_and_a_balance_student_without_its_data():
+    from envs.cartpole_model import CartPoleParameters
+    from envs.swing_up import swing_up_reference
+    from p2t_torch.lifting import authors_lifting
+    from tests.train.test_pipeline import fake_demos
+
+    with pytest.raises(OptionError, match="terminal"):
+        swing_up_reference(terminal="100Q")
+    with pytest.raises(OptionError, match="planning_limit"):
+        swing_up_reference(CartPoleParameters.dm_control(), planning_limit=12.0)
+    with pytest.raises(OptionError, match="ranges"):
+        authors_lifting([(-1.0, 1.0)])
+    with pytest.raises(OptionError, match="balance"):
+        fit_observer("koopman-authors+balance", fake_demos(), 2, SwingUpConfig())
