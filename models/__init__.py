@@ -1,1 +1,15 @@
-"""models package (placeholder until its issue lands)."""
+"""Neural and fixed image encoders, and observers composed with them (imports p2t_torch and torch/torchvision;
+never envs or train)."""
+
+from models.encoded import EncodedObserver
+from models.encoders import (
+    FlattenEncoder,
+    ImageEncoder,
+    PreprocessEncoder,
+    ResNet18Encoder,
+    SmallCNN,
+    encoder_from_spec,
+)
+
+__all__ = ["EncodedObserver", "FlattenEncoder", "ImageEncoder", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
+           "encoder_from_spec"]

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from models import EncodedObserver, FlattenEncoder, PreprocessEncoder
 from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, certify
 from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
@@ -22,6 +23,10 @@ OBSERVER_FACTORIES = {
                                                      pixels=list(range(0, 30, 3))),
     "koopman": lambda: KoopmanObserver(obs_dim=30, input_dim=1, lifting=StateLifting(4) + ChebyshevLifting(
         orders=[2, 3], ranges=[(-2.0, 2.0)] * 2, components=[0, 1])),
+    "encoded-flatten": lambda: EncodedObserver(FlattenEncoder(height=5, width=6),
+                                               LinearObserver(state_dim=4, obs_dim=30, input_dim=1)),
+    "encoded-preprocess": lambda: EncodedObserver(PreprocessEncoder(height=5, width=6, blur_kernel=3),
+                                                  LinearObserver(state_dim=4, obs_dim=30, input_dim=1)),
 }
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -72,6 +77,7 @@ def test_state_dict_round_trip_in_a_new_process(name, tmp_path):
         import torch
         sys.path.insert(0, "{Path(__file__).resolve().parents[2]}")
         import tests.observer_for_tests  # registers the test observer's kind
+        import models  # registers the encoded observer's kind
         from p2t_torch.observers import Observer
         observer = Observer.from_spec({observer.spec()!r}).double()
         observer.load_state_dict(torch.load("{tmp_path}/observer.pt"))
