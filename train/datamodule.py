@@ -1,0 +1,171 @@
+"""Demonstrations as Lightning data: trajectories split into train and validation, windows of ``k`` steps.
+
+A sample is a window of ``k + 1`` consecutive steps of one trajectory: the teacher's estimates
+``states (k+1, n)``, its commands ``inputs (k, m)`` and the frames ``images (k+1, p)`` flattened, kept as
+``uint8`` codes until the batch reaches the observer (read there as ``code / 255``). Windows never cross
+trajectories, and the split is by trajectory, never by sample, so validation steps are never neighbours
+of training steps. Everything is deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from envs.demonstrations import Demonstrations
+from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_int, check_number
+
+
+class TrajectoryWindows(Dataset):
+    """Every window of ``window + 1`` consecutive steps of every trajectory.
+
+    Args:
+        states: ``(B, T, n)`` float; inputs: ``(B, T-1, m)`` float, or ``None`` (folded observers);
+        images: ``(B, T, p)`` (``uint8`` stays ``uint8``); window: ``k >= 1`` steps (``k <= T - 1``).
+    """
+
+    def __init__(self, states: torch.Tensor, inputs: torch.Tensor | None, images: torch.Tensor, window: int = 1):
+        self.window = check_int(window, "window", low=1)
+        batch, horizon = states.shape[:2]
+        if self.window > horizon - 1:
+            raise OptionError(f"window: {window} steps do not fit trajectories of {horizon} samples")
+        self.states, self.inputs, self.images = states, inputs, images
+        self.starts_per_trajectory = horizon - self.window
+        self.trajectories = batch
+
+    def __len__(self) -> int:
+        return self.trajectories * self.starts_per_trajectory
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """``(trajectory, first step)`` of window ``index``."""
+        return divmod(index, self.starts_per_trajectory)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        trajectory, start = self.locate(index)
+        steps = slice(start, start + self.window + 1)
+        item = {"states": self.states[trajectory, steps], "images": self.images[trajectory, steps]}
+        if self.inputs is not None:
+            item["inputs"] = self.inputs[trajectory, start:start + self.window]
+        return item
+
+
+class EpochShuffle(torch.utils.data.Sampler):
+    """A permutation of ``range(size)`` drawn from ``(seed, epoch)``: the same order for the same epoch in
+    every run, so a run resumed at an epoch boundary sees the batches the uninterrupted run saw. Lightning
+    calls :meth:`set_epoch` before each epoch."""
+
+    def __init__(self, size: int, seed: int):
+        self.size, self.seed, self.epoch = size, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self):
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.size, generator=generator).tolist())
+
+
+def split_trajectories(count: int, validation: float | int, seed: int) -> tuple[list[int], list[int]]:
+    """Train and validation trajectory indices of ``count``: ``validation`` trajectories (an int) or that
+    fraction of them (a float in ``[0, 1)``, at least one when positive), drawn by a seeded permutation.
+
+    Raises:
+        OptionError: a split that leaves no training trajectory, or a bad ``validation``.
+    """
+    if isinstance(validation, bool) or not isinstance(validation, int | float):
+        raise OptionError(f"validation: expected a count or a fraction in [0, 1), found {validation!r}")
+    if isinstance(validation, float):
+        fraction = check_number(validation, "validation", low=0.0)
+        if fraction >= 1.0:
+            raise OptionError(f"validation: a fraction must be below 1, found {validation!r}")
+        held = max(1, round(fraction * count)) if fraction > 0 else 0
+    else:
+        held = check_int(validation, "validation", low=0)
+    if held >= count:
+        raise OptionError(f"validation: holding out {held} of {count} trajectories leaves none to train on")
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
+    return sorted(order[held:]), sorted(order[:held])
+
+
+class DemonstrationsDataModule(pl.LightningDataModule):
+    """Saved :class:`~envs.demonstrations.Demonstrations` for training observers.
+
+    Args:
+        path: the ``.npz`` written by ``collect`` (or give ``demonstrations``).
+        trajectories: use the first this many (``None``: all).
+        validation: held-out trajectories, a count or a fraction.
+        window: ``k``, steps per sample (1: the paper's one-step regression; more for rollout losses).
+        batch_size: windows per batch; ``None``: every training window in one batch (full-batch descent).
+        folded: no inputs (for folded observers).
+        seed: the split's and the shuffling's seed.
+    """
+
+    def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: float | int = 0.2,
+                 window: int = 1, batch_size: int | None = 256, folded: bool = False, seed: int = 0,
+                 demonstrations: Demonstrations | None = None):
+        super().__init__()
+        if (path is None) == (demonstrations is None):
+            raise OptionError("path: give the demonstrations file (path) or the demonstrations, not both or neither")
+        self.path = None if path is None else Path(path)
+        self.trajectories = None if trajectories is None else check_int(trajectories, "trajectories", low=1)
+        self.validation = validation
+        self.window = check_int(window, "window", low=1)
+        self.batch_size = None if batch_size is None else check_int(batch_size, "batch_size", low=1)
+        self.folded = bool(folded)
+        self.seed = check_int(seed, "seed", low=0)
+        self._demonstrations = demonstrations
+        self.train_set: TrajectoryWindows | None = None
+        self.val_set: TrajectoryWindows | None = None
+
+    def demonstrations(self) -> Demonstrations:
+        if self._demonstrations is None:
+            self._demonstrations = Demonstrations.load(self.path)
+        return self._demonstrations
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_set is not None:
+            return
+        demos = self.demonstrations()
+        count = len(demos) if self.trajectories is None else self.trajectories
+        if count > len(demos):
+            raise OptionError(f"trajectories: {count} requested, the data hold {len(demos)}")
+        train, held = split_trajectories(count, self.validation, self.seed)
+        self.train_indices, self.val_indices = train, held
+        self.train_set = self._windows(demos, train)
+        self.val_set = self._windows(demos, held) if held else None
+
+    def _windows(self, demos: Demonstrations, indices: list[int]) -> TrajectoryWindows:
+        part = demos.select(np.asarray(indices))
+        inputs = None if self.folded else torch.from_numpy(part.commanded)
+        return TrajectoryWindows(torch.from_numpy(part.estimates), inputs, torch.from_numpy(part.observation_codes()),
+                                 self.window)
+
+    @property
+    def num_train_samples(self) -> int:
+        """One-step samples (transitions) in the training trajectories: the ``N`` of the closed form's sum."""
+        self.setup()
+        return self.train_set.trajectories * (self.train_set.states.shape[1] - 1)
+
+    def _loader(self, dataset: TrajectoryWindows, shuffle: bool) -> DataLoader:
+        size = len(dataset) if self.batch_size is None else self.batch_size
+        sampler = EpochShuffle(len(dataset), self.seed) if shuffle else None
+        return DataLoader(dataset, batch_size=size, sampler=sampler)
+
+    def train_dataloader(self) -> DataLoader:
+        self.setup()
+        return self._loader(self.train_set, shuffle=self.batch_size is not None)
+
+    def val_dataloader(self) -> DataLoader | list:
+        self.setup()
+        return [] if self.val_set is None else self._loader(self.val_set, shuffle=False)
+
+
+__all__ = ["DemonstrationsDataModule", "EpochShuffle", "TrajectoryWindows", "split_trajectories"]

@@ -1,0 +1,194 @@
+"""Gradient-descent training of any observer (raw pixels or encoded) on demonstrations, as a LightningModule.
+
+The objective is the closed form's, divided by the number of training transitions ``N`` so that a batch
+mean estimates it::
+
+    J = (1/N) [ sum_k ||x̂_{k+1} - observer(x̂_k, u_k, y_{k+1})||^2 + ridge ||L||_F^2 + l1 ||L||_1 ]
+
+(``x̂`` the teacher's estimates; ``L`` every pixel gain of the observer, e.g. an encoded observer's inner
+``L``), or with ``rollout=True`` the ``k``-step loss of the observer run on its own estimates from the
+window's first teacher estimate. The L1 term is not differentiated: after each optimiser step ``L`` is
+soft-thresholded (the proximal step, in the optimiser's own metric: ``lr l1 / N`` for SGD, per
+coordinate ``lr l1 / (N (sqrt(v̂) + eps))`` for Adam), so gains come out exactly sparse. With
+``max_norm`` the observer's internal dynamics are then projected onto the spectral-norm ball (plain or
+Lyapunov-weighted, the observer's ``project_``), so every checkpoint satisfies the constraint.
+"""
+
+from __future__ import annotations
+
+import pytorch_lightning as pl
+import torch
+from torch import nn
+
+from p2t_torch.errors import OptionError
+from p2t_torch.observers import Observer
+from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
+
+OPTIMIZERS = ("sgd", "adam")
+
+
+def pixel_gains(observer: Observer) -> list[nn.Parameter]:
+    """Every observer's (and sub-observer's) pixel gain ``L``: what the L1 and ridge terms weigh."""
+    return [module.L for module in observer.modules()
+            if isinstance(module, Observer) and isinstance(getattr(module, "L", None), nn.Parameter)]
+
+
+def projectable(observer: Observer) -> Observer | None:
+    """The observer (or sub-observer) with a ``project_`` onto the spectral-norm ball, if any."""
+    candidates = (module for module in observer.modules()
+                  if isinstance(module, Observer) and hasattr(module, "project_"))
+    return next(candidates, None)
+
+
+class ObserverTraining(pl.LightningModule):
+    """Trains ``observer`` by (projected, proximal) gradient descent on windows of demonstrations.
+
+    Args:
+        observer: any :class:`~p2t_torch.observers.Observer` (trained in place).
+        l1, ridge: the closed form's weights on ``L`` (the plain-sum objective's, not rescaled).
+        max_norm: radius of ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (``None``: unconstrained);
+            gain: the teacher's ``K (m, n)``; weight: ``P (n, n)`` or ``None`` for ``I``.
+        rollout: the multi-step loss over each window (else one step per transition, teacher forced).
+        optimizer: ``"sgd"`` (with ``momentum``) or ``"adam"``; lr: its learning rate, multiplied by
+            ``lr_decay`` after every epoch (1: constant).
+        num_samples: ``N``; ``None``: the data module's number of training transitions.
+    """
+
+    def __init__(self, observer: Observer, *, l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
+                 gain: torch.Tensor | None = None, weight: torch.Tensor | None = None, rollout: bool = False,
+                 optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
+                 num_samples: int | None = None):
+        super().__init__()
+        if not isinstance(observer, Observer):
+            raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
+        self.observer = observer
+        self.l1 = check_nonnegative(l1, "l1")
+        self.ridge = check_nonnegative(ridge, "ridge")
+        self.gains = pixel_gains(observer)
+        if (self.l1 > 0 or self.ridge > 0) and not self.gains:
+            raise OptionError(f"l1: {type(observer).__name__} has no pixel gain L to penalise")
+        self.max_norm = None if max_norm is None else check_number(max_norm, "max_norm", low=0.0, strict=True)
+        self.projected = None
+        if self.max_norm is not None:
+            self.projected = projectable(observer)
+            if self.projected is None:
+                raise OptionError(f"max_norm: {type(observer).__name__} has no projection onto the spectral-norm ball")
+            self.projected.project_(self.max_norm, gain, weight)  # refuses a bad gain/weight now, starts feasible
+        self.constraint = (gain, weight)
+        if not isinstance(rollout, bool):
+            raise OptionError(f"rollout: expected True or False, found {rollout!r}")
+        self.rollout = rollout
+        self.optimizer_name = check_choice(optimizer, OPTIMIZERS, "optimizer")
+        self.lr = check_number(lr, "lr", low=0.0, strict=True)
+        self.momentum = check_number(momentum, "momentum", low=0.0)
+        self.lr_decay = check_number(lr_decay, "lr_decay", low=0.0, strict=True)
+        if self.lr_decay > 1.0:
+            raise OptionError(f"lr_decay: expected a factor in (0, 1], found {lr_decay!r}")
+        self.num_samples = None if num_samples is None else check_int(num_samples, "num_samples", low=1)
+
+    # -- loss -----------------------------------------------------------------------------------
+
+    def squared_errors(self, batch: dict[str, torch.Tensor], *,
+                       rollout: bool | None = None) -> tuple[torch.Tensor, int]:
+        """Sum of squared estimate errors over the batch, and the number of transitions it covers."""
+        rollout = self.rollout if rollout is None else rollout
+        states, images = batch["states"], batch["images"]
+        inputs = batch.get("inputs")
+        like = self.observer.parameter_like()
+        states = states.to(like.dtype)
+        inputs = None if inputs is None else inputs.to(like.dtype)
+        size, steps = states.shape[0], states.shape[1] - 1
+        if rollout:
+            estimate, total = states[:, 0], states.new_zeros(())
+            for k in range(steps):
+                estimate = self.observer(estimate, None if inputs is None else inputs[:, k], images[:, k + 1])
+                total = total + (estimate - states[:, k + 1]).square().sum()
+            return total, size * steps
+        n = states.shape[2]
+        now = states[:, :-1].reshape(-1, n)
+        controls = None if inputs is None else inputs.reshape(size * steps, -1)
+        predicted = self.observer(now, controls, images[:, 1:].reshape(size * steps, -1))
+        return (predicted - states[:, 1:].reshape(-1, n)).square().sum(), size * steps
+
+    def ridge_term(self) -> torch.Tensor:
+        return sum((gain.square().sum() for gain in self.gains), self.observer.parameter_like().new_zeros(()))
+
+    def l1_term(self) -> float:
+        return float(sum(gain.detach().abs().sum() for gain in self.gains)) if self.gains else 0.0
+
+    def training_step(self, batch, batch_index):
+        total, count = self.squared_errors(batch)
+        loss = total / count + self.ridge * self.ridge_term() / self.samples
+        # The closed form's objective, estimated from this batch: N * mean + penalties.
+        penalties = self.ridge * self.ridge_term().detach() + self.l1 * self.l1_term()
+        objective = self.samples * total.detach() / count + penalties
+        self.log("train_loss", loss.detach(), prog_bar=True, batch_size=count)
+        self.log("train_objective", objective, batch_size=count)
+        return loss
+
+    def validation_step(self, batch, batch_index):
+        total, count = self.squared_errors(batch, rollout=False)
+        self.log("val_loss", total / count, prog_bar=True, batch_size=count)
+        if self.rollout:
+            total, count = self.squared_errors(batch, rollout=True)
+            self.log("val_rollout_loss", total / count, batch_size=count)
+
+    @property
+    def samples(self) -> int:
+        if self.num_samples is None:
+            datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+            if datamodule is None or not hasattr(datamodule, "num_train_samples"):
+                raise OptionError("num_samples: give N, or train with a DemonstrationsDataModule that knows it")
+            self.num_samples = int(datamodule.num_train_samples)
+        return self.num_samples
+
+    # -- optimisation -----------------------------------------------------------------------------
+
+    def configure_optimizers(self):
+        if self.optimizer_name == "sgd":
+            optimizer = torch.optim.SGD(self.parameters(), lr=self.lr, momentum=self.momentum)
+        else:
+            optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
+        if self.lr_decay == 1.0:
+            return optimizer
+        schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=self.lr_decay)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "epoch"}}
+
+    def optimizer_step(self, epoch, batch_idx, optimizer, optimizer_closure=None):
+        super().optimizer_step(epoch, batch_idx, optimizer, optimizer_closure)
+        self.proximal_and_projection(optimizer)
+
+    @torch.no_grad()
+    def proximal_and_projection(self, optimizer) -> None:
+        """Soft-threshold every ``L`` by the step's L1 weight (in the optimiser's metric), then project."""
+        if self.l1 > 0:
+            for gain in self.gains:
+                threshold = self.l1 / self.samples * self._step_size(optimizer, gain)
+                gain.copy_(gain.sign() * (gain.abs() - threshold).clamp(min=0.0))
+        if self.projected is not None:
+            self.projected.project_(self.max_norm, *self.constraint)
+
+    @staticmethod
+    def _step_size(optimizer, parameter: nn.Parameter) -> float | torch.Tensor:
+        """The step the optimiser just took per unit gradient: ``lr`` (SGD), ``lr / (sqrt(v̂) + eps)`` (Adam)."""
+        group = next(group for group in optimizer.param_groups if any(p is parameter for p in group["params"]))
+        if isinstance(optimizer, torch.optim.Adam):
+            state = optimizer.state.get(parameter, {})
+            if "exp_avg_sq" not in state:
+                return group["lr"]
+            step = float(state["step"])
+            corrected = state["exp_avg_sq"] / (1.0 - group["betas"][1] ** step)
+            return group["lr"] / (corrected.sqrt() + group["eps"])
+        return group["lr"]
+
+
+def full_objective(module: ObserverTraining, states: torch.Tensor, inputs: torch.Tensor | None,
+                   images: torch.Tensor) -> float:
+    """The closed form's objective of ``module.observer`` on whole trajectories (one-step, plain sum)."""
+    with torch.no_grad():
+        batch = {"states": states, "images": images, **({} if inputs is None else {"inputs": inputs})}
+        total, _ = module.squared_errors(batch, rollout=False)
+        return float(total) + module.ridge * float(module.ridge_term()) + module.l1 * module.l1_term()
+
+
+__all__ = ["OPTIMIZERS", "ObserverTraining", "full_objective", "pixel_gains", "projectable"]
