@@ -13,7 +13,7 @@ from envs.demonstrations import Demonstrations
 from p2t_torch import LinearObserver
 from p2t_torch.errors import DatasetError, OptionError
 from p2t_torch.linalg import spectral_norm
-from train.datamodule import DemonstrationsDataModule, TrajectoryWindows, split_trajectories
+from train.datamodule import DemonstrationsDataModule, EpochShuffle, TrajectoryWindows, split_trajectories
 from train.training import ObserverTraining, full_objective
 
 B, T, N_STATE, PIXELS = 6, 25, 4, 30
@@ -146,3 +146,42 @@ def test_bad_training_setups_are_named(tmp_path):
         ObserverTraining(observer, max_norm=-1.0)
     with pytest.raises(OptionError, match="num_samples: give N"):
         _ = ObserverTraining(observer, ridge=1.0).samples
+
+
+def _adam_module(seed=0):
+    observer = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double()
+    return ObserverTraining(observer, l1=0.5, ridge=0.1, optimizer="adam", lr=0.02, lr_decay=0.9,
+                            num_samples=B * (T - 1))
+
+
+def test_resuming_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path):
+    from pytorch_lightning.callbacks import ModelCheckpoint
+
+    states, inputs, images = _problem()
+    loader = lambda: DataLoader(TrajectoryWindows(states, inputs, images), batch_size=16,  # noqa: E731
+                                sampler=EpochShuffle(B * (T - 1), seed=3))
+    whole = _adam_module()
+    _trainer(6).fit(whole, loader())
+    keep = ModelCheckpoint(dirpath=tmp_path, every_n_epochs=1, save_top_k=-1, filename="{epoch}")
+    interrupted = _adam_module()
+    pl.Trainer(max_epochs=3, logger=False, enable_progress_bar=False, enable_model_summary=False,
+               callbacks=[keep]).fit(interrupted, loader())
+    resumed = _adam_module()
+    pl.Trainer(max_epochs=6, logger=False, enable_progress_bar=False, enable_model_summary=False,
+               enable_checkpointing=False).fit(resumed, loader(), ckpt_path=str(tmp_path / "epoch=2.ckpt"))
+    for key, value in whole.state_dict().items():
+        torch.testing.assert_close(resumed.state_dict()[key], value, rtol=0, atol=1e-12, msg=key)
+
+
+def test_ddp_on_two_cpu_processes_equals_one_process():
+    states, inputs, images = _problem()
+    windows = TrajectoryWindows(states, inputs, images)
+    single = _adam_module()
+    _trainer(5).fit(single, DataLoader(windows, batch_size=len(windows)))
+    distributed = _adam_module()
+    pl.Trainer(max_epochs=5, accelerator="cpu", devices=2, strategy="ddp_spawn", logger=False,
+               enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False
+               ).fit(distributed, DataLoader(windows, batch_size=len(windows) // 2))
+    for key, value in single.state_dict().items():
+        torch.testing.assert_close(distributed.state_dict()[key], value, rtol=1e-9, atol=1e-12, msg=key)
+    assert not torch.equal(single.observer.L, torch.zeros_like(single.observer.L))
