@@ -6,6 +6,7 @@
     p2t sweep    --out DIR [--preset main]      the whole sweep, analysis, plots, robustness, report
     p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
+    p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
 Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
@@ -55,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"))
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
+    commands.add_parser("train", help="train an observer by gradient descent: p2t train --config FILE.yaml "
+                                      "(see train/configs/ and p2t train --help)")
     return parser
 
 
@@ -138,6 +141,11 @@ def run(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:  # LightningCLI parses its own arguments
+        from train.train_cli import train_main
+
+        return train_main(argv[1:])
     args = build_parser().parse_args(argv)
     args.out = args.out or Path("runs") / (f"swingup-{args.preset}" if args.command == "swingup" else args.preset)
     try:

@@ -108,7 +108,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         seed: the split's and the shuffling's seed.
     """
 
-    def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: float | int = 0.2,
+    def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: int | float = 0.2,
                  window: int = 1, batch_size: int | None = 256, folded: bool = False, seed: int = 0,
                  demonstrations: Demonstrations | None = None):
         super().__init__()

@@ -55,7 +55,8 @@ class ObserverTraining(pl.LightningModule):
     """
 
     def __init__(self, observer: Observer, *, l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
-                 gain: torch.Tensor | None = None, weight: torch.Tensor | None = None, rollout: bool = False,
+                 gain: torch.Tensor | list[list[float]] | str | None = None,
+                 weight: torch.Tensor | list[list[float]] | None = None, rollout: bool = False,
                  optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
                  num_samples: int | None = None):
         super().__init__()
@@ -69,12 +70,17 @@ class ObserverTraining(pl.LightningModule):
             raise OptionError(f"l1: {type(observer).__name__} has no pixel gain L to penalise")
         self.max_norm = None if max_norm is None else check_number(max_norm, "max_norm", low=0.0, strict=True)
         self.projected = None
+        if isinstance(gain, str) and gain != "teacher":
+            raise OptionError(f"gain: expected a matrix K, 'teacher' or None, found {gain!r}")
+        gain = torch.as_tensor(gain, dtype=torch.float64) if isinstance(gain, list) else gain
+        weight = torch.as_tensor(weight, dtype=torch.float64) if isinstance(weight, list) else weight
+        self.constraint = (gain, weight)
         if self.max_norm is not None:
             self.projected = projectable(observer)
             if self.projected is None:
                 raise OptionError(f"max_norm: {type(observer).__name__} has no projection onto the spectral-norm ball")
-            self.projected.project_(self.max_norm, gain, weight)  # refuses a bad gain/weight now, starts feasible
-        self.constraint = (gain, weight)
+            if not isinstance(gain, str):
+                self.projected.project_(self.max_norm, gain, weight)  # refuses a bad gain/weight now, starts feasible
         if not isinstance(rollout, bool):
             raise OptionError(f"rollout: expected True or False, found {rollout!r}")
         self.rollout = rollout
@@ -85,6 +91,28 @@ class ObserverTraining(pl.LightningModule):
         if self.lr_decay > 1.0:
             raise OptionError(f"lr_decay: expected a factor in (0, 1], found {lr_decay!r}")
         self.num_samples = None if num_samples is None else check_int(num_samples, "num_samples", low=1)
+
+    def setup(self, stage: str) -> None:
+        """Resolve ``gain="teacher"`` from the demonstrations' camera and plant, and check the data's frame size."""
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is None or not hasattr(datamodule, "demonstrations"):
+            if isinstance(self.constraint[0], str):
+                raise OptionError("gain: 'teacher' needs a DemonstrationsDataModule (its camera and plant)")
+            return
+        demos = datamodule.demonstrations()
+        pixels = int(demos.images.shape[2] * demos.images.shape[3])
+        if self.observer.obs_dim != pixels:
+            raise OptionError(f"observer: obs_dim={self.observer.obs_dim}, but the demonstrations' frames are "
+                              f"{demos.images.shape[2]}x{demos.images.shape[3]} = {pixels} pixels")
+        if isinstance(self.constraint[0], str):
+            from envs.pixel_cartpole import PixelCartPoleConfig
+            from train.pipeline import teacher_gain
+
+            stored = demos.config.get("env")
+            env = PixelCartPoleConfig.from_dict(stored) if stored else PixelCartPoleConfig()
+            self.constraint = (teacher_gain(env), self.constraint[1])
+            if self.projected is not None:
+                self.projected.project_(self.max_norm, *self.constraint)
 
     # -- loss -----------------------------------------------------------------------------------
 
@@ -122,8 +150,8 @@ class ObserverTraining(pl.LightningModule):
         # The closed form's objective, estimated from this batch: N * mean + penalties.
         penalties = self.ridge * self.ridge_term().detach() + self.l1 * self.l1_term()
         objective = self.samples * total.detach() / count + penalties
-        self.log("train_loss", loss.detach(), prog_bar=True, batch_size=count)
-        self.log("train_objective", objective, batch_size=count)
+        self.log("train_loss", loss.detach(), prog_bar=True, on_epoch=True, batch_size=count)
+        self.log("train_objective", objective, on_step=False, on_epoch=True, batch_size=count)
         return loss
 
     def validation_step(self, batch, batch_index):
