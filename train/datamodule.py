@@ -45,7 +45,11 @@ class TrajectoryWindows(Dataset):
         """``(trajectory, first step)`` of window ``index``."""
         return divmod(index, self.starts_per_trajectory)
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, index: int | list[int]) -> dict[str, torch.Tensor]:
+        """One window, or a whole batch at once for a list of indices (one gather per array, stacked along a
+        leading batch dimension: what the data module's batch sampler asks for)."""
+        if not isinstance(index, int):
+            return self._batch(torch.as_tensor(index, dtype=torch.long))
         trajectory, start = self.locate(index)
         steps = slice(start, start + self.window + 1)
         item = {"states": self.states[trajectory, steps], "images": self.images[trajectory, steps]}
@@ -53,24 +57,39 @@ class TrajectoryWindows(Dataset):
             item["inputs"] = self.inputs[trajectory, start:start + self.window]
         return item
 
+    def _batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        trajectory, start = index // self.starts_per_trajectory, index % self.starts_per_trajectory
+        steps = start.unsqueeze(1) + torch.arange(self.window + 1)  # (b, k+1)
+        rows = trajectory.unsqueeze(1)
+        batch = {"states": self.states[rows, steps], "images": self.images[rows, steps]}
+        if self.inputs is not None:
+            batch["inputs"] = self.inputs[rows, steps[:, :-1]]
+        return batch
 
-class EpochShuffle(torch.utils.data.Sampler):
-    """A permutation of ``range(size)`` drawn from ``(seed, epoch)``: the same order for the same epoch in
-    every run, so a run resumed at an epoch boundary sees the batches the uninterrupted run saw. Lightning
-    calls :meth:`set_epoch` before each epoch."""
 
-    def __init__(self, size: int, seed: int):
-        self.size, self.seed, self.epoch = size, seed, 0
+class EpochBatches(torch.utils.data.Sampler):
+    """Batches of indices of ``range(size)``: in order, or shuffled by a permutation drawn from ``(seed, epoch)``,
+    the same for the same epoch in every run, so a run resumed at an epoch boundary sees the batches the
+    uninterrupted run saw. Lightning calls :meth:`set_epoch` before each epoch."""
+
+    def __init__(self, size: int, batch_size: int, seed: int, shuffle: bool = True):
+        self.size, self.batch_size, self.seed, self.shuffle, self.epoch = size, batch_size, seed, shuffle, 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
     def __len__(self) -> int:
-        return self.size
+        return -(-self.size // self.batch_size)
 
     def __iter__(self):
-        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        return iter(torch.randperm(self.size, generator=generator).tolist())
+        # A generator: the order is drawn at the first batch, after Lightning's set_epoch. (On a resumed run
+        # Lightning creates the iterator before set_epoch; an eager permutation used the stale epoch.)
+        if self.shuffle:
+            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            order = torch.randperm(self.size, generator=generator)
+        else:
+            order = torch.arange(self.size)
+        yield from order.split(self.batch_size)
 
 
 def split_trajectories(count: int, validation: float | int, seed: int) -> tuple[list[int], list[int]]:
@@ -156,8 +175,8 @@ class DemonstrationsDataModule(pl.LightningDataModule):
 
     def _loader(self, dataset: TrajectoryWindows, shuffle: bool) -> DataLoader:
         size = len(dataset) if self.batch_size is None else self.batch_size
-        sampler = EpochShuffle(len(dataset), self.seed) if shuffle else None
-        return DataLoader(dataset, batch_size=size, sampler=sampler)
+        batches = EpochBatches(len(dataset), size, self.seed, shuffle=shuffle)
+        return DataLoader(dataset, batch_size=None, sampler=batches)  # each item is a whole batch
 
     def train_dataloader(self) -> DataLoader:
         self.setup()
@@ -168,4 +187,4 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         return [] if self.val_set is None else self._loader(self.val_set, shuffle=False)
 
 
-__all__ = ["DemonstrationsDataModule", "EpochShuffle", "TrajectoryWindows", "split_trajectories"]
+__all__ = ["DemonstrationsDataModule", "EpochBatches", "TrajectoryWindows", "split_trajectories"]

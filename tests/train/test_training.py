@@ -13,7 +13,7 @@ from envs.demonstrations import Demonstrations
 from p2t_torch import LinearObserver
 from p2t_torch.errors import DatasetError, OptionError
 from p2t_torch.linalg import spectral_norm
-from train.datamodule import DemonstrationsDataModule, EpochShuffle, TrajectoryWindows, split_trajectories
+from train.datamodule import DemonstrationsDataModule, EpochBatches, TrajectoryWindows, split_trajectories
 from train.training import ObserverTraining, full_objective
 
 B, T, N_STATE, PIXELS = 6, 25, 4, 30
@@ -158,8 +158,8 @@ def test_resuming_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path):
     from pytorch_lightning.callbacks import ModelCheckpoint
 
     states, inputs, images = _problem()
-    loader = lambda: DataLoader(TrajectoryWindows(states, inputs, images), batch_size=16,  # noqa: E731
-                                sampler=EpochShuffle(B * (T - 1), seed=3))
+    loader = lambda: DataLoader(TrajectoryWindows(states, inputs, images), batch_size=None,  # noqa: E731
+                                sampler=EpochBatches(B * (T - 1), 16, seed=3))
     whole = _adam_module()
     _trainer(6).fit(whole, loader())
     keep = ModelCheckpoint(dirpath=tmp_path, every_n_epochs=1, save_top_k=-1, filename="{epoch}")
