@@ -24,7 +24,7 @@ from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
 from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
 
-OPTIMIZERS = ("sgd", "adam")
+OPTIMIZERS = ("sgd", "adam", "lbfgs")
 
 
 def pixel_gains(observer: Observer) -> list[nn.Parameter]:
@@ -49,8 +49,9 @@ class ObserverTraining(pl.LightningModule):
         max_norm: radius of ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (``None``: unconstrained);
             gain: the teacher's ``K (m, n)``; weight: ``P (n, n)`` or ``None`` for ``I``.
         rollout: the multi-step loss over each window (else one step per transition, teacher forced).
-        optimizer: ``"sgd"`` (with ``momentum``) or ``"adam"``; lr: its learning rate, multiplied by
-            ``lr_decay`` after every epoch (1: constant).
+        optimizer: ``"sgd"`` (with ``momentum``), ``"adam"``, or ``"lbfgs"`` (smooth objectives only, best with
+            full batches: 20 iterations with a strong-Wolfe line search per step, ``lr = 1``); lr: its learning
+            rate, multiplied by ``lr_decay`` after every epoch (1: constant).
         num_samples: ``N``; ``None``: the data module's number of training transitions.
     """
 
@@ -85,6 +86,9 @@ class ObserverTraining(pl.LightningModule):
             raise OptionError(f"rollout: expected True or False, found {rollout!r}")
         self.rollout = rollout
         self.optimizer_name = check_choice(optimizer, OPTIMIZERS, "optimizer")
+        if self.optimizer_name == "lbfgs" and (self.l1 > 0 or self.max_norm is not None):
+            raise OptionError("optimizer: 'lbfgs' is for smooth objectives (l1 = 0, no max_norm); its line search "
+                              "cannot take a proximal step or a projection: use 'sgd' or 'adam'")
         self.lr = check_number(lr, "lr", low=0.0, strict=True)
         self.momentum = check_number(momentum, "momentum", low=0.0)
         self.lr_decay = check_number(lr_decay, "lr_decay", low=0.0, strict=True)
@@ -175,6 +179,10 @@ class ObserverTraining(pl.LightningModule):
     def configure_optimizers(self):
         if self.optimizer_name == "sgd":
             optimizer = torch.optim.SGD(self.parameters(), lr=self.lr, momentum=self.momentum)
+        elif self.optimizer_name == "lbfgs":  # full-batch quasi-Newton: lr 1 with a strong-Wolfe line search
+            optimizer = torch.optim.LBFGS(self.parameters(), lr=self.lr, max_iter=20, history_size=50,
+                                          line_search_fn="strong_wolfe", tolerance_grad=1e-12,
+                                          tolerance_change=1e-15)
         else:
             optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
         if self.lr_decay == 1.0:

@@ -55,6 +55,18 @@ def test_gradient_descent_reaches_the_ridge_closed_form():
     assert abs(reached - closed.fit_report.objective) <= 1e-3 * closed.fit_report.objective
 
 
+def test_lbfgs_reaches_the_ridge_closed_form_and_refuses_l1():
+    states, inputs, images = _problem()
+    closed = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double().fit(states, inputs, images, ridge=0.1)
+    module = ObserverTraining(LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double(), ridge=0.1,
+                              optimizer="lbfgs", lr=1.0, num_samples=B * (T - 1))
+    _trainer(10).fit(module, _full_batch(states, inputs, images))
+    reached = full_objective(module, states, inputs, images)
+    assert abs(reached - closed.fit_report.objective) <= 1e-6 * closed.fit_report.objective
+    with pytest.raises(OptionError, match="optimizer: 'lbfgs' is for smooth objectives"):
+        ObserverTraining(LinearObserver(state_dim=4, obs_dim=PIXELS), l1=0.1, optimizer="lbfgs")
+
+
 class _Invariants(pl.Callback):
     def __init__(self):
         self.norms, self.zeros = [], []
