@@ -2,7 +2,9 @@
 
 :class:`EncodedObserver` is an :class:`~p2t_torch.observers.Observer` like any other (registered as
 ``"encoded"``), so :class:`~p2t_torch.OutputFeedbackPolicy`, ``certify``, saving, export and
-``envs.closed_loop`` run it unchanged. Its ``obs_dim`` is the encoder's flattened input ``C H W``.
+``envs.closed_loop`` run it unchanged. Its ``obs_dim`` is the encoder's flattened input ``C H W``; with
+``C > 1`` frames it reads the stack of the last ``C`` images (fit it on
+:func:`~p2t_torch.pixels.stack_frames` of the demonstrations; the policy stacks in closed loop).
 Two ways to fit it: :meth:`EncodedObserver.fit` freezes the encoder and runs the inner observer's closed
 form on the features; gradient descent (``train.lightning``) trains both end to end.
 """
@@ -42,6 +44,7 @@ class EncodedObserver(Observer):
         super().__init__(state_dim=observer.state_dim, obs_dim=encoder.input_dim, input_dim=observer.input_dim)
         self.encoder = encoder
         self.observer = observer
+        self.frames = encoder.frames  # a stack encoder: observations are the last C frames (the policy keeps them)
 
     def spec(self) -> dict[str, Any]:
         return {"kind": self.kind, "encoder": self.encoder.spec(), "observer": self.observer.spec()}

@@ -233,8 +233,8 @@ class SmallCNN(ImageEncoder):
         super().__init__(height=height, width=width, frames=frames)
         self.features = check_int(features, "features", low=1)
         self.channels = check_int(channels, "channels", low=1)
-        if min(self.height, self.width) < 8:
-            raise OptionError(f"height, width: the CNN needs frames of at least 8x8, found {self.height}x{self.width}")
+        if min(self.height, self.width) < 6:
+            raise OptionError(f"height, width: the CNN needs frames of at least 6x6, found {self.height}x{self.width}")
         c = self.channels
         self.body = nn.Sequential(
             nn.Conv2d(self.frames, c, 3, stride=2, padding=1), nn.ReLU(),

@@ -125,3 +125,20 @@ def varying_pixels(images: torch.Tensor, chunk_bytes: int = 1 << 20) -> torch.Te
     if not (bool(torch.isfinite(highest).all()) and bool(torch.isfinite(lowest).all())):
         return None
     return highest != lowest
+
+
+def stack_frames(observations: torch.Tensor, frames: int) -> torch.Tensor:
+    """The last ``frames`` images at every step: ``(B, T, p) -> (B, T, frames * p)``, the oldest first.
+
+    Step ``k`` holds ``[y_{k-C+1}, ..., y_k]``; before ``C`` images exist the first is repeated, as the policy
+    does when it starts (:class:`~p2t_torch.OutputFeedbackPolicy` of an observer with ``frames > 1``).
+    """
+    if not isinstance(frames, int) or isinstance(frames, bool) or frames < 1:
+        raise OptionError(f"frames: expected an int >= 1, found {frames!r}")
+    if observations.ndim != 3:
+        raise ShapeError(f"observations: expected shape (B, T, p), found {tuple(observations.shape)}")
+    if frames == 1:
+        return observations
+    horizon = observations.shape[1]
+    steps = (torch.arange(horizon).unsqueeze(1) + torch.arange(frames) - (frames - 1)).clamp(min=0)  # (T, C)
+    return observations[:, steps.to(observations.device)].flatten(2)

@@ -66,12 +66,15 @@ class OutputFeedbackPolicy(nn.Module):
         self.register_buffer("K", gain.detach().to(like).clone())
         self.folded = bool(observer.folded)
         self.obs_dim = int(observer.obs_dim)
+        self.frames = int(observer.frames)  # an observer of frame stacks: the policy keeps the last `frames`
+        self.frame_dim = self.obs_dim // self.frames
         self.state_dim = int(n)
         if limit is not None and not (isinstance(limit, int | float) and limit > 0):
             raise OptionError(f"limit: expected a number > 0 or None, found {limit!r}")
         self.limit = float(limit) if limit is not None else math.inf  # a float: TorchScript-friendly
         self.register_buffer("estimate", like.new_zeros(0, n), persistent=False)
         self.register_buffer("last_control", like.new_zeros(0, controls), persistent=False)
+        self.register_buffer("stack", like.new_zeros(0, self.obs_dim), persistent=False)  # the last frames
 
     @torch.jit.export
     def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
@@ -84,6 +87,7 @@ class OutputFeedbackPolicy(nn.Module):
                                  f"{tuple(initial_estimate.shape)}")
             check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.K)
+        self.stack = self.K.new_zeros(0, self.obs_dim)
         self._clock(True)
         self.last_control = self._torque(self.estimate)
         return self.last_control
@@ -91,6 +95,9 @@ class OutputFeedbackPolicy(nn.Module):
     @torch.jit.export
     def step(self, image: torch.Tensor) -> torch.Tensor:
         """Read the newest images ``y_{k+1}``, shape ``(B, p)`` flattened; return the torques ``u_{k+1} (B, m)``.
+
+        For an observer of ``C``-frame stacks, ``p`` is one frame's size and the policy passes the stack of the
+        last ``C`` images (the first image repeated until ``C`` have been seen).
 
         Images are intensities, or ``uint8`` codes read as ``code / 255`` (as in :mod:`p2t_torch.pixels`).
         A non-finite image, or 8-bit frames passed as floats, are refused before they reach the actuator
@@ -103,10 +110,16 @@ class OutputFeedbackPolicy(nn.Module):
         if not torch.jit.is_scripting():
             if self.estimate.shape[0] == 0:
                 raise OptionError("step: no closed loop is running; call reset(initial_estimate) first")
-            image = check_shape(image, (self.estimate.shape[0], self.obs_dim), "image")
+            image = check_shape(image, (self.estimate.shape[0], self.frame_dim), "image")
             check_pixel_values(image, "image")
         # pixels.as_intensities inline: TorchScript needs it here, and .to(self.K) also moves the device
         intensities = image.to(self.K) / 255.0 if image.dtype == torch.uint8 else image.to(self.K)
+        if self.frames > 1:  # the stack of the last frames, the newest last; the first image fills it
+            if self.stack.shape[0] == 0:
+                self.stack = intensities.repeat(1, self.frames)
+            else:
+                self.stack = torch.cat([self.stack[:, self.frame_dim:], intensities], dim=1)
+            intensities = self.stack
         self.estimate = self.observer.advance(self.estimate, self.last_control, intensities)
         self._clock(False)
         self.last_control = self._torque(self.estimate)

@@ -27,10 +27,15 @@ class TrajectoryWindows(Dataset):
     Args:
         states: ``(B, T, n)`` float; inputs: ``(B, T-1, m)`` float, or ``None`` (folded observers);
         images: ``(B, T, p)`` (``uint8`` stays ``uint8``); window: ``k >= 1`` steps (``k <= T - 1``).
+        frames: images per step: ``C > 1`` serves each step's stack of the last ``C`` frames, ``(C p)``, the
+            oldest first and the trajectory's first frame repeated before it has ``C`` (as
+            :func:`~p2t_torch.pixels.stack_frames` and the policy); gathered per batch, never stored.
     """
 
-    def __init__(self, states: torch.Tensor, inputs: torch.Tensor | None, images: torch.Tensor, window: int = 1):
+    def __init__(self, states: torch.Tensor, inputs: torch.Tensor | None, images: torch.Tensor, window: int = 1,
+                 frames: int = 1):
         self.window = check_int(window, "window", low=1)
+        self.frames = check_int(frames, "frames", low=1)
         batch, horizon = states.shape[:2]
         if self.window > horizon - 1:
             raise OptionError(f"window: {window} steps do not fit trajectories of {horizon} samples")
@@ -52,16 +57,25 @@ class TrajectoryWindows(Dataset):
             return self._batch(torch.as_tensor(index, dtype=torch.long))
         trajectory, start = self.locate(index)
         steps = slice(start, start + self.window + 1)
-        item = {"states": self.states[trajectory, steps], "images": self.images[trajectory, steps]}
+        item = {"states": self.states[trajectory, steps], "images": self._frames(trajectory, torch.arange(
+            start, start + self.window + 1))}
         if self.inputs is not None:
             item["inputs"] = self.inputs[trajectory, start:start + self.window]
         return item
+
+    def _frames(self, rows, steps: torch.Tensor) -> torch.Tensor:
+        """The images at ``steps`` of trajectories ``rows``: ``(..., p)``, or their stacks ``(..., C p)``."""
+        if self.frames == 1:
+            return self.images[rows, steps]
+        stacked = (steps.unsqueeze(-1) + torch.arange(self.frames) - (self.frames - 1)).clamp(min=0)
+        rows = rows.unsqueeze(-1) if isinstance(rows, torch.Tensor) else rows
+        return self.images[rows, stacked].flatten(-2)
 
     def _batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
         trajectory, start = index // self.starts_per_trajectory, index % self.starts_per_trajectory
         steps = start.unsqueeze(1) + torch.arange(self.window + 1)  # (b, k+1)
         rows = trajectory.unsqueeze(1)
-        batch = {"states": self.states[rows, steps], "images": self.images[rows, steps]}
+        batch = {"states": self.states[rows, steps], "images": self._frames(rows, steps)}
         if self.inputs is not None:
             batch["inputs"] = self.inputs[rows, steps[:, :-1]]
         return batch
@@ -124,11 +138,12 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         window: ``k``, steps per sample (1: the paper's one-step regression; more for rollout losses).
         batch_size: windows per batch; ``None``: every training window in one batch (full-batch descent).
         folded: no inputs (for folded observers).
+        frames: images per step (``C > 1``: stacks of the last ``C``, for encoders of frame stacks).
         seed: the split's and the shuffling's seed.
     """
 
     def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: int | float = 0.2,
-                 window: int = 1, batch_size: int | None = 256, folded: bool = False, seed: int = 0,
+                 window: int = 1, batch_size: int | None = 256, folded: bool = False, frames: int = 1, seed: int = 0,
                  demonstrations: Demonstrations | None = None):
         super().__init__()
         if (path is None) == (demonstrations is None):
@@ -139,6 +154,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         self.window = check_int(window, "window", low=1)
         self.batch_size = None if batch_size is None else check_int(batch_size, "batch_size", low=1)
         self.folded = bool(folded)
+        self.frames = check_int(frames, "frames", low=1)
         self.seed = check_int(seed, "seed", low=0)
         self._demonstrations = demonstrations
         self.train_set: TrajectoryWindows | None = None
@@ -165,7 +181,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         part = demos.select(np.asarray(indices))
         inputs = None if self.folded else torch.from_numpy(part.commanded)
         return TrajectoryWindows(torch.from_numpy(part.estimates), inputs, torch.from_numpy(part.observation_codes()),
-                                 self.window)
+                                 self.window, self.frames)
 
     @property
     def num_train_samples(self) -> int:

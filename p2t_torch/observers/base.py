@@ -58,6 +58,8 @@ class Observer(nn.Module):
         state_dim: ``n``, the estimate's size.
         obs_dim: ``p``, pixels (or features) per image, flattened row-major.
         input_dim: ``m``, controls; 0 when folded.
+        frames: images per observation (1; ``C`` for an observer reading a stack of the last ``C`` frames,
+            ``obs_dim = C * frame size``, the oldest first: the policy keeps that stack).
     """
 
     kind: ClassVar[str] = ""
@@ -77,6 +79,7 @@ class Observer(nn.Module):
         self.state_dim = check_int(state_dim, "state_dim", low=1)
         self.obs_dim = check_int(obs_dim, "obs_dim", low=1)
         self.input_dim = check_int(input_dim, "input_dim", low=0)
+        self.frames = 1
         self._fit_report: FitReport | None = None
 
     @property

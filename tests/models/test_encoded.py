@@ -71,3 +71,45 @@ def test_bad_compositions_are_named():
     states, inputs, images = _data(pixels=40)
     with pytest.raises(ShapeError, match="observations"):
         encoded.fit(states, inputs, images)
+
+
+def test_a_frame_stack_observer_runs_in_the_policy_as_a_hand_loop_and_exports(tmp_path):
+    from p2t_torch.pixels import stack_frames
+
+    encoder = SmallCNN(height=8, width=6, frames=3, features=5).double()
+    encoded = EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=5, input_dim=1)).double()
+    states, inputs, images = _data()
+    stacks = stack_frames(images, 3)
+    assert stacks.shape == (4, 12, 3 * 48) and encoded.frames == 3 and encoded.obs_dim == 144
+    encoded.fit(states, inputs, stacks, ridge=0.1)
+    gain = torch.tensor([[0.2, -0.4, 0.1, 0.3]], dtype=torch.float64)
+    policy = OutputFeedbackPolicy(encoded, gain)
+    torques = [policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 6)]
+    estimate, control, expected = states[:, 0], -states[:, 0] @ gain.T, []
+    window = torch.cat([images[:, 1:2]] * 3 + [images[:, 2:6]], dim=1)  # the policy's first stack repeats y_1
+    for k in range(1, 6):
+        frames = window[:, k - 1:k + 2].flatten(1)
+        estimate = encoded(estimate, control, frames)
+        control = -estimate @ gain.T
+        expected.append(control)
+    torch.testing.assert_close(torch.stack(torques[1:]), torch.stack(expected), rtol=1e-12, atol=1e-12)
+    loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")))
+    again = [loaded.reset(states[:, 0])] + [loaded.step(images[:, k]) for k in range(1, 6)]
+    torch.testing.assert_close(torch.stack(again), torch.stack(torques), rtol=0, atol=1e-12)
+    with pytest.raises(ShapeError, match=r"image: expected shape \(4, 48\)"):
+        policy.step(stacks[:, 1])
+
+
+def test_a_frame_stack_observer_closes_the_loop_in_the_harness():
+    import numpy as np
+
+    import envs  # noqa: F401
+    from envs.closed_loop import run_closed_loop
+    from envs.pixel_cartpole import PixelCartPoleConfig
+
+    encoded = EncodedObserver(SmallCNN(height=12, width=16, frames=2, features=4),
+                              LinearObserver(state_dim=4, obs_dim=4, input_dim=1)).double()
+    policy = OutputFeedbackPolicy(encoded, torch.ones(1, 4, dtype=torch.float64), limit=10.0)
+    loops = run_closed_loop(policy, np.zeros((2, 4)), [0, 1], config=PixelCartPoleConfig(height=12, width=16),
+                            horizon=31, stop_outside=False)
+    assert loops.states.shape == (2, 31, 4)

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from envs.rendering import to_float
-from p2t_torch.errors import ShapeError
+from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.pixels import as_intensities, check_pixels, pixel_gram
 
 
@@ -43,3 +43,14 @@ def test_synthetic_uint8_frames_are_the_rounded_sketches():
     assert codes.dtype == torch.uint8 and torch.equal(same_estimates, estimates)
     assert torch.equal(codes, (floats * 255).round().to(torch.uint8))
     assert 0 < int((codes > 0).sum()) < codes.numel() // 2  # sparse, and not empty
+
+
+def test_stack_frames_by_hand():
+    from p2t_torch.pixels import stack_frames
+
+    observations = torch.arange(2 * 4 * 2).reshape(2, 4, 2)
+    stacked = stack_frames(observations, 3)
+    assert stacked[0].tolist() == [[0, 1, 0, 1, 0, 1], [0, 1, 0, 1, 2, 3], [0, 1, 2, 3, 4, 5], [2, 3, 4, 5, 6, 7]]
+    assert torch.equal(stack_frames(observations, 1), observations)
+    with pytest.raises(OptionError, match="frames: expected an int >= 1"):
+        stack_frames(observations, 0)

@@ -197,3 +197,17 @@ def test_ddp_on_two_cpu_processes_equals_one_process():
     for key, value in single.state_dict().items():
         torch.testing.assert_close(distributed.state_dict()[key], value, rtol=1e-9, atol=1e-12, msg=key)
     assert not torch.equal(single.observer.L, torch.zeros_like(single.observer.L))
+
+
+def test_frame_stacks_are_gathered_per_batch_as_stack_frames():
+    from p2t_torch.pixels import stack_frames
+
+    demos = _demonstrations()
+    data = DemonstrationsDataModule(demonstrations=demos, validation=0, window=2, frames=3, batch_size=5, seed=1)
+    stacks = stack_frames(torch.from_numpy(demos.observation_codes()), 3)
+    for batch in data.train_dataloader():
+        trajectory, step = batch["states"][:, :, 0].long(), batch["states"][:, :, 1].long()
+        assert batch["images"].dtype == torch.uint8 and batch["images"].shape[1:] == (3, 36)
+        assert torch.equal(batch["images"], stacks[trajectory, step])
+    single = data.train_set[4]
+    assert torch.equal(single["images"], stacks[single["states"][0, 0].long(), single["states"][:, 1].long()])
