@@ -120,7 +120,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
         if images is not None:
             images[:, 0] = frames
         estimates = np.zeros((batch, horizon, 4))
-        estimates[:, 0] = _estimate(policy, x0)
+        estimates[:, 0] = _estimate(policy, x0, estimates[:, 0])
         steps = np.full(batch, horizon)
         active = np.ones(batch, dtype=bool)
         if stop_outside:
@@ -143,7 +143,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
             if images is not None:
                 images[:, k] = frames
             command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
-            estimates[:, k] = _estimate(policy, None)
+            estimates[:, k] = _estimate(policy, None, estimates[:, k])
             if stop_outside:
                 left = active & outside(states[:, k])
                 steps[left] = k + 1
@@ -210,8 +210,11 @@ def _observation_batch(observations: list[np.ndarray], observe: Observe, dtype: 
     return torch.from_numpy(stacked).to(dtype)
 
 
-def _estimate(policy, fallback: torch.Tensor | None) -> np.ndarray:
+def _estimate(policy, fallback: torch.Tensor | None, like: np.ndarray) -> np.ndarray:
+    """The policy's state estimate; NaN for a policy that keeps none (a cloned policy)."""
     estimate = getattr(policy, "estimate", fallback)
+    if estimate is None:
+        return np.full_like(like, np.nan)
     return estimate.detach().to(torch.float64).numpy()
 
 

@@ -21,6 +21,21 @@ from p2t_torch.observers import Observer, register_observer
 from p2t_torch.validation import check_int, check_shape
 
 
+def encoder_features(encoder: ImageEncoder, observations: torch.Tensor, *, batch_size: int = 1024) -> torch.Tensor:
+    """``encoder``'s features of ``observations (B, T, C H W)``, shape ``(B, T, p')``, without gradients, in chunks.
+
+    A flattening encoder hands ``uint8`` frames on unchanged (an observer's fit reads them as ``code / 255``
+    and forms its pixel Gram exactly in integers)."""
+    batch_size = check_int(batch_size, "batch_size", low=1)
+    batch, horizon, _ = observations.shape
+    flat = observations.reshape(batch * horizon, -1)
+    if encoder.passes_codes and flat.dtype == torch.uint8:
+        return flat.reshape(batch, horizon, -1)
+    with torch.no_grad():
+        chunks = [encoder(flat[start:start + batch_size]) for start in range(0, flat.shape[0], batch_size)]
+    return torch.cat(chunks).reshape(batch, horizon, -1)
+
+
 @register_observer("encoded")
 class EncodedObserver(Observer):
     """``encoder`` (images → ``p'`` features) followed by ``observer`` (whose ``obs_dim`` must be ``p'``).
@@ -61,19 +76,9 @@ class EncodedObserver(Observer):
         return self.observer.advance(x, u, features.to(x.dtype))
 
     def features(self, observations: torch.Tensor, *, batch_size: int = 1024) -> torch.Tensor:
-        """The encoder's features of ``observations (B, T, C H W)``, shape ``(B, T, p')``, without gradients.
-
-        A flattening encoder hands ``uint8`` frames on unchanged (the inner fit reads them as ``code / 255``
-        and forms its pixel Gram exactly in integers)."""
-        batch_size = check_int(batch_size, "batch_size", low=1)
-        observations = check_shape(observations, (None, None, self.obs_dim), "observations")
-        batch, horizon, _ = observations.shape
-        flat = observations.reshape(batch * horizon, -1)
-        if self.encoder.passes_codes and flat.dtype == torch.uint8:
-            return flat.reshape(batch, horizon, -1)
-        with torch.no_grad():
-            chunks = [self.encoder(flat[start:start + batch_size]) for start in range(0, flat.shape[0], batch_size)]
-        return torch.cat(chunks).reshape(batch, horizon, -1)
+        """The encoder's features of ``observations (B, T, C H W)``, shape ``(B, T, p')`` (:func:`encoder_features`)."""
+        return encoder_features(self.encoder, check_shape(observations, (None, None, self.obs_dim), "observations"),
+                                batch_size=batch_size)
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
             **options) -> EncodedObserver:
@@ -88,4 +93,4 @@ class EncodedObserver(Observer):
         return self.observer.internal_dynamics(gain)
 
 
-__all__ = ["EncodedObserver"]
+__all__ = ["EncodedObserver", "encoder_features"]

@@ -1,0 +1,289 @@
+"""Deep baselines from pixels: a CNN virtual sensor, a cloned CNN policy and a deep Koopman model.
+
+- :class:`VirtualSensor`: the last ``C`` frames → the state, ``x̂_{k+1} = W E(y_{k-C+2..k+1}) + b``, an
+  :class:`~p2t_torch.observers.Observer` without memory of ``x̂_k`` (the teacher's gain closes the loop on
+  its output, through :class:`~p2t_torch.OutputFeedbackPolicy`). Its internal dynamics are 0.
+- :class:`ClonedPolicy`: the last ``C`` frames → the torque, ``u_k = clip(W E(y_{k-C+1..k}) + b)``,
+  behaviour cloning of the teacher (a policy with ``reset``/``step``, exportable).
+- :class:`DeepKoopman`: a CNN encoder of the last frames to a latent ``z``, latent dynamics
+  ``z' = A z + B u (+ Σ_i u_i C_i z)`` with ``||A||_2 <= radius < 1`` by construction (so ``ρ(A) < 1``), and a
+  linear decoder to the state ``x = D z``; :meth:`DeepKoopman.losses` gives state reconstruction,
+  multi-step state prediction and latent linearity on a window. In closed loop,
+  :class:`DeepKoopmanObserver` decodes each frame stack for the teacher's gain, and
+  :class:`LatentLQRPolicy` applies LQR designed in the learned latent model (``dlqr`` on ``A, B`` with
+  ``Q_z = D^T Q D``).
+
+Encoders are those of :mod:`models.encoders` (random initialisation; nothing downloaded).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from models.encoders import ImageEncoder, encoder_from_spec
+from p2t_torch.control import dlqr
+from p2t_torch.errors import OptionError
+from p2t_torch.observers import Observer, register_observer
+from p2t_torch.validation import check_int, check_number
+
+
+class FrameStackPolicy(nn.Module):
+    """Base of the pixel policies that keep the last ``frames`` images: ``reset`` clears the stack,
+    ``step(image (B, H W))`` pushes the newest image (the first one fills the stack) and acts on it."""
+
+    def __init__(self, encoder: ImageEncoder, controls: int, limit: float | None):
+        super().__init__()
+        if not isinstance(encoder, ImageEncoder):
+            raise OptionError(f"encoder: expected an ImageEncoder (models.encoders), found {type(encoder).__name__}")
+        self.encoder = encoder
+        self.frames, self.frame_dim = encoder.frames, encoder.height * encoder.width
+        self.controls = check_int(controls, "controls", low=1)
+        if limit is not None and not (isinstance(limit, int | float) and limit > 0):
+            raise OptionError(f"limit: expected a number > 0 or None, found {limit!r}")
+        self.limit = float(limit) if limit is not None else math.inf
+        self.register_buffer("stack", torch.zeros(0, encoder.input_dim), persistent=False)
+
+    def push(self, image: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """The frame stack ``(B, C H W)`` after adding ``image (B, H W)`` (uint8 read as ``code / 255``), in
+        ``like``'s dtype."""
+        intensities = image.to(like.dtype) / 255.0 if image.dtype == torch.uint8 else image.to(like.dtype)
+        if self.stack.shape[0] != intensities.shape[0]:
+            self.stack = intensities.repeat(1, self.frames)
+        else:
+            self.stack = torch.cat([self.stack[:, self.frame_dim:], intensities], dim=1)
+        return self.stack
+
+    def features(self, stack: torch.Tensor) -> torch.Tensor:
+        batch = stack.shape[0]
+        return self.encoder.encode(stack.reshape(batch, self.frames, self.encoder.height, self.encoder.width))
+
+
+class ClonedPolicy(FrameStackPolicy):
+    """Behaviour cloning: ``u_k = clip(W E(stack_k) + b, ±limit)``; ``reset`` returns zero torques (it has
+    seen no frame yet). Train it on ``(stack of y_1..y_k, u_k)`` pairs (:func:`cloning_pairs`)."""
+
+    def __init__(self, encoder: ImageEncoder, controls: int = 1, limit: float | None = None):
+        super().__init__(encoder, controls, limit)
+        self.head = nn.Linear(encoder.output_dim, self.controls)
+
+    def command(self, stack: torch.Tensor) -> torch.Tensor:
+        """Unclipped torques of frame stacks ``(B, C H W)`` (what cloning regresses)."""
+        return self.head(self.features(stack))
+
+    @torch.jit.export
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
+        return initial_estimate.new_zeros(initial_estimate.shape[0], self.controls)
+
+    @torch.jit.export
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        return self.command(self.push(image, self.head.weight)).clamp(-self.limit, self.limit)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.step(image)
+
+
+def cloning_pairs(observations: torch.Tensor, commands: torch.Tensor, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(stacks (B (T-1), C p), commands (B (T-1), m))``: the stack of frames up to ``y_k`` with the teacher's
+    ``u_k`` (computed from the estimate at ``k``), for ``k = 1..T-1``."""
+    from p2t_torch.pixels import stack_frames
+
+    stacks = stack_frames(observations, frames)[:, :-1]
+    return stacks.reshape(-1, stacks.shape[-1]), commands.reshape(-1, commands.shape[-1])
+
+
+@register_observer("virtual-sensor")
+class VirtualSensor(Observer):
+    """``x̂_{k+1} = W E(stack of y up to y_{k+1}) + b``: an encoder and a linear read-out to the state.
+
+    It ignores ``x̂_k`` and ``u_k`` (no internal dynamics: ``M = 0``). The read-out starts at zero. ``fit``
+    freezes the encoder and solves the read-out by ridge least squares on its features.
+    """
+
+    def __init__(self, encoder: ImageEncoder, *, state_dim: int = 4, input_dim: int = 1):
+        if not isinstance(encoder, ImageEncoder):
+            raise OptionError(f"encoder: expected an ImageEncoder (models.encoders), found {type(encoder).__name__}")
+        super().__init__(state_dim=state_dim, obs_dim=encoder.input_dim, input_dim=input_dim)
+        self.encoder, self.frames = encoder, encoder.frames
+        self.readout = nn.Linear(encoder.output_dim, state_dim)
+        nn.init.zeros_(self.readout.weight)
+        nn.init.zeros_(self.readout.bias)
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": self.kind, "encoder": self.encoder.spec(), "state_dim": self.state_dim,
+                "input_dim": self.input_dim}
+
+    @classmethod
+    def build(cls, **fields) -> VirtualSensor:
+        return cls(encoder_from_spec(fields["encoder"]), state_dim=fields["state_dim"], input_dim=fields["input_dim"])
+
+    @torch.jit.export
+    def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        frames = y_next.reshape(y_next.shape[0], self.encoder.frames, self.encoder.height, self.encoder.width)
+        return self.readout(self.encoder.encode(frames).to(self.readout.weight.dtype))
+
+    def fit(self, states, inputs, observations, *, ridge: float = 0.0, **options) -> VirtualSensor:
+        """Ridge least squares of ``x̂_{k+1}`` on ``[E(y_{k+1}), 1]`` with the encoder frozen."""
+        from models.encoded import encoder_features
+        from p2t_torch.observers.fit_report import FitReport
+
+        if options:
+            raise OptionError(f"fit: the virtual sensor takes only ridge, found {sorted(options)}")
+        ridge = check_number(ridge, "ridge", low=0.0)
+        states, inputs, observations, _, _ = self._check_fit_data(states, inputs, observations)
+        features = encoder_features(self.encoder, observations).to(torch.float64)[:, 1:]
+        features = features.reshape(-1, self.encoder.output_dim)
+        targets = states[:, 1:].reshape(-1, self.state_dim).to(torch.float64)
+        regressors = torch.cat([features, torch.ones_like(features[:, :1])], dim=1)
+        gram = regressors.mT @ regressors
+        gram.diagonal()[:-1] += ridge
+        solution = torch.linalg.solve(gram, regressors.mT @ targets)  # (p' + 1, n)
+        with torch.no_grad():
+            self.readout.weight.copy_(solution[:-1].mT.to(self.readout.weight))
+            self.readout.bias.copy_(solution[-1].to(self.readout.bias))
+        residual = regressors @ solution - targets
+        self._fit_report = FitReport(solver="lstsq", objective=float(residual.square().sum()), iterations=0,
+                                     seconds=0.0, spectral_norm=0.0, spectral_radius=0.0, weighted_norm=None,
+                                     max_norm=None, gap=0.0, converged=True, num_samples=targets.shape[0],
+                                     kept_pixels=self.encoder.output_dim, gram_path="none",
+                                     gram_path_reason="the read-out's features are floats")
+        return self
+
+    def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
+        return self.readout.weight.new_zeros(self.state_dim, self.state_dim).detach()
+
+
+class DeepKoopman(nn.Module):
+    """``z = E(stack)``, ``z' = A z + B u (+ Σ_i u_i C_i z)``, ``x = D z``; ``A = radius W / max(||W||_2, radius)``.
+
+    Args:
+        encoder: an :class:`~models.encoders.ImageEncoder` (its ``output_dim`` is the latent size ``r``).
+        state_dim, input_dim: ``n``, ``m``; bilinear: learn the ``u_i C_i z`` terms.
+        radius: the bound on ``||A||_2`` (``< 1``: the latent dynamics are stable whatever the weights).
+    """
+
+    def __init__(self, encoder: ImageEncoder, *, state_dim: int = 4, input_dim: int = 1, bilinear: bool = False,
+                 radius: float = 0.999):
+        super().__init__()
+        if not isinstance(encoder, ImageEncoder):
+            raise OptionError(f"encoder: expected an ImageEncoder (models.encoders), found {type(encoder).__name__}")
+        self.encoder = encoder
+        self.latent_dim = r = encoder.output_dim
+        self.state_dim = check_int(state_dim, "state_dim", low=1)
+        self.input_dim = check_int(input_dim, "input_dim", low=1)
+        self.radius = check_number(radius, "radius", low=0.0, strict=True)
+        if self.radius >= 1.0:
+            raise OptionError(f"radius: expected a bound in (0, 1) for stable latent dynamics, found {radius!r}")
+        self.raw_dynamics = nn.Parameter(0.9 * self.radius * torch.eye(r))
+        self.B = nn.Parameter(torch.zeros(r, self.input_dim))
+        self.C = nn.Parameter(torch.zeros(self.input_dim if bilinear else 0, r, r))
+        self.decoder = nn.Linear(r, self.state_dim, bias=False)
+
+    @property
+    def A(self) -> torch.Tensor:  # noqa: N802 - the control literature's name
+        """The latent dynamics ``radius · W / max(||W||_2, radius)``: ``||A||_2 <= radius``."""
+        norm = torch.linalg.matrix_norm(self.raw_dynamics, ord=2)
+        return self.raw_dynamics * (self.radius / torch.clamp(norm, min=self.radius))
+
+    def encode(self, stacks: torch.Tensor) -> torch.Tensor:
+        """``(..., C H W)`` frame stacks (intensities) → latents ``(..., r)``."""
+        shape = stacks.shape[:-1]
+        e = self.encoder
+        frames = stacks.reshape(-1, e.frames, e.height, e.width)
+        return e.encode(frames.to(self.decoder.weight.dtype)).reshape(*shape, self.latent_dim)
+
+    def predict(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One latent step ``A z + B u + Σ_i u_i C_i z``."""
+        following = z @ self.A.mT + u @ self.B.mT
+        if self.C.shape[0]:
+            following = following + torch.einsum("bi,ijk,bk->bj", u, self.C, z)
+        return following
+
+    def losses(self, stacks: torch.Tensor, inputs: torch.Tensor, states: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Mean losses on windows: ``stacks (b, k+1, C H W)`` intensities, ``inputs (b, k, m)``, ``states (b, k+1, n)``.
+
+        ``reconstruction``: ``||D z_t - x̂_t||^2``; ``prediction``: ``||D z̃_t - x̂_t||^2`` along the latent rollout
+        ``z̃_0 = z_0, z̃_{t+1} = A z̃_t + B u_t``; ``linearity``: ``||z̃_t - z_t||^2`` (``t >= 1``).
+        """
+        latents = self.encode(stacks)
+        reconstruction = (self.decoder(latents) - states).square().sum(-1).mean()
+        rolled, predicted = latents[:, 0], []
+        for t in range(inputs.shape[1]):
+            rolled = self.predict(rolled, inputs[:, t])
+            predicted.append(rolled)
+        predicted = torch.stack(predicted, dim=1)
+        prediction = (self.decoder(predicted) - states[:, 1:]).square().sum(-1).mean()
+        linearity = (predicted - latents[:, 1:]).square().sum(-1).mean()
+        return {"reconstruction": reconstruction, "prediction": prediction, "linearity": linearity}
+
+    def latent_lqr_gain(self, q: torch.Tensor, r: torch.Tensor, regularisation: float = 1e-6) -> torch.Tensor:
+        """``K_z (m, r)``: ``dlqr(A, B, D^T Q D + ε I, R)``, the LQR of the learned latent model (``u = -K_z z``)."""
+        with torch.no_grad():
+            a, b, d = (t.detach().to(torch.float64) for t in (self.A, self.B, self.decoder.weight))
+            weight = d.mT @ q.to(torch.float64) @ d + regularisation * torch.eye(self.latent_dim, dtype=torch.float64)
+            return dlqr(a, b, weight, r.to(torch.float64)).K
+
+
+@register_observer("deep-koopman")
+class DeepKoopmanObserver(Observer):
+    """The deep Koopman model read as an observer: ``x̂_{k+1} = D E(stack up to y_{k+1})`` (for the teacher's gain)."""
+
+    def __init__(self, model: DeepKoopman):
+        if not isinstance(model, DeepKoopman):
+            raise OptionError(f"model: expected a DeepKoopman, found {type(model).__name__}")
+        super().__init__(state_dim=model.state_dim, obs_dim=model.encoder.input_dim, input_dim=model.input_dim)
+        self.model, self.frames = model, model.encoder.frames
+
+    def spec(self) -> dict[str, Any]:
+        m = self.model
+        return {"kind": self.kind, "encoder": m.encoder.spec(), "state_dim": m.state_dim, "input_dim": m.input_dim,
+                "bilinear": bool(m.C.shape[0]), "radius": m.radius}
+
+    @classmethod
+    def build(cls, **fields) -> DeepKoopmanObserver:
+        encoder = encoder_from_spec(fields.pop("encoder"))
+        return cls(DeepKoopman(encoder, **fields))
+
+    @torch.jit.export
+    def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        e = self.model.encoder
+        latent = e.encode(y_next.reshape(y_next.shape[0], e.frames, e.height, e.width))
+        return self.model.decoder(latent.to(self.model.decoder.weight.dtype))
+
+    def fit(self, states, inputs, observations, **options):
+        raise OptionError("fit: a deep Koopman model has no closed form; train it with train.baselines")
+
+    def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
+        return self.model.decoder.weight.new_zeros(self.state_dim, self.state_dim).detach()
+
+
+class LatentLQRPolicy(FrameStackPolicy):
+    """``u_k = clip(-K_z E(stack_k), ±limit)`` with ``K_z`` from :meth:`DeepKoopman.latent_lqr_gain`."""
+
+    def __init__(self, model: DeepKoopman, gain: torch.Tensor, limit: float | None = None):
+        super().__init__(model.encoder, model.input_dim, limit)
+        self.register_buffer("K", torch.as_tensor(gain).to(model.decoder.weight).clone())
+        if self.K.shape != (model.input_dim, model.latent_dim):
+            raise OptionError(f"gain: expected K_z of shape ({model.input_dim}, {model.latent_dim}), "
+                              f"found {tuple(self.K.shape)}")
+
+    @torch.jit.export
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
+        return initial_estimate.new_zeros(initial_estimate.shape[0], self.controls)
+
+    @torch.jit.export
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        latent = self.features(self.push(image, self.K))
+        return (-latent @ self.K.t()).clamp(-self.limit, self.limit)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.step(image)
+
+
+__all__ = ["ClonedPolicy", "DeepKoopman", "DeepKoopmanObserver", "FrameStackPolicy", "LatentLQRPolicy",
+           "VirtualSensor", "cloning_pairs"]
