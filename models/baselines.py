@@ -57,6 +57,18 @@ class FrameStackPolicy(nn.Module):
             self.stack = torch.cat([self.stack[:, self.frame_dim:], intensities], dim=1)
         return self.stack
 
+    @torch.jit.export
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        """Clear the frame stack; the first torques are zero (no frame seen yet)."""
+        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
+        return initial_estimate.new_zeros(initial_estimate.shape[0], self.controls)
+
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.step(image)
+
     def features(self, stack: torch.Tensor) -> torch.Tensor:
         batch = stack.shape[0]
         return self.encoder.encode(stack.reshape(batch, self.frames, self.encoder.height, self.encoder.width))
@@ -75,16 +87,8 @@ class ClonedPolicy(FrameStackPolicy):
         return self.head(self.features(stack))
 
     @torch.jit.export
-    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
-        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
-        return initial_estimate.new_zeros(initial_estimate.shape[0], self.controls)
-
-    @torch.jit.export
     def step(self, image: torch.Tensor) -> torch.Tensor:
         return self.command(self.push(image, self.head.weight)).clamp(-self.limit, self.limit)
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.step(image)
 
 
 def cloning_pairs(observations: torch.Tensor, commands: torch.Tensor, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -272,17 +276,9 @@ class LatentLQRPolicy(FrameStackPolicy):
                               f"found {tuple(self.K.shape)}")
 
     @torch.jit.export
-    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
-        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
-        return initial_estimate.new_zeros(initial_estimate.shape[0], self.controls)
-
-    @torch.jit.export
     def step(self, image: torch.Tensor) -> torch.Tensor:
         latent = self.features(self.push(image, self.K))
         return (-latent @ self.K.t()).clamp(-self.limit, self.limit)
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.step(image)
 
 
 __all__ = ["ClonedPolicy", "DeepKoopman", "DeepKoopmanObserver", "FrameStackPolicy", "LatentLQRPolicy",
