@@ -7,6 +7,7 @@
     p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
     p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
+    p2t compare  --out DIR [--preset main]      the linear observer against deep baselines, report
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
 Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"))
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
+    common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"))
     commands.add_parser("train", help="train an observer by gradient descent: p2t train --config FILE.yaml "
                                       "(see train/configs/ and p2t train --help)")
     return parser
@@ -85,11 +87,27 @@ def run_swingup_command(args) -> int:
     return 0
 
 
+def run_compare_command(args) -> int:
+    from train.compare import CompareConfig, run_compare
+
+    base = CompareConfig.preset(args.preset)
+    config = CompareConfig.load(args.config, base=base) if args.config is not None else base
+    metrics = run_compare(config, args.out, progress=not args.quiet)
+    print(f"report: {args.out / 'report.md'}")
+    for row in metrics["rows"]:
+        test = row["test"]
+        print(f"{row['student']} at {row['size']}: {test['successes']}/{test['rollouts']}, "
+              f"trained in {row['train_seconds']:.1f} s, {row['latency_one_ms']:.3f} ms a step")
+    return 0
+
+
 def run(args) -> int:
     from train import pipeline, report, sweep
 
     if args.command == "swingup":
         return run_swingup_command(args)
+    if args.command == "compare":
+        return run_compare_command(args)
     config = load_config(args)
     progress = not args.quiet
     out: Path = args.out
@@ -147,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
 
         return train_main(argv[1:])
     args = build_parser().parse_args(argv)
-    args.out = args.out or Path("runs") / (f"swingup-{args.preset}" if args.command == "swingup" else args.preset)
+    prefix = {"swingup": "swingup-", "compare": "compare-"}.get(args.command, "")
+    args.out = args.out or Path("runs") / f"{prefix}{args.preset}"
     try:
         return run(args)
     except (P2TError, OSError) as error:

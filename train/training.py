@@ -105,9 +105,14 @@ class ObserverTraining(pl.LightningModule):
             return
         demos = datamodule.demonstrations()
         pixels = int(demos.images.shape[2] * demos.images.shape[3])
-        if self.observer.obs_dim != pixels:
+        frames = self.observer.frames
+        if self.observer.obs_dim != frames * pixels:
+            stack = f" x {frames} frames" if frames > 1 else ""
             raise OptionError(f"observer: obs_dim={self.observer.obs_dim}, but the demonstrations' frames are "
-                              f"{demos.images.shape[2]}x{demos.images.shape[3]} = {pixels} pixels")
+                              f"{demos.images.shape[2]}x{demos.images.shape[3]} = {pixels} pixels{stack}")
+        if getattr(datamodule, "frames", frames) != frames:
+            raise OptionError(f"frames: the data module serves {datamodule.frames}-frame stacks, the observer "
+                              f"reads {frames}")
         if isinstance(self.constraint[0], str):
             from envs.pixel_cartpole import PixelCartPoleConfig
             from train.pipeline import teacher_gain

@@ -1,0 +1,304 @@
+"""``p2t compare``: the closed-form linear observer against deep baselines, at equal data, on the sweep's starts.
+
+Every student learns from the first ``size`` of the same stabilisation demonstrations (the sweep's data),
+chooses its learning rate on the sweep's validation starts, and is scored on the sweep's test starts by
+the sweep's scoring. Rows: success, error median, training wall-clock, parameters, the policy's latency
+(one image, a batch of 1,000), the frames of data used, and (at the largest size) success under the
+sweep's image disturbances.
+
+Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``cnn-linear`` (a small CNN
+encoder + linear observer, end to end); ``virtual-sensor`` (the last frames → the state, the teacher's
+gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (CNN
+encoder to a latent with stable linear dynamics and a linear decoder) with the teacher's gain on its
+decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+from tqdm import tqdm
+
+from envs.closed_loop import run_closed_loops
+from envs.image_ops import CameraShift, Occlusion, PixelNoise
+from models import EncodedObserver, SmallCNN
+from models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
+from p2t_torch import LinearObserver, OutputFeedbackPolicy
+from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_int
+from train.baselines import CloningTraining, DeepKoopmanTraining
+from train.config import ConfigFile, ExperimentConfig
+from train.datamodule import DemonstrationsDataModule
+from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain
+from train.training import ObserverTraining
+
+STUDENTS = ("linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman", "deep-koopman-lqr")
+DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
+                ("camera shift 2 px", (CameraShift(0, 2),)))
+# The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
+# of dm-control cart-pole interaction to balance (Yarats et al. 2021).
+PIXEL_RL_FRAMES = 100_000
+LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
+
+
+@dataclass
+class CompareConfig(ConfigFile):
+    """Settings of a comparison (defaults: the ``paper`` preset).
+
+    Attributes:
+        experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
+        sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
+        epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
+        frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
+            of the deep Koopman losses.
+        test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
+        robustness: success under :data:`DISTURBANCES` at the largest size.
+    """
+
+    env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
+    experiment: str = "paper"
+    sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
+    students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    epochs: int = 30
+    lrs: list[float] = field(default_factory=lambda: [3e-4, 1e-3, 3e-3])
+    frames: int = 2
+    features: int = 32
+    window: int = 8
+    test: int = 100
+    validation: int = 20
+    ridge: float = 1e-2
+    robustness: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in self.students:
+            if name not in STUDENTS:
+                raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+        if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
+            raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
+        if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
+            raise OptionError(f"lrs: expected positive learning rates, found {self.lrs!r}")
+        for name, low in (("epochs", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
+                          ("validation", 1)):
+            check_int(getattr(self, name), name, low=low)
+        self.experiment_config()
+
+    def experiment_config(self) -> ExperimentConfig:
+        """The sweep's settings (camera, data, starts) with this comparison's sizes and counts."""
+        base = ExperimentConfig.preset(self.experiment)
+        base.sizes = sorted(set(base.sizes) | set(self.sizes))
+        base.test, base.validation, base.seed = self.test, self.validation, self.seed
+        return base
+
+    @classmethod
+    def preset(cls, name: str) -> CompareConfig:
+        if name == "paper":
+            return cls()
+        if name == "main":
+            return cls(experiment="main", sizes=[20, 40], epochs=8, lrs=[1e-3], test=30, validation=10)
+        if name == "tiny":
+            return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
+                       window=4, robustness=False)
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+
+
+@dataclass
+class Trained:
+    """A trained student: its closed-loop policy, training seconds and parameter count."""
+
+    policy: torch.nn.Module
+    seconds: float
+    parameters: int
+    lr: float | None = None
+
+
+def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int) -> float:
+    trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                         enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
+    started = time.perf_counter()
+    trainer.fit(module, data)
+    return time.perf_counter() - started
+
+
+def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float) -> Trained:
+    """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``."""
+    data = demos.select(range(size))
+    gain = teacher_gain(env)
+    height, width = env.observation_shape
+    torch.manual_seed(config.seed)
+    cnn = lambda features=config.features: SmallCNN(height=height, width=width, frames=config.frames,  # noqa: E731
+                                                    features=features)
+    windows = lambda window=1, frames=config.frames: DemonstrationsDataModule(  # noqa: E731
+        demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed)
+    if name == "linear":
+        states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
+        observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
+        started = time.perf_counter()
+        observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=config.ridge)
+        return Trained(OutputFeedbackPolicy(observer, gain, limit=FORCE_LIMIT), time.perf_counter() - started,
+                       _count(observer))
+    if name in ("cnn-linear", "virtual-sensor"):
+        if name == "cnn-linear":  # the observer recursion on one frame's CNN features
+            frames = 1
+            observer = EncodedObserver(SmallCNN(height=height, width=width, features=config.features),
+                                       LinearObserver(state_dim=4, obs_dim=config.features, input_dim=1))
+        else:  # the last frames straight to the state
+            frames = config.frames
+            observer = VirtualSensor(cnn())
+        ridge = config.ridge if name == "cnn-linear" else 0.0  # the sensor has no pixel gain L
+        seconds = _fit(ObserverTraining(observer, ridge=ridge, lr=lr), windows(frames=frames), config.epochs)
+        return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
+                       seconds, _count(observer), lr)
+    if name == "cloned-cnn":
+        policy = ClonedPolicy(cnn(), limit=FORCE_LIMIT)
+        seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs)
+        return Trained(policy, seconds, _count(policy), lr)
+    if name in ("deep-koopman", "deep-koopman-lqr"):
+        model = DeepKoopman(cnn())
+        seconds = _fit(DeepKoopmanTraining(model, lr=lr), windows(window=config.window), config.epochs)
+        if name == "deep-koopman":
+            observer = DeepKoopmanObserver(model)
+            return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
+                           seconds, _count(model), lr)
+        q, r = LQR_WEIGHTS
+        latent_gain = model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]]))
+        return Trained(LatentLQRPolicy(model, latent_gain, limit=FORCE_LIMIT), seconds, _count(model), lr)
+    raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+
+
+def _count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def closed_loops(policy, experiment: ExperimentConfig, purpose: str, env=None) -> dict:
+    env = env or experiment.env_config()
+    count = experiment.test if purpose == "test" else experiment.validation
+    starts, seeds = starts_and_seeds(experiment, purpose, count)
+    with torch.no_grad():
+        loops = run_closed_loops(policy, starts, seeds, config=env, horizon=experiment.test_horizon,
+                                 observe="pixels", workers=experiment.workers)
+    return loops.score.summary()
+
+
+def latency(policy, pixels: int, batch: int, repeats: int) -> float:
+    """Median seconds of one ``step`` on ``batch`` images (after a reset and a warm-up step)."""
+    like = next(iter([*policy.parameters(), *policy.buffers()]))
+    images = torch.rand(batch, pixels, dtype=like.dtype)
+    policy.reset(torch.zeros(batch, 4, dtype=like.dtype))
+    times = []
+    with torch.no_grad():
+        policy.step(images)
+        for _ in range(repeats):
+            started = time.perf_counter()
+            policy.step(images)
+            times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
+def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict:
+    """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``)."""
+    warnings.filterwarnings("ignore", module="pytorch_lightning")
+    logging.getLogger("pytorch_lightning").setLevel(logging.WARNING)
+    out.mkdir(parents=True, exist_ok=True)
+    config.save(out / "compare.yaml")
+    experiment = config.experiment_config()
+    env = experiment.env_config()
+    path = Path("runs") / config.experiment / "data" / "train.npz"
+    if path.is_file():
+        demos = load_training_data(path, experiment)
+        if len(demos) < max(config.sizes):
+            demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    else:
+        demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    pixels = env.observation_shape[0] * env.observation_shape[1]
+    rows = []
+    jobs = [(size, name) for size in config.sizes for name in config.students]
+    for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
+        if size > len(demos):
+            raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
+        candidates = [None] if name == "linear" else list(config.lrs)
+        best, best_validation = None, -1.0
+        for lr in candidates:
+            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0)
+            validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
+                          if len(candidates) > 1 else 0.0)
+            if validation > best_validation:
+                best, best_validation = trained, validation
+        test = closed_loops(best.policy, experiment, "test")
+        row = {"student": name, "size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
+               "lr": best.lr, "train_seconds": best.seconds, "parameters": best.parameters,
+               "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
+               "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3), "test": test}
+        if config.robustness and size == max(config.sizes):
+            row["robustness"] = {label: closed_loops(best.policy, experiment, "test",
+                                                     env.replace(image_ops=ops + tuple(env.image_ops)))
+                                 for label, ops in DISTURBANCES}
+        rows.append(row)
+    metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
+               "experiment": config.experiment}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_compare_report(out, metrics, config)
+    return metrics
+
+
+def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Path:
+    """``out/report.md``: the table and the plots (success against demonstrations, latency against success)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = metrics["rows"]
+    (out / "plots").mkdir(exist_ok=True)
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for name in dict.fromkeys(row["student"] for row in rows):
+        mine = [row for row in rows if row["student"] == name]
+        axes[0].plot([r["size"] for r in mine], [100 * r["test"]["success_rate"] for r in mine], "o-", label=name)
+        axes[1].scatter([r["latency_one_ms"] for r in mine], [100 * r["test"]["success_rate"] for r in mine],
+                        label=name)
+    axes[0].set(xlabel="demonstrations", ylabel="test success (%)", title="success against data")
+    axes[1].set(xlabel="policy latency, one image (ms)", ylabel="test success (%)", xscale="log",
+                title="latency against success")
+    axes[0].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(out / "plots" / "compare.png", dpi=120)
+    plt.close(figure)
+    test = metrics["test_starts"]
+    lines = [f"# Closed-form linear observer against deep baselines ({config.experiment} data)", "",
+             f"Every student learns from the same demonstrations; learning rates chosen on {config.validation} "
+             f"validation starts; success over the same {test} test starts, scored as the sweep. "
+             f"Pixel RL for reference (literature, not run): DrQ-v2 needs ~{metrics['pixel_rl_frames']:,} frames "
+             "of interaction to balance dm-control's cart-pole.", "",
+             "| student | demos | frames of data | success | error median | train (s) | parameters | "
+             "latency 1 image (ms) | latency 1,000 (ms) | lr |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        t = row["test"]
+        lines.append(f"| {row['student']} | {row['size']} | {row['frames_of_data']:,} | "
+                     f"{t['successes']}/{t['rollouts']} | {t['error_median']:.3f} | {row['train_seconds']:.1f} | "
+                     f"{row['parameters']:,} | "
+                     f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} |")
+    robust = [row for row in rows if "robustness" in row]
+    if robust:
+        labels = [label for label, _ in DISTURBANCES]
+        lines += ["", f"Success under image disturbances at {robust[0]['size']} demonstrations:", "",
+                  "| student | clean | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+        for row in robust:
+            cells = [f"{row['robustness'][label]['successes']}/{row['robustness'][label]['rollouts']}"
+                     for label in labels]
+            lines.append(f"| {row['student']} | {row['test']['successes']}/{row['test']['rollouts']} | "
+                         + " | ".join(cells) + " |")
+    lines += ["", "![success and latency](plots/compare.png)", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "run_compare", "train_student", "write_compare_report"]
