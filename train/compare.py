@@ -103,7 +103,9 @@ class CompareConfig(ConfigFile):
         if name == "paper":
             return cls()
         if name == "main":
-            return cls(experiment="main", sizes=[20, 40], epochs=8, lrs=[1e-3], test=30, validation=10)
+            # 40 demonstrations only, 5 epochs and 4-step windows: what fits ~15 minutes on 2 cores (measured:
+            # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
+            return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10)
         if name == "tiny":
             return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
                        window=4, robustness=False)
@@ -128,8 +130,11 @@ def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int
     return time.perf_counter() - started
 
 
-def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float) -> Trained:
-    """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``."""
+def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float,
+                  cache: dict | None = None) -> Trained:
+    """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``.
+
+    ``cache`` keeps trained deep Koopman models by ``(size, lr)``: its two controllers share one model."""
     data = demos.select(range(size))
     gain = teacher_gain(env)
     height, width = env.observation_shape
@@ -162,8 +167,12 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
         seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs)
         return Trained(policy, seconds, _count(policy), lr)
     if name in ("deep-koopman", "deep-koopman-lqr"):
-        model = DeepKoopman(cnn())
-        seconds = _fit(DeepKoopmanTraining(model, lr=lr), windows(window=config.window), config.epochs)
+        cache = {} if cache is None else cache
+        if (size, lr) not in cache:
+            model = DeepKoopman(cnn())
+            cache[size, lr] = model, _fit(DeepKoopmanTraining(model, lr=lr), windows(window=config.window),
+                                          config.epochs)
+        model, seconds = cache[size, lr]
         if name == "deep-koopman":
             observer = DeepKoopmanObserver(model)
             return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
@@ -219,7 +228,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
     else:
         demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
     pixels = env.observation_shape[0] * env.observation_shape[1]
-    rows = []
+    rows, cache = [], {}
     jobs = [(size, name) for size in config.sizes for name in config.students]
     for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
         if size > len(demos):
@@ -227,7 +236,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
         candidates = [None] if name == "linear" else list(config.lrs)
         best, best_validation = None, -1.0
         for lr in candidates:
-            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0)
+            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache)
             validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
                           if len(candidates) > 1 else 0.0)
             if validation > best_validation:
@@ -242,10 +251,10 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
                                                      env.replace(image_ops=ops + tuple(env.image_ops)))
                                  for label, ops in DISTURBANCES}
         rows.append(row)
-    metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
-               "experiment": config.experiment}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    write_compare_report(out, metrics, config)
+        metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
+                   "experiment": config.experiment, "finished": len(rows) == len(jobs)}
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))  # after every row: a stopped run keeps them
+        write_compare_report(out, metrics, config)
     return metrics
 
 

@@ -1,0 +1,22 @@
+env: {}
+experiment: main
+sizes:
+- 40
+students:
+- linear
+- cnn-linear
+- virtual-sensor
+- cloned-cnn
+- deep-koopman
+- deep-koopman-lqr
+epochs: 5
+lrs:
+- 0.001
+frames: 2
+features: 32
+window: 4
+test: 30
+validation: 10
+ridge: 0.01
+robustness: true
+seed: 0

@@ -1,0 +1,42 @@
+"""``p2t compare``: the tiny comparison through the CLI writes its report; bad settings are named."""
+
+import json
+
+import pytest
+import yaml
+
+from train.cli import main
+from train.compare import STUDENTS, CompareConfig
+
+
+def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "compare"
+    assert main(["compare", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [row["student"] for row in metrics["rows"]] == list(STUDENTS)
+    for row in metrics["rows"]:
+        assert row["test"]["rollouts"] == 2 and row["parameters"] > 0 and row["latency_one_ms"] > 0
+    report = (out / "report.md").read_text()
+    assert "| linear | 3 |" in report and "deep-koopman-lqr" in report and (out / "plots" / "compare.png").is_file()
+    assert "linear at 3:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("settings,message", [
+    ({"students": ["linear", "transformer"]}, "students: unknown student 'transformer'"),
+    ({"epochs": 0}, "epochs: expected an int >= 1"),
+    ({"lrs": []}, "lrs: expected positive learning rates"),
+    ({"baseline": "x"}, "config: unknown setting(s) ['baseline']"),
+])
+def test_bad_compare_settings_end_in_one_line(tmp_path, capsys, settings, message):
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump(settings))
+    assert main(["compare", "--preset", "tiny", "--out", str(tmp_path / "run"), "--config", str(path)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and message in error[0]
+
+
+def test_presets_and_their_experiment():
+    assert CompareConfig.preset("main").experiment_config().test == 30
+    assert CompareConfig.preset("paper").sizes == [10, 20, 40, 80, 150]
+    with pytest.raises(Exception, match="preset: unknown preset 'huge'"):
+        CompareConfig.preset("huge")
