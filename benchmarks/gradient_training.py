@@ -94,6 +94,8 @@ def main() -> None:
         ("linear, SGD momentum 0.9 (batch 256, lr 1e-2)", dict(optimizer="sgd", lr=1e-2, momentum=0.9,
                                                                batch_size=256), 60),
         ("linear, L-BFGS (full batch, 20 iterations/epoch)", dict(optimizer="lbfgs", lr=1.0, batch_size=None), 10),
+        ("linear, sketched Gauss-Newton (full batch, rank 512, lr 1, momentum 0.4)",
+         dict(optimizer="gauss-newton", rank=512, lr=1.0, momentum=0.4, batch_size=None), 30),
     ]
     for label, options, epochs in runs:
         epochs = max(1, round(epochs * scale))
@@ -101,6 +103,8 @@ def main() -> None:
                                              demos, epochs=epochs, **options)
         reached = full_objective(module, states, inputs, images)
         successes, median = closed_loop_success(module.observer, env, test)
+        if module.sketch_seconds is not None:
+            label += f"; its sketch {module.sketch_seconds:.1f} s of the time"
         rows.append((label, str(epochs), f"{seconds:.1f}", f"{transitions * epochs / seconds:,.0f}",
                      f"{(reached - best) / best:.2e}", successes, median, f"{reached:.4g}"))
         print(rows[-1], flush=True)

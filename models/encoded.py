@@ -75,6 +75,15 @@ class EncodedObserver(Observer):
         features = self.encoder.encode(frames)
         return self.observer.advance(x, u, features.to(x.dtype))
 
+    def linear_head(self) -> list[torch.nn.Parameter] | None:
+        """The inner observer's linear head, if it has one: linear in it on the encoder's features."""
+        return self.observer.linear_head()
+
+    def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """The inner observer's regressors on ``E(y_next)`` (see :meth:`Observer.linear_head`)."""
+        frames = y_next.reshape(y_next.shape[0], self.encoder.frames, self.encoder.height, self.encoder.width)
+        return self.observer.regressors(x, u, self.encoder.encode(frames).to(x.dtype))
+
     def features(self, observations: torch.Tensor, *, batch_size: int = 1024) -> torch.Tensor:
         """The encoder's features of ``observations (B, T, C H W)``, shape ``(B, T, p')`` (:func:`encoder_features`)."""
         return encoder_features(self.encoder, check_shape(observations, (None, None, self.obs_dim), "observations"),

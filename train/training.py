@@ -12,9 +12,15 @@ soft-thresholded (the proximal step, in the optimiser's own metric: ``lr l1 / N`
 coordinate ``lr l1 / (N (sqrt(v̂) + eps))`` for Adam), so gains come out exactly sparse. With
 ``max_norm`` the observer's internal dynamics are then projected onto the spectral-norm ball (plain or
 Lyapunov-weighted, the observer's ``project_``), so every checkpoint satisfies the constraint.
+
+``optimizer="gauss-newton"`` preconditions the linear head's gradient with a rank-``r`` sketch of the
+Gauss-Newton matrix, built from five passes over the training data at the start of training
+(:mod:`train.preconditioning`): ``lr = 1`` is the Newton step on what the sketch holds.
 """
 
 from __future__ import annotations
+
+import time
 
 import pytorch_lightning as pl
 import torch
@@ -22,9 +28,16 @@ from torch import nn
 
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
+from p2t_torch.pixels import as_intensities
 from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
+from train.preconditioning import (
+    PreconditionedGradientDescent,
+    SketchedPreconditioner,
+    head_blocks,
+    sketched_preconditioner,
+)
 
-OPTIMIZERS = ("sgd", "adam", "lbfgs")
+OPTIMIZERS = ("sgd", "adam", "lbfgs", "gauss-newton")
 
 
 def pixel_gains(observer: Observer) -> list[nn.Parameter]:
@@ -49,9 +62,14 @@ class ObserverTraining(pl.LightningModule):
         max_norm: radius of ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (``None``: unconstrained);
             gain: the teacher's ``K (m, n)``; weight: ``P (n, n)`` or ``None`` for ``I``.
         rollout: the multi-step loss over each window (else one step per transition, teacher forced).
-        optimizer: ``"sgd"`` (with ``momentum``), ``"adam"``, or ``"lbfgs"`` (smooth objectives only, best with
-            full batches: 20 iterations with a strong-Wolfe line search per step, ``lr = 1``); lr: its learning
-            rate, multiplied by ``lr_decay`` after every epoch (1: constant).
+        optimizer: ``"sgd"`` (with ``momentum``), ``"adam"``, ``"lbfgs"`` (smooth objectives only, best with
+            full batches: 20 iterations with a strong-Wolfe line search per step, ``lr = 1``), or
+            ``"gauss-newton"``: gradient descent on the observer's linear head preconditioned by a sketch of the
+            Gauss-Newton matrix (``lr = 1`` the Gauss-Newton step, with ``momentum``; smooth objectives, the
+            head's parameters only; with ``max_norm`` the Euclidean projection after its step lands near, not
+            at, the constrained optimum). lr: its learning rate, multiplied by ``lr_decay`` after every epoch
+            (1: constant).
+        rank: the sketch's rank ``r`` (``"gauss-newton"`` only); damping: ``μ`` added to its eigenvalues.
         num_samples: ``N``; ``None``: the data module's number of training transitions.
     """
 
@@ -59,7 +77,7 @@ class ObserverTraining(pl.LightningModule):
                  gain: torch.Tensor | list[list[float]] | str | None = None,
                  weight: torch.Tensor | list[list[float]] | None = None, rollout: bool = False,
                  optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
-                 num_samples: int | None = None):
+                 num_samples: int | None = None, rank: int = 512, damping: float = 0.0):
         super().__init__()
         if not isinstance(observer, Observer):
             raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
@@ -89,6 +107,20 @@ class ObserverTraining(pl.LightningModule):
         if self.optimizer_name == "lbfgs" and (self.l1 > 0 or self.max_norm is not None):
             raise OptionError("optimizer: 'lbfgs' is for smooth objectives (l1 = 0, no max_norm); its line search "
                               "cannot take a proximal step or a projection: use 'sgd' or 'adam'")
+        self.rank = check_int(rank, "rank", low=1)
+        self.damping = check_nonnegative(damping, "damping")
+        self.sketch_seconds: float | None = None  # the Gauss-Newton sketch's share of the wall-clock
+        if self.optimizer_name == "gauss-newton":
+            if self.l1 > 0:
+                raise OptionError("optimizer: 'gauss-newton' takes smooth objectives (l1 = 0): its step is not "
+                                  "diagonal, so the L1 proximal step is not exact; use 'sgd' or 'adam'")
+            head = head_blocks(observer)
+            others = [name for name, parameter in observer.named_parameters()
+                      if parameter.requires_grad and not any(parameter is block for block in head)]
+            if others:
+                raise OptionError(f"optimizer: 'gauss-newton' trains the observer's linear head only; "
+                                  f"{len(others)} other trainable parameters ({others[0]}, ...) need 'sgd' or "
+                                  "'adam', or freeze them (requires_grad_(False))")
         self.lr = check_number(lr, "lr", low=0.0, strict=True)
         self.momentum = check_number(momentum, "momentum", low=0.0)
         self.lr_decay = check_number(lr_decay, "lr_decay", low=0.0, strict=True)
@@ -188,12 +220,62 @@ class ObserverTraining(pl.LightningModule):
             optimizer = torch.optim.LBFGS(self.parameters(), lr=self.lr, max_iter=20, history_size=50,
                                           line_search_fn="strong_wolfe", tolerance_grad=1e-12,
                                           tolerance_change=1e-15)
+        elif self.optimizer_name == "gauss-newton":
+            optimizer = PreconditionedGradientDescent(head_blocks(self.observer), lr=self.lr, momentum=self.momentum)
         else:
             optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
         if self.lr_decay == 1.0:
             return optimizer
         schedule = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=self.lr_decay)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "epoch"}}
+
+    def on_train_epoch_start(self) -> None:
+        if self.optimizer_name != "gauss-newton":
+            return
+        optimizer = self.optimizers(use_pl_optimizer=False)
+        if optimizer.preconditioner is None:  # once per run (and after a resume): the head's regressors are fixed
+            started = time.perf_counter()
+            optimizer.preconditioner = self.gauss_newton_sketch()
+            self.sketch_seconds = time.perf_counter() - started
+
+    @torch.no_grad()
+    def gauss_newton_product(self, vectors: torch.Tensor) -> torch.Tensor:
+        """``H V`` for ``V (m, s)``, ``H = (1/b) Σ w wᵀ + (ridge/N) D``, by one pass over the training loader.
+
+        ``w`` the head's regressors of every one-step transition the loader serves (each window's, once per
+        occurrence, as the loss counts them), ``D`` the mask of ``L``'s columns; summed over the processes
+        under DDP, so every rank gets the same product.
+        """
+        head = head_blocks(self.observer)
+        like = self.observer.parameter_like()
+        product = torch.zeros_like(vectors)
+        count = torch.zeros((), dtype=vectors.dtype, device=vectors.device)
+        for batch in self.trainer.train_dataloader:
+            states = batch["states"].to(like.device, like.dtype)
+            inputs = batch.get("inputs")
+            size, steps, n = states.shape[0], states.shape[1] - 1, states.shape[2]
+            now = states[:, :-1].reshape(-1, n)
+            controls = (now.new_zeros(now.shape[0], 0) if inputs is None
+                        else inputs.to(like.device, like.dtype).reshape(size * steps, -1))
+            images = as_intensities(batch["images"][:, 1:].reshape(size * steps, -1).to(like.device), like.dtype)
+            regressors = self.observer.regressors(now, controls, images).to(vectors)
+            product += regressors.t() @ (regressors @ vectors)
+            count += regressors.shape[0]
+        product = self.trainer.strategy.reduce(product, reduce_op="sum")
+        product = product / self.trainer.strategy.reduce(count, reduce_op="sum")
+        if self.ridge > 0:
+            mask = torch.cat([torch.full((1 if block.ndim == 1 else block.shape[1],),
+                                         float(any(block is gain for gain in self.gains)), dtype=vectors.dtype,
+                                         device=vectors.device) for block in head])
+            product = product + (self.ridge / self.samples) * mask[:, None] * vectors
+        return product
+
+    def gauss_newton_sketch(self) -> SketchedPreconditioner:
+        """The rank-``r`` preconditioner of ``H`` (:meth:`gauss_newton_product`): five passes over the data
+        (:func:`~train.preconditioning.sketched_preconditioner`)."""
+        columns = sum(1 if block.ndim == 1 else block.shape[1] for block in head_blocks(self.observer))
+        return sketched_preconditioner(self.gauss_newton_product, columns, self.rank, damping=self.damping,
+                                       device=self.observer.parameter_like().device)
 
     def optimizer_step(self, epoch, batch_idx, optimizer, optimizer_closure=None):
         super().optimizer_step(epoch, batch_idx, optimizer, optimizer_closure)

@@ -105,6 +105,17 @@ class Observer(nn.Module):
         """``M (n', n')``, the policy's own dynamics with ``u = -K x̂`` (what ``certify`` judges), detached."""
         raise NotImplementedError
 
+    def linear_head(self) -> list[nn.Parameter] | None:
+        """``[θ_1, ..., θ_j]`` when the update is linear in them, ``advance = regressors(x, u, y) @ θᵀ`` with
+        ``θ = [θ_1 ... θ_j]`` (each ``(n, m_i)``, concatenated by columns); ``None`` otherwise (the default).
+        What a Gauss-Newton preconditioner of the squared loss needs (``train.preconditioning``)."""
+        return None
+
+    def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """``w (B, m_1 + ... + m_j)`` with ``advance(x, u, y_next) = w @ θᵀ`` on checked inputs (see
+        :meth:`linear_head`); only observers with a linear head implement it."""
+        raise NotImplementedError(f"{type(self).__name__} is not linear in its parameters")
+
     def spec(self) -> dict[str, Any]:
         """A plain description (``kind`` and constructor arguments) from which :meth:`from_spec` rebuilds
         this observer (its parameters then load by ``load_state_dict``)."""

@@ -59,6 +59,15 @@ class LinearObserver(Observer):
             x_next = x_next + u @ self.B.t()
         return x_next
 
+    def linear_head(self) -> list[nn.Parameter]:
+        """``[A, B, L, d]``: ``advance = [x, u, y, 1] @ [A B L d]ᵀ``."""
+        return [self.A, self.B, self.L, self.d]
+
+    def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """``[x, u, y, 1]``, shape ``(B, n + m + p + 1)`` (``u`` absent when folded), on checked inputs."""
+        parts = [x, u, y_next] if self.input_dim > 0 else [x, y_next]
+        return torch.cat([*parts, x.new_ones(x.shape[0], 1)], dim=1)
+
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
             gain: torch.Tensor | None = None, weight: torch.Tensor | None = None,

@@ -185,17 +185,22 @@ def test_resuming_from_a_checkpoint_equals_the_uninterrupted_run(tmp_path):
         torch.testing.assert_close(resumed.state_dict()[key], value, rtol=0, atol=1e-12, msg=key)
 
 
-def test_ddp_on_two_cpu_processes_equals_one_process():
-    states, inputs, images = _problem()
-    windows = TrajectoryWindows(states, inputs, images)
-    single = _adam_module()
-    _trainer(5).fit(single, DataLoader(windows, batch_size=len(windows)))
-    distributed = _adam_module()
-    pl.Trainer(max_epochs=5, accelerator="cpu", devices=2, strategy="ddp_spawn", logger=False,
+def assert_ddp_equals_one_process(build, epochs: int, atol: float = 1e-12):
+    """``build()``'s module trained on two gloo CPU processes (half the batch each) equals one process."""
+    windows = TrajectoryWindows(*_problem())
+    single = build()
+    _trainer(epochs).fit(single, DataLoader(windows, batch_size=len(windows)))
+    distributed = build()
+    pl.Trainer(max_epochs=epochs, accelerator="cpu", devices=2, strategy="ddp_spawn", logger=False,
                enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False
                ).fit(distributed, DataLoader(windows, batch_size=len(windows) // 2))
     for key, value in single.state_dict().items():
-        torch.testing.assert_close(distributed.state_dict()[key], value, rtol=1e-9, atol=1e-12, msg=key)
+        torch.testing.assert_close(distributed.state_dict()[key], value, rtol=1e-9, atol=atol, msg=key)
+    return single
+
+
+def test_ddp_on_two_cpu_processes_equals_one_process():
+    single = assert_ddp_equals_one_process(_adam_module, 5)
     assert not torch.equal(single.observer.L, torch.zeros_like(single.observer.L))
 
 
