@@ -109,15 +109,17 @@ def main() -> None:
                      f"{(reached - best) / best:.2e}", successes, median, f"{reached:.4g}"))
         print(rows[-1], flush=True)
 
-    preprocess = PreprocessEncoder(height=env.height, width=env.width, blur_kernel=5, downsample=5, threshold=True)
-    encoded = EncodedObserver(preprocess, LinearObserver(state_dim=4, obs_dim=preprocess.output_dim, input_dim=1))
-    started = time.perf_counter()
-    encoded.double().fit(states, inputs, images, ridge=RIDGE)
-    seconds = time.perf_counter() - started
-    successes, median = closed_loop_success(encoded, env, test)
-    rows.append(("preprocessing encoder (blur, ÷5, Otsu) + linear, closed form on its 800 features", "–",
-                 f"{seconds:.2f}", "–", "–", successes, median, "–"))
-    print(rows[-1], flush=True)
+    for threshold, label in ((True, "blur 5, ÷5, Otsu"), (False, "÷5 average, no threshold")):
+        preprocess = PreprocessEncoder(height=env.height, width=env.width, blur_kernel=5 if threshold else 0,
+                                       downsample=5, threshold=threshold)
+        encoded = EncodedObserver(preprocess, LinearObserver(state_dim=4, obs_dim=preprocess.output_dim, input_dim=1))
+        started = time.perf_counter()
+        encoded.double().fit(states, inputs, images, ridge=RIDGE)
+        seconds = time.perf_counter() - started
+        successes, median = closed_loop_success(encoded, env, test)
+        rows.append((f"preprocessing encoder ({label}) + linear, closed form on its {preprocess.output_dim} features",
+                     "–", f"{seconds:.2f}", "–", "–", successes, median, "–"))
+        print(rows[-1], flush=True)
 
     epochs = max(1, round(20 * scale))
     torch.manual_seed(0)
