@@ -40,15 +40,22 @@ class Regressors:
 @dataclass
 class PixelBlock:
     """The penalised pixel block: ``values (N, q)`` intensities of the kept pixels, and their ``uint8``
-    ``codes`` (``values = codes / 255``) when the images came as ``uint8``: Grams are then exact integers."""
+    ``codes`` (``values = codes / 255``) when the images came as ``uint8``: Grams are then exact integers.
+    ``penalty``: an optional PSD ``R (q, q)`` adding ``tr(L R Lᵀ)`` (a marginalised disturbance's summed
+    covariance, :mod:`p2t_torch.robust`; only the closed form takes it); ``gram_matrix``: ``YᵀY`` when it is
+    known already (derived exactly by :mod:`p2t_torch.robust`), so the solve does not form it again."""
 
     values: torch.Tensor
     codes: torch.Tensor | None = None
     l1: float = 0.0
     ridge: float = 0.0
+    penalty: torch.Tensor | None = None
+    gram_matrix: torch.Tensor | None = None
 
     def gram(self, *, outer: bool = False) -> torch.Tensor:
         """``Y^T Y (q, q)``, or ``Y Y^T (N, N)`` with ``outer``; exact integer products from ``codes``."""
+        if not outer and self.gram_matrix is not None:
+            return self.gram_matrix
         return pixel_gram(self.values, self.codes, outer=outer)
 
 
@@ -276,6 +283,8 @@ def objective(problem: RegressionProblem, solution: RegressionSolution) -> float
     pixels = problem.pixels
     value = (residual.square().sum() + pixels.l1 * solution.pixels.abs().sum()
              + pixels.ridge * solution.pixels.square().sum())
+    if pixels.penalty is not None:
+        value = value + ((solution.pixels @ pixels.penalty) * solution.pixels).sum()
     for block in problem.penalised:
         coefficient = solution.coefficients[block.name]
         value = value + block.l1 * coefficient.abs().sum() + block.ridge * coefficient.square().sum()
@@ -298,7 +307,8 @@ class PartialRidgeFit:
 
 
 def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: torch.Tensor,
-                        ridge: float | torch.Tensor = 0.0, codes: torch.Tensor | None = None) -> PartialRidgeFit:
+                        ridge: float | torch.Tensor = 0.0, codes: torch.Tensor | None = None,
+                        penalty: torch.Tensor | None = None, gram: torch.Tensor | None = None) -> PartialRidgeFit:
     """Exact ``min_{a,b} ||T - Z a - Y b||_F^2 + ridge ||b||_F^2`` with ``Z`` free and ``Y`` penalised.
 
     The free regressors are projected out first (Frisch-Waugh-Lovell, ``Π = I - U U^T`` with ``U`` an
@@ -315,14 +325,19 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
             the ``p x p`` space unless every weight is ``> 0``, when the wide form uses
             ``b = D^{-1} Y^T Π (Π Y D^{-1} Y^T Π + I)^{-1} Π T``, ``D = diag(ridge)``.
         codes: ``uint8`` codes of ``Y`` (``Y = codes / 255``), for exact integer Grams; or ``None``.
+        penalty: a PSD ``R (p', p')`` on the last ``p'`` penalised columns, adding ``tr(bᵀ R b)`` (solved in
+            the ``p x p`` space).
+        gram: ``YᵀY`` when already known (then not formed again).
     """
     basis = orthonormal_range(free)  # U (N, r)
     y_on_basis = basis.mT @ penalised  # U^T Y (r, p)
     t_on_basis = basis.mT @ targets  # U^T T (r, c)
     num_samples, num_penalised = penalised.shape
     per_column = isinstance(ridge, torch.Tensor)
-    if num_penalised <= num_samples or (per_column and not bool((ridge > 0).all())):
-        gram_matrix = pixel_gram(penalised, codes) - y_on_basis.mT @ y_on_basis  # Y^T Π Y
+    if num_penalised <= num_samples or (per_column and not bool((ridge > 0).all())) or penalty is not None:
+        gram_matrix = (pixel_gram(penalised, codes) if gram is None else gram.clone()) - y_on_basis.mT @ y_on_basis
+        if penalty is not None:
+            gram_matrix[-penalty.shape[0]:, -penalty.shape[1]:] += penalty.to(gram_matrix)
         rhs = penalised.mT @ targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     elif per_column:

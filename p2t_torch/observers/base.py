@@ -12,6 +12,7 @@ library needs to know about it (the policy, ``certify``, saving by :meth:`Observ
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
@@ -22,6 +23,7 @@ from p2t_torch.errors import NotFittedError, OptionError
 from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import as_intensities, check_pixel_values, varying_pixels
 from p2t_torch.regression import PixelBlock
+from p2t_torch.robust import OcclusionModel, check_disturbances, mask_moments, noise_ridge, pixel_positions
 from p2t_torch.validation import check_finite, check_floating, check_int, check_shape
 
 _REGISTRY: dict[str, type[Observer]] = {}
@@ -228,6 +230,24 @@ class Observer(nn.Module):
         block = PixelBlock(values=as_intensities(kept_images, torch.float64),
                            codes=kept_images if kept_images.dtype == torch.uint8 else None, l1=l1, ridge=ridge)
         return block, kept
+
+    def _marginalised(self, block: PixelBlock, kept: torch.Tensor, disturbances) -> PixelBlock:
+        """The pixel block of the expected loss under ``disturbances`` (:mod:`p2t_torch.robust`): noise as the
+        ridge ``N σ²``, a mask model as the mean images and the penalty ``R``; ``block`` itself without any."""
+        models = check_disturbances(disturbances)
+        for model in models:
+            if isinstance(model, OcclusionModel) and model.height * model.width * self.frames != self.obs_dim:
+                raise OptionError(f"disturbances: the occlusion's {model.height}x{model.width} frame has "
+                                  f"{model.height * model.width} pixels; the observer reads obs_dim={self.obs_dim}")
+        if not models:
+            return block
+        width = next((model.width for model in models if isinstance(model, OcclusionModel)), 1)
+        positions = pixel_positions(kept.nonzero().squeeze(1) % (self.obs_dim // self.frames), width)
+        mean, penalty, mean_gram = mask_moments(block.values, positions, models, codes=block.codes)
+        ridge = block.ridge + noise_ridge(block.values.shape[0], models)
+        if penalty is None:  # noise only (or nothing covered): the integer Gram path stays
+            return dataclasses.replace(block, ridge=ridge)
+        return dataclasses.replace(block, values=mean, codes=None, ridge=ridge, penalty=penalty, gram_matrix=mean_gram)
 
     # -- input checks shared by subclasses -------------------------------------------------------
 

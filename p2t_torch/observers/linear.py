@@ -71,7 +71,7 @@ class LinearObserver(Observer):
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
             gain: torch.Tensor | None = None, weight: torch.Tensor | None = None,
-            solver: str = "auto", **solver_options) -> LinearObserver:
+            disturbances=None, solver: str = "auto", **solver_options) -> LinearObserver:
         """Regress ``x̂_{k+1}`` on ``[x̂_k, u_k, y_{k+1}, 1]`` over every step of every trajectory.
 
         Minimises ``sum ||θ w_k - x̂_{k+1}||^2 + l1 ||L||_1 + ridge ||L||_F^2`` (a plain sum, not a
@@ -91,6 +91,10 @@ class LinearObserver(Observer):
             max_norm: radius of the spectral-norm constraint on the policy's internal dynamics.
             gain: the teacher's ``K (m, n)`` (``u = -K x̂``); needed with ``max_norm`` when ``m > 0``.
             weight: positive-definite ``P (n, n)`` of the Lyapunov-weighted constraint.
+            disturbances: image disturbance models (:mod:`p2t_torch.robust`: ``NoiseModel``, ``DropoutModel``,
+                ``OcclusionModel``): minimise the expected loss over disturbed images instead, in closed form
+                (noise is the ridge ``N σ²``; a mask model replaces the images by their means and adds
+                ``tr(L R Lᵀ)``, which only the closed form solves). ``None``: the clean fit.
             solver: ``"auto"`` (closed form when ``l1 = 0`` and no constraint, else ADMM), ``"lstsq"``,
                 ``"admm"``, ``"fista"``, ``"cvxpy"`` (Clarabel) or ``"cvxpy-scs"``.
             **solver_options: passed to the solver: ``tol`` (relative duality gap, default ``1e-3``),
@@ -103,7 +107,8 @@ class LinearObserver(Observer):
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
         problem, kept, gain = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
-                                                  max_norm=max_norm, gain=gain, weight=weight)
+                                                  max_norm=max_norm, gain=gain, weight=weight,
+                                                  disturbances=disturbances)
         solution, solver_name = solve(problem, solver, **solver_options)
         gram_path = gram_path_of(problem.pixels.codes)
         if solver_name.startswith("cvxpy"):
@@ -188,13 +193,14 @@ class LinearObserver(Observer):
                 raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
         return gain, weight
 
-    def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight):
+    def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight, disturbances=None):
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         ridge = check_nonnegative(ridge, "ridge")
         gain, weight = self._check_constraint(max_norm, gain, weight)
         work = dict(dtype=torch.float64, device=observations.device)
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
+        pixels = self._marginalised(pixels, kept, disturbances)
         n, m = self.state_dim, self.input_dim
         regressors = states[:, :-1].reshape(-1, n).to(**work)
         blocks = [Regressors("states", regressors),

@@ -61,6 +61,9 @@ def solve(problem: RegressionProblem, solver: str = "auto", **options) -> tuple[
     ``rho``, ``relaxation``); ``tol``, ``verbose`` for cvxpy; none for the closed form.
     """
     name = resolve_solver(solver, problem)
+    if problem.pixels.penalty is not None and name != "lstsq":
+        raise OptionError(f"disturbances: the marginalised (robust) fit is solved in closed form only (l1 = 0, no "
+                          f"max_norm, solver 'auto' or 'lstsq'); {name!r} was asked")
     check_options(options)
     entry = REGISTRY[name]
     raise_unknown({key: value for key, value in options.items() if key not in entry.options}, name)

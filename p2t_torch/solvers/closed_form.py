@@ -16,7 +16,8 @@ def solve_closed_form(problem: RegressionProblem) -> RegressionSolution:
         raise OptionError("solver 'lstsq' solves only l1=0 without max_norm; use 'admm', 'fista' or 'cvxpy'")
     codes = problem.pixels.codes if not problem.penalised else None
     fit = partial_ridge_lstsq(problem.free_regressors(), problem.penalised_values(), problem.targets, problem.ridge,
-                              codes=codes)
+                              codes=codes, penalty=problem.pixels.penalty,
+                              gram=problem.pixels.gram_matrix if not problem.penalised else None)
     return problem.solution(problem.split(fit.free.mT, problem.blocks), fit.penalised.mT)
 
 
