@@ -64,10 +64,12 @@ def _check_probability(value, name: str) -> float:
 
 
 def _sometimes(mean: torch.Tensor, second: torch.Tensor, probability: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """A mask applied to a ``probability`` fraction of frames: ``(p π, p Π - p² π πᵀ)`` (or its diagonal)."""
+    """A mask applied to a ``probability`` fraction of frames: ``(p π, p Π - p² π πᵀ)`` (or its diagonal);
+    ``second`` is overwritten."""
+    mean = probability * mean
     if second.ndim == 1:
-        return probability * mean, probability * second - probability ** 2 * mean.square()
-    return probability * mean, probability * second - probability ** 2 * torch.outer(mean, mean)
+        return mean, second.mul_(probability).sub_(mean.square())
+    return mean, second.mul_(probability).sub_(torch.outer(mean, mean))
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,7 @@ class DropoutModel:
         q = positions.shape[0]
         mean = torch.full((q,), float(self.rate), dtype=torch.float64, device=positions.device)
         if self.probability == 1.0:
-            return _sometimes(mean, mean, 1.0)
+            return _sometimes(mean, mean.clone(), 1.0)
         second = torch.full((q, q), float(self.rate) ** 2, dtype=torch.float64, device=positions.device)
         second.diagonal().copy_(mean)
         return _sometimes(mean, second, self.probability)
@@ -156,7 +158,7 @@ class OcclusionModel:
         box_h, box_w = self.patch
         rows = self._pair_coverage(self.height, box_h, positions.device)[positions[:, 0]][:, positions[:, 0]]
         columns = self._pair_coverage(self.width, box_w, positions.device)[positions[:, 1]][:, positions[:, 1]]
-        second = rows * columns
+        second = rows.mul_(columns)
         return _sometimes(second.diagonal().clone(), second, self.probability)
 
     def sample(self, values: torch.Tensor, positions: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -225,13 +227,18 @@ def mask_moments(values: torch.Tensor, positions: torch.Tensor, disturbances: Se
     sums = values.sum(0)
     kept = 1.0 - covered
     mean = values * kept + fill * covered
-    weighted = kept * sums
-    mean_gram = (kept[:, None] * gram * kept[None, :] + fill * (torch.outer(weighted, covered)
-                 + torch.outer(covered, weighted)) + count * fill ** 2 * torch.outer(covered, covered))
     if spread.ndim == 1:  # independent pixels: diagonal
-        return mean, torch.diag(spread * (gram.diagonal() - 2 * fill * sums + count * fill ** 2)), mean_gram
-    deviations = gram - fill * (sums[:, None] + sums[None, :]) + count * fill ** 2  # DᵀD
-    return mean, spread * deviations, mean_gram
+        penalty = torch.diag(spread * (gram.diagonal() - 2 * fill * sums + count * fill ** 2))
+    else:
+        # (Π - ππᵀ) ∘ DᵀD with DᵀD = G - c (s1ᵀ + 1sᵀ) + N c² (for c = 0, G itself)
+        deviations = gram if fill == 0 else gram - fill * (sums[:, None] + sums[None, :] - count * fill)
+        penalty = spread.mul_(deviations)
+    mean_gram = gram.mul_(kept[:, None]).mul_(kept[None, :])  # K G K, in place of G
+    if fill != 0:
+        weighted = kept * sums
+        mean_gram += fill * (torch.outer(weighted, covered) + torch.outer(covered, weighted)
+                             + count * fill * torch.outer(covered, covered))
+    return mean, penalty, mean_gram
 
 
 def expected_moments(values: torch.Tensor, positions: torch.Tensor,

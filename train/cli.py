@@ -8,6 +8,7 @@
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
     p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
     p2t compare  --out DIR [--preset main]      the linear observer against deep baselines, report
+    p2t robustness --out DIR [--preset main]    plain against robust (marginalised) observers, report
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
 Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
@@ -58,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
     common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"))
+    common(commands.add_parser("robustness", help="the plain observer against robust (marginalised) fits under "
+                                                  "occlusion, noise and camera shift, report"))
     commands.add_parser("train", help="train an observer by gradient descent: p2t train --config FILE.yaml "
                                       "(see train/configs/ and p2t train --help)")
     return parser
@@ -101,6 +104,21 @@ def run_compare_command(args) -> int:
     return 0
 
 
+def run_robustness_command(args) -> int:
+    from train.robustness import RobustnessConfig, robustness_headline, run_robustness
+
+    base = RobustnessConfig.preset(args.preset)
+    config = RobustnessConfig.load(args.config, base=base) if args.config is not None else base
+    metrics = run_robustness(config, args.out, progress=not args.quiet)
+    print(f"report: {args.out / 'report.md'}")
+    chosen = metrics["chosen"]
+    print(f"chosen: occlusion area {chosen['area']:g} in {chosen['probability']:g} of the frames, noise σ "
+          f"{chosen['std']:g}")
+    for line in robustness_headline(metrics):
+        print(line)
+    return 0
+
+
 def run(args) -> int:
     from train import pipeline, report, sweep
 
@@ -108,6 +126,8 @@ def run(args) -> int:
         return run_swingup_command(args)
     if args.command == "compare":
         return run_compare_command(args)
+    if args.command == "robustness":
+        return run_robustness_command(args)
     config = load_config(args)
     progress = not args.quiet
     out: Path = args.out
@@ -165,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return train_main(argv[1:])
     args = build_parser().parse_args(argv)
-    prefix = {"swingup": "swingup-", "compare": "compare-"}.get(args.command, "")
+    prefix = {"swingup": "swingup-", "compare": "compare-", "robustness": "robustness-"}.get(args.command, "")
     args.out = args.out or Path("runs") / f"{prefix}{args.preset}"
     try:
         return run(args)

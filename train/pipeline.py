@@ -7,6 +7,7 @@ Every step reads and writes plain files in a run folder, so the CLI can run them
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import time
@@ -113,13 +114,14 @@ class FittedStudent:
 
 
 def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
-                gain: torch.Tensor) -> FittedStudent:
+                gain: torch.Tensor, disturbances=None) -> FittedStudent:
     """Fit the observer on the first ``size`` demonstrations.
 
     ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
     fit when its ``ρ(A - B K) < 1`` (certified by its own Lyapunov ``P``), else refits with
     ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= 1``, ``P`` from the current fit's dynamics scaled to ``ρ = 0.99``
-    (up to three times).
+    (up to three times). ``disturbances``: marginalised image disturbances (:mod:`p2t_torch.robust`), the
+    robust fit of the expected loss (a mask model needs ``l1 = 0`` and the variant ``"none"``).
     """
     if size > len(demos):
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
@@ -131,7 +133,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double()
     constraint_gain = None if folded else gain
     started = time.perf_counter()
-    options = dict(l1=l1, ridge=ridge)
+    options = dict(l1=l1, ridge=ridge, **({"disturbances": disturbances} if disturbances else {}))
     tolerance = dict(tol=1e-2)  # iterative solves only (the closed form takes no tolerance)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stopped iteration is reported in fit_report
@@ -148,7 +150,9 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             "seconds": time.perf_counter() - started, "solver": report.solver, "converged": report.converged,
             "spectral_norm": certificate.spectral_norm, "spectral_radius": certificate.spectral_radius,
             "lyapunov_norm": certificate.lyapunov_norm, "nonzero_L": int((observer.L != 0).sum()),
-            "kept_pixels": report.kept_pixels}
+            "kept_pixels": report.kept_pixels,
+            "disturbances": [{"kind": type(model).__name__, **dataclasses.asdict(model)}
+                             for model in disturbances or ()]}
     return FittedStudent(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info)
 
 

@@ -13,6 +13,13 @@ import numpy as np  # noqa: E402
 STATE_NAMES = ("x", "θ", "ẋ", "θ̇")
 
 
+def _save(figure, path: Path) -> Path:
+    figure.tight_layout()
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+    return path
+
+
 def sweep_plot(rows: list[dict], path: Path) -> Path:
     """Success rate and stabilisation error (median, 5-95% band) against training trajectories (like Fig. 3)."""
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -31,10 +38,26 @@ def sweep_plot(rows: list[dict], path: Path) -> Path:
         axis.set_xscale("log")
         axis.grid(alpha=0.3)
         axis.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=90)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
+
+
+def robustness_curves(rows: list[dict], path: Path) -> Path:
+    """Success of the plain and the robust observer against occlusion, noise and shift (one panel each;
+    the clean score at strength 0 of every panel)."""
+    clean = next(row for row in rows if row["curve"] == "clean")
+    curves = [curve for curve in ("occlusion", "noise", "shift") if any(row["curve"] == curve for row in rows)]
+    units = {"occlusion": "occluded fraction (%)", "noise": "pixel noise σ (grey levels)", "shift": "camera shift (px)"}
+    figure, axes = plt.subplots(1, max(1, len(curves)), figsize=(4 * max(1, len(curves)), 3.4), squeeze=False)
+    for axis, curve in zip(axes[0], curves, strict=False):
+        mine = [clean, *sorted((row for row in rows if row["curve"] == curve), key=lambda row: row["strength"])]
+        scale = 100 if curve == "occlusion" else 1
+        strengths = [scale * row["strength"] for row in mine]
+        for name, style in (("plain", dict(marker="o")), ("robust", dict(marker="s", linestyle="--"))):
+            axis.plot(strengths, [100 * row[name]["success_rate"] for row in mine], label=name, **style)
+        axis.set(xlabel=units[curve], ylabel="success (%)", ylim=(-5, 105), title=curve)
+        axis.grid(alpha=0.3)
+        axis.legend()
+    return _save(figure, path)
 
 
 def gain_heatmaps(gain_l: np.ndarray, image_shape: tuple[int, int], outline: np.ndarray | None, path: Path,
