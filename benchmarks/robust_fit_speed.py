@@ -23,6 +23,8 @@ import torch  # noqa: E402
 
 import envs  # noqa: E402,F401 - before dm_control
 from benchmarks.markdown import publish  # noqa: E402
+from envs.augment import Augmentation  # noqa: E402
+from envs.image_ops import Occlusion  # noqa: E402
 from p2t_torch import LinearObserver  # noqa: E402
 from p2t_torch.robust import DropoutModel, NoiseModel, OcclusionModel  # noqa: E402
 from train.config import ExperimentConfig  # noqa: E402
@@ -40,10 +42,10 @@ def seconds(fit, repeats: int) -> float:
     return statistics.median(times)
 
 
-def fit(data, disturbances=None) -> LinearObserver:
+def fit(data, disturbances=None, ridge: float = 1e-2) -> LinearObserver:
     states, inputs, images = data
     observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=1).double()
-    return observer.fit(states, inputs, images, ridge=1e-2, disturbances=disturbances)
+    return observer.fit(states, inputs, images, ridge=ridge, disturbances=disturbances)
 
 
 def main() -> None:
@@ -70,13 +72,28 @@ def main() -> None:
         for label, disturbances in models:
             taken = seconds(lambda data=data, d=disturbances: fit(data, d), repeats)
             rows.append((size, kept, label, taken, taken / plain))
-        for row in rows[-len(models) - 1:]:
+        marginal = fit(data, [OcclusionModel(0.1, height, width)]).L.detach()
+        for copies in (4, 16):  # sampled augmentation by envs.image_ops, fitted plainly: the Monte Carlo reference
+            augmentation = Augmentation((Occlusion(0.1),), copies=copies, seed=0)
+            started = time.perf_counter()
+            frames = augmentation.images(part.images)
+            augmented = (torch.from_numpy(augmentation.repeat(part.estimates)),
+                         torch.from_numpy(augmentation.repeat(part.commanded)),
+                         torch.from_numpy(frames.reshape(*frames.shape[:2], -1)))
+            sampled = fit(augmented, ridge=1e-2 * copies).L.detach()
+            taken = time.perf_counter() - started
+            gap = float((sampled - marginal).norm() / marginal.norm())
+            rows.append((size, kept, f"occlusion 10%, sampled: {copies} copies (‖ΔL‖/‖L‖ = {gap:.2f} from the "
+                         "marginalised)", taken, taken / plain))
+        for row in rows[-len(models) - 3:]:
             print(row, flush=True)
     quick = " --quick" if args.quick else ""
     lines = [f"`python benchmarks/robust_fit_speed.py{quick}` on 2 threads: the raw-pixel linear observer's closed "
              "form (ridge 1e-2) on the main job's stabilisation demonstrations (151 samples, "
              f"{height}x{width} frames), clean and under each marginalised disturbance model; median of {repeats} "
-             "fits, ratio to the plain fit in the same run.", "",
+             "fits, ratio to the plain fit in the same run. The sampled rows (one run each, the augmentation's "
+             "image drawing included) fit the plain closed form on that many `envs.image_ops` copies of every "
+             "frame (ridge × copies); their distance to the marginalised fit's `L` is Monte Carlo error.", "",
              "| demonstrations | varying pixels | fit | seconds | × plain |", "|---|---|---|---|---|"]
     lines += [f"| {size} | {kept} | {label} | {taken:.3f} | {ratio:.2f} |"
               for size, kept, label, taken, ratio in rows]
