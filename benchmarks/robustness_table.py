@@ -49,7 +49,7 @@ def main() -> None:
     for entry in entries:
         scores = [value for key, value in entry["validation"].items() if key != "mean_success"]
         lines.append(f"| {entry['area']:g} | {entry['probability']:g} | {entry['std']:g} | "
-                     + " | ".join(f"{value:.1f}" for value in scores) + " |")
+                     + " | ".join(f"{value:.2f}" for value in scores) + " |")
     publish(SECTION, lines)
 
 
