@@ -101,6 +101,13 @@ class PixelCartPoleConfig:
         return 1.0 / self.control_rate
 
 
+def encoder_readings(states: np.ndarray, counts: int, pole_length: float = 1.0) -> np.ndarray:
+    """What the encoders read in true states ``(..., 4)``: ``(x, θ)`` rounded to ``pole_length / counts`` and
+    ``2π / counts``, ``(..., 2)``; the same readings a rollout's teacher was given."""
+    steps = np.array([pole_length / counts, 2 * math.pi / counts])
+    return np.round(np.asarray(states)[..., :2] / steps) * steps
+
+
 class PixelCartPole:
     """One cart-pole: ``reset(state) -> frame``, ``step(force) -> frame``; frames uint8 ``(H, W)``.
 
@@ -147,10 +154,8 @@ class PixelCartPole:
         return np.array([qpos[0], theta, qvel[0], qvel[1]])
 
     def encoders(self) -> np.ndarray:
-        """Quantised ``(x, θ)``: ``encoder_counts`` per pole length and per 2π."""
-        counts = self.config.encoder_counts
-        steps = np.array([self.pole_length / counts, 2 * math.pi / counts])
-        return np.round(self.state[:2] / steps) * steps
+        """Quantised ``(x, θ)``: ``encoder_counts`` per pole length and per 2π (:func:`encoder_readings`)."""
+        return encoder_readings(self.state, self.config.encoder_counts, self.pole_length)
 
     def render(self) -> np.ndarray:
         """The student's frame: the camera image through :attr:`PixelCartPoleConfig.image_ops`."""
@@ -217,4 +222,4 @@ def wrap_angle_np(theta: float) -> float:
     return (theta + math.pi) % (2 * math.pi) - math.pi
 
 
-__all__ = ["PixelCartPole", "PixelCartPoleConfig", "wrap_angle", "wrap_angle_np"]
+__all__ = ["PixelCartPole", "PixelCartPoleConfig", "encoder_readings", "wrap_angle", "wrap_angle_np"]

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -73,6 +74,29 @@ class SwingUpTeacher(TrajectoryTracker):
         measurement = measurement.clone()
         measurement[..., 1] = _unwrap(measurement[..., 1], self.filter.mean[..., 1])
         return super().step(measurement)
+
+
+def filter_along(teacher: TrajectoryTracker, encoders: np.ndarray, commands: np.ndarray) -> np.ndarray:
+    """The teacher's estimates along rollouts that another policy drove: its filter fed the encoder readings
+    ``(B, T, 2)`` and the commands that were applied ``(B, T-1, m)`` instead of its own, ``(B, T, n)``.
+
+    It starts, as in a demonstration, from the first readings with zero rates; on the teacher's own rollout
+    (its commands) this is the demonstration's estimates. What DAgger labels a student's rollouts with.
+    """
+    encoders, commands = np.asarray(encoders, dtype=np.float64), np.asarray(commands, dtype=np.float64)
+    if encoders.ndim != 3 or encoders.shape[2] != 2:
+        raise OptionError(f"encoders: expected shape (B, T, 2), found {encoders.shape}")
+    batch, horizon, _ = encoders.shape
+    if commands.ndim != 3 or commands.shape[:2] != (batch, horizon - 1):
+        raise OptionError(f"commands: expected shape ({batch}, {horizon - 1}, m), found {commands.shape}")
+    readings, applied = torch.from_numpy(encoders), torch.from_numpy(commands)
+    teacher.reset(torch.cat([readings[:, 0], readings.new_zeros(batch, 2)], dim=1))
+    estimates = [teacher.estimate.clone()]
+    for k in range(1, horizon):
+        teacher.last_control = applied[:, k - 1]
+        teacher.step(readings[:, k])
+        estimates.append(teacher.estimate.clone())
+    return torch.stack(estimates, dim=1).numpy()
 
 
 def _unwrap(angle: torch.Tensor, near: torch.Tensor) -> torch.Tensor:

@@ -41,6 +41,7 @@ from p2t_torch.lifting import authors_lifting, paper_lifting
 from p2t_torch.observers import Observer
 from p2t_torch.validation import check_int, check_number
 from train.config import ConfigFile
+from train.dagger import fit_with_dagger
 from train.pipeline import FORCE_LIMIT, write_json
 
 # Our angle is 0 upright and π hanging, and the swing runs from π over 4.66 rad down to 0; the authors'
@@ -49,8 +50,10 @@ from train.pipeline import FORCE_LIMIT, write_json
 # x = 1.1 with x = -0.9 in the Fourier features).
 SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), (-20.0, 20.0)]
 
-STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear", "koopman-authors+balance")
+STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear", "koopman-authors+balance",
+            "koopman-authors+dagger")
 WITH_BALANCE = "+balance"  # a student also fitted on the balance demonstrations (see SwingUpConfig)
+WITH_DAGGER = "+dagger"  # a student refitted on its own rollouts labelled by the teacher (train.dagger)
 # The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
 # rollouts seeded from 13; the test rollouts are seeded from 17 and were not used to choose anything.
 TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
@@ -59,8 +62,8 @@ TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
 def make_observer(name: str, obs_dim: int) -> Observer:
     """A fresh student observer: the Koopman observer on the authors' 48-dim or the paper's 56-dim lifting
     (bilinear, or without the ``u C_i z`` terms), or the linear observer (what the lifting buys); a
-    ``"+balance"`` name is the same observer (it differs in its data)."""
-    name = name.removesuffix(WITH_BALANCE) if name in STUDENTS else name
+    ``"+balance"`` or ``"+dagger"`` name is the same observer (it differs in its data)."""
+    name = name.removesuffix(WITH_BALANCE).removesuffix(WITH_DAGGER) if name in STUDENTS else name
     if name == "koopman-authors":
         return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
     if name == "koopman-paper":
@@ -93,6 +96,10 @@ class SwingUpConfig(ConfigFile):
             to the swing-up ones: swing-ups alone show the camera little of the pole near upright, and
             the students that fail reach upright and lose the pole there. Demonstrations in which that
             teacher leaves 30° of upright are dropped (the report says how many).
+        dagger_rounds, dagger_rollouts, dagger_region: for the ``"+dagger"`` students, rounds of this many
+            student rollouts from the training distribution of starts, each labelled by the teacher's EKF
+            and added before the refit; a rollout's rows end where the pole first leaves ``dagger_region``
+            (rad) of upright after the reference (see :mod:`train.dagger`).
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
@@ -113,6 +120,9 @@ class SwingUpConfig(ConfigFile):
     students: list[str] = field(default_factory=lambda: list(STUDENTS))
     balance_demos: int = 40
     balance_scale: float = 1.0
+    dagger_rounds: int = 6
+    dagger_rollouts: int = 30
+    dagger_region: float = 0.6
     test: int = 100
     start_noise: float = 0.0
     ridge: float = 1e-2
@@ -129,9 +139,12 @@ class SwingUpConfig(ConfigFile):
         if not self.sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
+                          ("dagger_rounds", 0),
                           ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
             check_int(getattr(self, name), name, low=low)
-        for name in ("seconds", "planning_limit", "balance_scale"):
+        if check_int(self.dagger_rollouts, "dagger_rollouts", low=1) > 1000:  # seeds are numbered within 1000
+            raise OptionError(f"dagger_rollouts: expected at most 1000 a round, found {self.dagger_rollouts}")
+        for name in ("seconds", "planning_limit", "balance_scale", "dagger_region"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
         for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation"):
             check_number(getattr(self, name), name, low=0.0)
@@ -160,7 +173,8 @@ class SwingUpConfig(ConfigFile):
             env = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=24,
                                       width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
             return cls(env=env, plan_iterations=3, demo_hold=5, test_hold=30, sizes=[2, 3], size=3, test=2,
-                       students=["koopman-authors", "linear", "koopman-authors+balance"], balance_demos=2, workers=1)
+                       students=["koopman-authors", "linear", "koopman-authors+balance", "koopman-authors+dagger"],
+                       balance_demos=2, dagger_rounds=1, dagger_rollouts=2, workers=1)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 
 
@@ -218,10 +232,25 @@ def collect_balance_demonstrations(config: SwingUpConfig, horizon: int, out: Pat
 
 
 def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpConfig,
-                 balance: Demonstrations | None = None) -> tuple[Observer, dict]:
+                 balance: Demonstrations | None = None, reference: SwingUpReference | None = None,
+                 progress: bool = False) -> tuple[Observer, dict]:
     """Fit student ``name`` on the first ``size`` demonstrations (and on ``balance`` for a ``"+balance"``
-    student), in closed form with ridge; returns it and its cost."""
+    student; then on its own rollouts labelled by the teacher along ``reference`` for a ``"+dagger"`` one),
+    in closed form with ridge; returns it and its cost."""
     data = demos.select(range(size))
+    if name.endswith(WITH_DAGGER):
+        if reference is None:
+            raise OptionError(f"reference: student {name!r} needs the reference it is rolled out along")
+        obs_dim = int(np.prod(data.images.shape[2:]))
+        started = time.perf_counter()
+        observer, dagger = fit_with_dagger(functools.partial(make_observer, name, obs_dim), data, config, reference,
+                                           functools.partial(tracking_policy, reference=reference, limit=FORCE_LIMIT),
+                                           progress=progress)
+        info = {"student": name, "size": size, "demonstrations": size, "fit_seconds": time.perf_counter() - started,
+                "parameters": sum(p.numel() for p in observer.parameters()),
+                "kept_pixels": observer.fit_report.kept_pixels, "samples": observer.fit_report.num_samples,
+                "dagger": dagger}
+        return observer, info
     if name.endswith(WITH_BALANCE):
         if balance is None:
             raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
@@ -290,7 +319,7 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
     jobs = [(name, config.size) for name in config.students]
     jobs += [(config.students[0], size) for size in config.sizes if size != config.size]
     for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
-        observer, info = fit_observer(name, demos, size, config, balance)
+        observer, info = fit_observer(name, demos, size, config, balance, reference, progress)
         started = time.perf_counter()
         loop = evaluate(tracking_policy(observer, reference, limit), config, reference, observe="pixels")
         info["evaluate_seconds"] = time.perf_counter() - started

@@ -129,7 +129,10 @@ def swingup_plots(plots: Path, config, reference, teacher_loop: ClosedLoop, main
 
 
 def demos_cell(row: dict) -> str:
-    """A row's demonstrations: the swing-ups, and the balance ones a ``+balance`` student adds."""
+    """A row's demonstrations: the swing-ups, the balance ones a ``+balance`` student adds, and the student's
+    own rollouts labelled by the teacher that a ``+dagger`` one adds."""
+    if row.get("dagger"):
+        return f"{row['size']} + {row['dagger']['rollouts']} own rollouts ({row['dagger']['rounds']} rounds)"
     extra = row.get("demonstrations", row["size"]) - row["size"]
     return f"{row['size']}" + (f" + {extra} balance" if extra else "")
 

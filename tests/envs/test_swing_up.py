@@ -164,3 +164,27 @@ def test_excitation_only_after_the_reference_seeded_and_clipped():
     assert not torch.equal(noisy, other) and noisy.abs().max() <= 10.0
     with pytest.raises(OptionError, match="excitation"):
         swing_up_teacher(reference, excitation=-1.0)
+
+
+def test_filter_along_the_teachers_own_rollout_gives_its_demonstration():
+    from envs.collect import rollout
+    from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig, encoder_readings
+    from envs.teachers import filter_along
+
+    reference = small_reference(steps=6)
+    config = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=12, width=16)
+    with PixelCartPole(config, seed=3) as env:
+        demo = rollout(env, swing_up_teacher(reference, substeps=config.substeps, excitation=2.0, seed=3),
+                       np.array([0.1, 3.0, 0.0, 0.2]), horizon=12)
+        assert np.array_equal(encoder_readings(env.state, config.encoder_counts), env.encoders())
+    readings = encoder_readings(demo.true_states, config.encoder_counts)
+    # the commands it applied (noisy after the reference) stand in for the ones it would choose
+    estimates = filter_along(swing_up_teacher(reference, substeps=config.substeps), readings, demo.commanded)
+    np.testing.assert_allclose(estimates, demo.estimates, rtol=0, atol=1e-12)
+    # other commands give other estimates: the filter is fed what was applied, not what it would apply
+    other = filter_along(swing_up_teacher(reference, substeps=config.substeps), readings, demo.commanded + 1.0)
+    assert np.abs(other - demo.estimates)[:, 2:].max() > 1e-3
+    with pytest.raises(OptionError, match="commands"):
+        filter_along(swing_up_teacher(reference), readings, demo.commanded[:, 1:])
+    with pytest.raises(OptionError, match="encoders"):
+        filter_along(swing_up_teacher(reference), demo.true_states, demo.commanded)

@@ -18,7 +18,11 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     config = SwingUpConfig.preset("tiny")
     students = [(row["student"], row["size"]) for row in metrics["students"]]
-    assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3), ("koopman-authors", 2)]
+    assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3),
+                        ("koopman-authors+dagger", 3), ("koopman-authors", 2)]
+    dagger = metrics["students"][3]["dagger"]
+    assert dagger["rounds"] == config.dagger_rounds and dagger["rollouts"] == config.dagger_rollouts
+    assert len(dagger["round_success"]) == config.dagger_rounds and dagger["transitions"] > 3 * 4
     balance_row = metrics["students"][2]
     assert balance_row["demonstrations"] == 3 + metrics["balance"]["kept"]
     assert metrics["balance"]["kept"] + metrics["balance"]["dropped"] == config.balance_demos
@@ -28,6 +32,7 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert "| koopman-authors | 3 |" in report and "| teacher (EKF on encoders) |" in report
     assert f"| koopman-authors+balance | {demos_cell(balance_row)} |" in report
+    assert "| koopman-authors+dagger | 3 + 2 own rollouts (1 rounds) |" in report
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out
