@@ -33,8 +33,12 @@ students:
 - koopman-linear-input
 - linear
 - koopman-authors+balance
+- koopman-authors+dagger
 balance_demos: 40
 balance_scale: 1.0
+dagger_rounds: 6
+dagger_rollouts: 30
+dagger_region: 0.6
 test: 100
 start_noise: 0.0
 ridge: 0.01
