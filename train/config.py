@@ -19,6 +19,7 @@ from p2t_torch.validation import check_int, check_number
 
 VARIANTS = ("none", "spectral", "lyapunov")
 FORMS = ("unfolded", "folded")
+SELECTIONS = ("best", "sparsest")
 
 
 class ConfigFile:
@@ -76,6 +77,11 @@ class ExperimentConfig(ConfigFile):
         workers: processes for collection and evaluation.
         seed: base of every seed (training, validation and test starts are drawn from distinct seeds).
         robustness: run the robustness table on the largest size's unconstrained observer.
+        selection: how a cell's L1 weight is chosen on the validation starts: ``"best"`` (the highest
+            success, then the lower median error) or ``"sparsest"`` (the fewest non-zero gains among the
+            weights whose success is within ``sparsity_margin`` of the best; ties as ``"best"``). Either
+            way the run also records the sparsest candidate, and the report shows its heat maps.
+        sparsity_margin: that margin, as a fraction of the validation starts (0.05: 5 points).
     """
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
@@ -92,6 +98,8 @@ class ExperimentConfig(ConfigFile):
     workers: int = 2
     seed: int = 0
     robustness: bool = True
+    selection: str = "best"
+    sparsity_margin: float = 0.05
 
     def __post_init__(self) -> None:
         """Every value's type and range, checked when a config is made or read: one line naming the key."""
@@ -112,6 +120,11 @@ class ExperimentConfig(ConfigFile):
             raise OptionError(f"l1_grid: expected a non-empty list of L1 weights, found {self.l1_grid!r}")
         for weight in self.l1_grid:
             check_number(weight, "l1_grid", low=0.0)
+        if self.selection not in SELECTIONS:
+            raise OptionError(f"selection: unknown option {self.selection!r}; expected one of {list(SELECTIONS)}")
+        check_number(self.sparsity_margin, "sparsity_margin", low=0.0)
+        if self.sparsity_margin > 1.0:
+            raise OptionError(f"sparsity_margin: expected a fraction in [0, 1], found {self.sparsity_margin!r}")
         if not isinstance(self.robustness, bool):
             raise OptionError(f"robustness: expected true or false, found {self.robustness!r}")
         if not isinstance(self.env, dict):

@@ -22,6 +22,24 @@ def headline(metrics: dict) -> list[str]:
     return lines
 
 
+def gain_reading_section(reading: dict, margin: float) -> list[str]:
+    """The sparsest observer's heat maps and where both observers' gains sit (the paper's Fig. 4 reading)."""
+    pixels = reading["pixels"]
+    lines = [f"### Where the gains sit: the chosen observer and the sparsest within {margin:.0%} of its validation "
+             "success", "", f"The sparsest candidate (l1 {reading['sparsest']['l1']:g}, "
+             f"{reading['sparsest']['nonzeros']:,} non-zero gains; the chosen one: l1 {reading['chosen']['l1']:g}, "
+             f"{reading['chosen']['nonzeros']:,}):", "", "![sparse heat maps](plots/heatmaps_sparse.png)", "",
+             f"Share of `Σ|L|` per row on the pixels the pole moves ({pixels['pole']:,}), those the cart moves "
+             f"({pixels['cart']:,}) and the static ones ({pixels['static']:,}), from a regression of each pixel on "
+             "the true `(x, θ)` of the demonstrations:", "",
+             "| observer | row | pole | cart | static |", "|---|---|---|---|---|"]
+    for name in ("chosen", "sparsest"):
+        for row, shares in reading[name]["shares"].items():
+            lines.append(f"| {name} (l1 {reading[name]['l1']:g}) | {row} | {shares['pole']:.0%} | {shares['cart']:.0%} "
+                         f"| {shares['static']:.0%} |")
+    return lines + [""]
+
+
 def write_report(out: Path) -> Path:
     """``report.md`` from ``metrics.json`` and the plots of ``out``."""
     metrics = load_metrics(out)
@@ -56,6 +74,8 @@ def write_report(out: Path) -> Path:
               "Rows of `L` as images (the cart-pole at rest outlined):", "", "![heat maps](plots/heatmaps.png)", "",
               "One test rollout: the camera's frame and the cart-pole drawn at the observer's estimate:", "",
               "![beliefs](plots/beliefs.png)", ""]
+    if "gain_reading" in metrics:
+        lines += gain_reading_section(metrics["gain_reading"], config.sparsity_margin)
     if "robustness" in metrics:
         lines += ["## Robustness", "", "| condition | test success | error median |", "|---|---|---|"]
         for entry in metrics["robustness"]:

@@ -24,6 +24,7 @@ from envs.image_ops import CameraShift, Occlusion, PixelNoise
 from envs.pixel_cartpole import PixelCartPole
 from p2t_torch.errors import OptionError
 from train.config import ExperimentConfig
+from train.gain_reading import ROLES, gain_shares, pixel_roles
 from train.pipeline import (
     FittedStudent,
     collect_training_data,
@@ -58,10 +59,30 @@ def prepare_run(config: ExperimentConfig, out: Path) -> Path:
     return out
 
 
+def pick_candidate(candidates: list[dict], selection: str = "best", margin: float = 0.0) -> int:
+    """The index of the chosen candidate, each ``{"success_rate", "error_median", "nonzeros"}`` on validation.
+
+    ``"best"``: the highest success, then the lower median error (the first on a full tie). ``"sparsest"``: the
+    fewest non-zero gains among those whose success is at least the best's minus ``margin``, then as ``"best"``.
+    """
+    def merit(i: int) -> tuple[float, float]:
+        return candidates[i]["success_rate"], -candidates[i]["error_median"]
+
+    indices = range(len(candidates))
+    if selection == "best":
+        return max(indices, key=merit)
+    best = max(c["success_rate"] for c in candidates)
+    within = [i for i in indices if candidates[i]["success_rate"] >= best - margin - 1e-12]
+    fewest = min(candidates[i]["nonzeros"] for i in within)
+    return max((i for i in within if candidates[i]["nonzeros"] == fewest), key=merit)
+
+
 def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, gain, timer: Timer,
-                    reuse: dict | None = None) -> tuple[FittedStudent, dict]:
-    """Pick ``l1`` on the validation starts (success, then lower median error), then score on the test starts."""
-    candidates = []
+                    reuse: dict | None = None) -> tuple[FittedStudent, dict, FittedStudent]:
+    """Pick ``l1`` on the validation starts (``config.selection``, see :func:`pick_candidate`), then score on the
+    test starts; returns the chosen student, its row, and the sparsest student within the margin (for the
+    heat maps; the chosen one itself under ``"sparsest"``)."""
+    candidates, students = [], []
     for l1 in config.l1_grid:
         started = time.perf_counter()
         student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form, gain=gain)
@@ -75,14 +96,18 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
             if reuse is not None:
                 reuse[key] = validation
         timer.add("evaluation", started)
-        candidates.append((validation["success_rate"], -validation["error_median"], l1, student, validation))
-    rate, _, l1, student, validation = max(candidates, key=lambda c: (c[0], c[1]))
+        candidates.append({"l1": l1, "nonzeros": student.info["nonzero_L"], **validation})
+        students.append(student)
+    chosen = pick_candidate(candidates, config.selection, config.sparsity_margin)
+    sparsest = pick_candidate(candidates, "sparsest", config.sparsity_margin)
+    student, validation = students[chosen], {k: v for k, v in candidates[chosen].items() if k not in ("l1", "nonzeros")}
     started = time.perf_counter()
     test = evaluate_student(student, config, purpose="test")
     timer.add("evaluation", started)
-    row = {**student.info, "validation": validation, "test": test.score.summary(),
-           "candidates": [{"l1": c[2], **c[4]} for c in candidates]}
-    return student, row
+    row = {**student.info, "validation": validation, "test": test.score.summary(), "candidates": candidates,
+           "sparsest": {"l1": candidates[sparsest]["l1"], "nonzeros": candidates[sparsest]["nonzeros"],
+                        "success_rate": candidates[sparsest]["success_rate"]}}
+    return student, row, students[sparsest]
 
 
 def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dict:
@@ -98,12 +123,14 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     rows, students = [], {}
     cells = [(size, variant) for size in config.sizes for variant in config.variants]
     reuse: dict = {}
+    sparsest: dict = {}
     for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
-        student, row = choose_and_test(config, demos, size, variant, gain, timer, reuse)
+        student, row, sparse = choose_and_test(config, demos, size, variant, gain, timer, reuse)
         row["analysis"] = linear_analysis(student, demos, env)
         student.save(out / "observers" / f"{variant}_{size}.pt")
         rows.append(row)
         students[(size, variant)] = student
+        sparsest[(size, variant)] = sparse
     metrics = {"sweep": rows, "prediction": prediction_agreement(rows)}
     sweep_plot(rows, out / "plots" / "sweep.png")
     largest = max(config.sizes)
@@ -112,6 +139,8 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     best_variant = max(config.variants, key=lambda v: validation[(largest, v)])
     best = students[(largest, best_variant)]
     figures(best, demos, config, out, f"{best_variant}, {largest} trajectories")
+    metrics["gain_reading"] = gain_reading_figures(best, sparsest[(largest, best_variant)], demos, config, out,
+                                                   f"{best_variant}, {largest} trajectories")
     if config.robustness:
         started = time.perf_counter()
         metrics["robustness"] = robustness(best, config, out, best_variant, progress)
@@ -140,6 +169,25 @@ def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, 
         indices = np.linspace(0, min(steps, 120) - 1, 6).astype(int)
         believed = np.stack([cart.reset(loop.estimates[0, k]) for k in indices])
     belief_frames(loop.images[0, indices], believed, indices * env.dt, out / "plots" / "beliefs.png")
+
+
+def gain_reading_figures(dense: FittedStudent, sparse: FittedStudent, demos, config: ExperimentConfig, out: Path,
+                         title: str) -> dict:
+    """Heat maps of the sparsest observer within the margin (``plots/heatmaps_sparse.png``) beside the chosen
+    one's, and for both the share of ``|L|`` on pole, cart and static pixels (:mod:`train.gain_reading`)."""
+    data = demos.select(range(dense.info["size"]))
+    roles = pixel_roles(data.images.reshape(-1, *data.images.shape[2:]), data.true_states.reshape(-1, 4))
+    with PixelCartPole(config.env_config(), seed=0) as cart:
+        outline = cart.reset(np.zeros(4))
+    label = (f"L of the sparsest {title} observer within {config.sparsity_margin:.0%} (l1 {sparse.info['l1']:g}, "
+             f"{sparse.info['nonzero_L']} non-zero gains)")
+    path = out / "plots" / "heatmaps_sparse.png"
+    gain_heatmaps(sparse.observer.L.detach().numpy(), sparse.image_shape, outline, path, label)
+    reading = {"pixels": {role: int((roles == i).sum()) for i, role in enumerate(ROLES)}}
+    for name, student in (("chosen", dense), ("sparsest", sparse)):
+        reading[name] = {"l1": student.info["l1"], "nonzeros": student.info["nonzero_L"],
+                         "shares": gain_shares(student.observer.L.detach().numpy(), roles)}
+    return reading
 
 
 def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, variant: str, progress: bool) -> list[dict]:
