@@ -4,6 +4,7 @@
     p2t fit      --out DIR --size 40 --variant none --l1 1e-3
     p2t evaluate --out DIR --observer DIR/observers/none_40.pt
     p2t sweep    --out DIR [--preset main]      the whole sweep, analysis, plots, robustness, report
+                                                (--preset full-box: the paper's whole initial box)
     p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
     p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
@@ -38,25 +39,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="p2t", description="Pixels-to-torques experiments on dm-control's cart-pole.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    def common(sub: argparse.ArgumentParser) -> None:
+    def common(sub: argparse.ArgumentParser, presets: tuple[str, ...] = ("paper", "main", "tiny")) -> None:
         sub.add_argument("--out", type=Path, help="run folder (default: runs/<preset>)")
-        sub.add_argument("--preset", default="paper", choices=["paper", "main", "tiny"],
+        sub.add_argument("--preset", default="paper", choices=list(presets),
                          help="settings to start from (default: %(default)s, the paper's)")
         sub.add_argument("--config", type=Path, help="YAML file of settings over the preset's")
         sub.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    common(commands.add_parser("collect", help="collect teacher demonstrations"))
+    sweep_presets = ("paper", "main", "tiny", "full-box")  # ExperimentConfig's
+    common(commands.add_parser("collect", help="collect teacher demonstrations"), sweep_presets)
     fit = commands.add_parser("fit", help="fit one observer")
-    common(fit)
+    common(fit, sweep_presets)
     fit.add_argument("--size", type=int, default=40, help="training trajectories (default: %(default)s)")
     fit.add_argument("--variant", choices=VARIANTS, default="none")
     fit.add_argument("--l1", type=float, default=1e-3)
     evaluate = commands.add_parser("evaluate", help="score a fitted observer in closed loop")
-    common(evaluate)
+    common(evaluate, sweep_presets)
     evaluate.add_argument("--observer", type=Path, required=True, help="a .pt file written by `p2t fit`")
     evaluate.add_argument("--test", type=int, help="number of test rollouts (default: the config's)")
-    common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"))
-    common(commands.add_parser("report", help="write report.md from a run's metrics.json"))
+    common(commands.add_parser("sweep", help="the data-efficiency sweep, analysis, plots, robustness and report"),
+           sweep_presets)
+    common(commands.add_parser("report", help="write report.md from a run's metrics.json"), sweep_presets)
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
     common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"))
     common(commands.add_parser("robustness", help="the plain observer against robust (marginalised) fits under "

@@ -140,8 +140,10 @@ class ExperimentConfig(ConfigFile):
             return cls()
         if name == "main":
             return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[0.0, 1e-4])
+        if name == "full-box":  # the paper's whole initial box (the others use ×0.6 of it), unconstrained fits
+            return cls(sizes=[20, 40, 80], variants=["none"], box_scale=1.0, robustness=False)
         if name == "tiny":  # CI: tiny frames, a handful of rollouts
             env = PixelCartPoleConfig(height=24, width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
             return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
                        horizon=31, workers=1, robustness=True)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['full-box', 'main', 'paper', 'tiny']")

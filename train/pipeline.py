@@ -173,6 +173,16 @@ def evaluate_student(student: FittedStudent, config: ExperimentConfig, *, purpos
                             observe="pixels", workers=config.workers, record_images=record_images)
 
 
+def evaluate_teacher(config: ExperimentConfig, *, purpose: str = "test") -> ClosedLoop:
+    """The teacher's own closed loops (LQG on the encoders) from the same ``purpose`` starts and seeds as the
+    students': what a student's success is read against."""
+    env = config.env_config()
+    count = config.test if purpose == "test" else config.validation
+    starts, seeds = starts_and_seeds(config, purpose, count)
+    return run_closed_loops(lqg_teacher(dt=env.dt, substeps=env.substeps), starts, seeds, config=env,
+                            horizon=config.test_horizon, observe="encoders", workers=config.workers)
+
+
 # -- closed-loop analysis -------------------------------------------------------------------------
 
 

@@ -65,6 +65,11 @@ def write_report(out: Path) -> Path:
                      f"{_percent(test)} | {band} | "
                      f"{row['spectral_radius']:.3f} | {row['spectral_norm']:.2f} | "
                      f"{analysis['closed_loop_radius']:.3f} | {analysis['error_radius']:.3f} | {row['nonzero_L']} |")
+    if "teacher" in metrics:
+        lines += ["", f"The teacher (LQG on the encoders) from the same test starts: {_percent(metrics['teacher'])}. "
+                  f"{metrics['teacher_left_limits']} of the demonstrations left the paper's limits "
+                  "(|x| > 0.5 m or |θ| > 30°); they are kept for the fit, since the teacher's estimates stay correct "
+                  "labels where its control fails."]
     agreement = metrics["prediction"]
     lines += ["", f"Linear analysis (pixel model `y ≈ C x + c` fitted on the training images): the predicted "
               f"closed-loop radius < 1 agreed with a test success rate ≥ 50% in {agreement['agree']} of "

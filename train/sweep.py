@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from envs.image_ops import CameraShift, Occlusion, PixelNoise
 from envs.pixel_cartpole import PixelCartPole
+from envs.scoring import outside_limits
 from p2t_torch.errors import OptionError
 from train.config import ExperimentConfig
 from train.gain_reading import ROLES, gain_shares, pixel_roles
@@ -29,6 +30,7 @@ from train.pipeline import (
     FittedStudent,
     collect_training_data,
     evaluate_student,
+    evaluate_teacher,
     fit_student,
     linear_analysis,
     load_training_data,
@@ -131,7 +133,12 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
         rows.append(row)
         students[(size, variant)] = student
         sparsest[(size, variant)] = sparse
-    metrics = {"sweep": rows, "prediction": prediction_agreement(rows)}
+    started = time.perf_counter()
+    teacher = evaluate_teacher(config)
+    timer.add("evaluation", started)
+    outside = ~demos_within_limits(demos)
+    metrics = {"sweep": rows, "prediction": prediction_agreement(rows), "teacher": teacher.score.summary(),
+               "teacher_left_limits": int(outside.sum())}
     sweep_plot(rows, out / "plots" / "sweep.png")
     largest = max(config.sizes)
     # the observer shown and stress-tested: the largest size's best variant on the validation starts
@@ -149,6 +156,14 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     metrics["best"] = {"size": largest, "variant": best_variant}
     write_json(out / "metrics.json", metrics)
     return metrics
+
+
+def demos_within_limits(demos) -> np.ndarray:
+    """``(B,)`` whether each demonstration stays within the paper's limits (:func:`envs.scoring.outside_limits`).
+
+    Those that leave them are kept for the fit: the teacher's estimates stay correct labels for an
+    observer where its control fails; the run records how many there were."""
+    return ~outside_limits(demos.true_states).any(axis=1)
 
 
 def prediction_agreement(rows: list[dict]) -> dict:

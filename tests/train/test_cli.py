@@ -36,6 +36,8 @@ def test_tiny_sweep_writes_every_artefact(tiny_run, capsys):
     assert set(metrics["seconds"]) >= {"collection", "fitting", "evaluation"}
     report = (tiny_run / "report.md").read_text()
     assert "![sweep](plots/sweep.png)" in report and "## Robustness" in report
+    assert metrics["teacher"]["rollouts"] == 3 and 0 <= metrics["teacher_left_limits"] <= 5
+    assert "The teacher (LQG on the encoders) from the same test starts" in report
     reading = metrics["gain_reading"]
     assert sum(reading["pixels"].values()) == 24 * 32 and "![sparse heat maps](plots/heatmaps_sparse.png)" in report
     for name in ("chosen", "sparsest"):

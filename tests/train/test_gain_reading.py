@@ -50,3 +50,16 @@ def test_pixel_roles_and_gain_shares_by_hand():
 def test_bad_selection_settings_name_the_field(changes, match):
     with pytest.raises(OptionError, match=match):
         ExperimentConfig(**changes)
+
+
+def test_full_box_preset_and_demonstrations_within_the_limits():
+    from tests.train.test_pipeline import fake_demos
+    from train.sweep import demos_within_limits
+
+    full = ExperimentConfig.preset("full-box")
+    assert full.box_scale == 1.0 and ExperimentConfig.preset("paper").box_scale == 0.6 and not full.robustness
+    demos = fake_demos(batch=3, horizon=4)
+    demos.true_states[:] = 0.0
+    demos.true_states[1, 2, 0] = 0.6  # the cart beyond 0.5 m
+    demos.true_states[2, 3, 1] = -0.6  # the pole beyond 30°
+    np.testing.assert_array_equal(demos_within_limits(demos), [True, False, False])
