@@ -1,11 +1,15 @@
 """What the pixel gains look at (the paper's Fig. 4 reading): the share of ``|L|`` on pole, cart and static pixels.
 
-Each pixel's intensity over the demonstrations is regressed on the true ``(x, θ)``: a pixel whose intensity
-varies (standard deviation above ``threshold`` grey levels) is a *pole* pixel when ``θ`` explains more of its
-variation than ``x`` (``|b_θ| std θ > |b_x| std x``), else a *cart* pixel; the rest are *static*.
+The roles come from the renderer: frames of the cart-pole at ``grid`` cart positions across the range the
+demonstrations cover, each upright and tilted to the largest angle they show either way. A pixel that
+changes when only the pole tilts is a *pole* pixel; one that changes only as the cart moves is a *cart*
+pixel; the rest are *static*. (A regression of each pixel on the true ``(x, θ)`` cannot tell them
+apart: the pole moves with the cart, and ``x`` varies far more than ``θ`` in the demonstrations.)
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -15,23 +19,28 @@ ROLES = ("static", "cart", "pole")
 STATE_NAMES = ("x", "θ", "ẋ", "θ̇")
 
 
-def pixel_roles(images: np.ndarray, states: np.ndarray, threshold: float = 2.0) -> np.ndarray:
-    """``(p,)`` roles (indices into :data:`ROLES`) of the pixels of ``images (N, H, W)`` (or ``(N, p)``) seen in
-    true ``states (N, 4)``."""
-    pixels = np.asarray(images, dtype=np.float64).reshape(len(images), -1)
-    states = np.asarray(states, dtype=np.float64)
-    if states.shape != (len(pixels), 4):
-        raise OptionError(f"states: expected shape ({len(pixels)}, 4), one per image, found {states.shape}")
-    roles = np.zeros(pixels.shape[1], dtype=np.int64)
-    varying = pixels.std(axis=0) > threshold
-    if not varying.any():
-        return roles
-    design = np.column_stack([np.ones(len(states)), states[:, 0], states[:, 1]])
-    slopes = np.linalg.lstsq(design, pixels[:, varying], rcond=None)[0]  # (3, q)
-    by_cart = np.abs(slopes[1]) * states[:, 0].std()
-    by_pole = np.abs(slopes[2]) * states[:, 1].std()
-    roles[varying] = np.where(by_pole > by_cart, ROLES.index("pole"), ROLES.index("cart"))
-    return roles
+def pixel_roles(render: Callable[[np.ndarray], np.ndarray], states: np.ndarray, *, grid: int = 9,
+                threshold: float = 8.0) -> np.ndarray:
+    """``(p,)`` roles (indices into :data:`ROLES`) of the pixels of ``render(state) -> (H, W)`` frames, over the
+    ranges of ``x`` and ``|θ|`` in ``states (..., 4)``; a pixel "changes" by more than ``threshold`` grey levels."""
+    states = np.asarray(states, dtype=np.float64).reshape(-1, 4)
+    if states.shape[0] == 0 or not np.isfinite(states).all():
+        raise OptionError("states: expected finite (x, θ, ẋ, θ̇) rows, found none or NaN/Inf")
+    tilt = float(np.abs(states[:, 1]).max())
+    pole = cart = None
+    upright_frames = []
+    for x in np.linspace(states[:, 0].min(), states[:, 0].max(), grid):
+        upright = np.asarray(render(np.array([x, 0.0, 0.0, 0.0])), dtype=np.float64)
+        upright_frames.append(upright)
+        for angle in (-tilt, tilt):
+            tilted = np.abs(np.asarray(render(np.array([x, angle, 0.0, 0.0])), dtype=np.float64) - upright)
+            pole = tilted if pole is None else np.maximum(pole, tilted)
+    frames = np.stack(upright_frames)
+    cart = frames.max(axis=0) - frames.min(axis=0)
+    roles = np.zeros(frames.shape[1:], dtype=np.int64)
+    roles[cart > threshold] = ROLES.index("cart")
+    roles[pole > threshold] = ROLES.index("pole")
+    return roles.reshape(-1)
 
 
 def gain_shares(gain_l: np.ndarray, roles: np.ndarray) -> dict[str, dict[str, float]]:

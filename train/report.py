@@ -30,8 +30,8 @@ def gain_reading_section(reading: dict, margin: float) -> list[str]:
              f"{reading['sparsest']['nonzeros']:,} non-zero gains; the chosen one: l1 {reading['chosen']['l1']:g}, "
              f"{reading['chosen']['nonzeros']:,}):", "", "![sparse heat maps](plots/heatmaps_sparse.png)", "",
              f"Share of `Σ|L|` per row on the pixels the pole moves ({pixels['pole']:,}), those the cart moves "
-             f"({pixels['cart']:,}) and the static ones ({pixels['static']:,}), from a regression of each pixel on "
-             "the true `(x, θ)` of the demonstrations:", "",
+             f"({pixels['cart']:,}) and the static ones ({pixels['static']:,}), from frames rendered across the "
+             "demonstrations' range of `x` and `θ` (`train.gain_reading`):", "",
              "| observer | row | pole | cart | static |", "|---|---|---|---|---|"]
     for name in ("chosen", "sparsest"):
         for row, shares in reading[name]["shares"].items():

@@ -191,9 +191,9 @@ def gain_reading_figures(dense: FittedStudent, sparse: FittedStudent, demos, con
     """Heat maps of the sparsest observer within the margin (``plots/heatmaps_sparse.png``) beside the chosen
     one's, and for both the share of ``|L|`` on pole, cart and static pixels (:mod:`train.gain_reading`)."""
     data = demos.select(range(dense.info["size"]))
-    roles = pixel_roles(data.images.reshape(-1, *data.images.shape[2:]), data.true_states.reshape(-1, 4))
     with PixelCartPole(config.env_config(), seed=0) as cart:
         outline = cart.reset(np.zeros(4))
+        roles = pixel_roles(cart.reset, data.true_states)
     label = (f"L of the sparsest {title} observer within {config.sparsity_margin:.0%} (l1 {sparse.info['l1']:g}, "
              f"{sparse.info['nonzero_L']} non-zero gains)")
     path = out / "plots" / "heatmaps_sparse.png"

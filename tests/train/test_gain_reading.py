@@ -25,21 +25,25 @@ def test_best_and_sparsest_within_the_margin():
     assert pick_candidate([candidate(0.9, 0.05, 10), candidate(0.9, 0.05, 10)], "best") == 0  # full tie: first
 
 
+def fake_render(state):
+    """A 1x6 strip: a cart of two pixels at ``x`` (in pixels), a pole pixel beside it that lights when tilted."""
+    frame = np.zeros((1, 6))
+    left = int(round(state[0]))
+    frame[0, left:left + 2] = 200.0
+    if abs(state[1]) > 0.05:
+        frame[0, 5] = 200.0 if state[1] > 0 else 100.0
+    return frame
+
+
 def test_pixel_roles_and_gain_shares_by_hand():
-    rng = np.random.default_rng(0)
-    states = np.zeros((200, 4))
-    states[:, 0], states[:, 1] = rng.normal(size=200), rng.normal(size=200)
-    images = np.full((200, 2, 2), 100.0)
-    images[:, 0, 0] += 30 * states[:, 0]  # a cart pixel
-    images[:, 0, 1] += 30 * states[:, 1] + 5 * states[:, 0]  # a pole pixel (θ explains more)
-    images[:, 1, 0] += 0.1 * states[:, 1]  # too little variation: static
-    roles = pixel_roles(images, states)
-    np.testing.assert_array_equal(roles, [1, 2, 0, 0])
-    shares = gain_shares(np.array([[1.0, -3.0, 0.0, 4.0], [0.0, 0.0, 0.0, 0.0]]), roles)
-    assert shares["x"] == pytest.approx({"static": 0.5, "cart": 0.125, "pole": 0.375})
+    states = np.array([[0.0, 0.1, 0, 0], [1.0, -0.2, 0, 0]])
+    roles = pixel_roles(fake_render, states, grid=2)
+    np.testing.assert_array_equal(roles, [1, 0, 1, 0, 0, 2])  # the cart at 0-1 or 1-2: pixels 0 and 2 change
+    shares = gain_shares(np.array([[1.0, -3.0, 0.0, 4.0, 0.0, 2.0], np.zeros(6)]), roles)
+    assert shares["x"] == pytest.approx({"static": 0.7, "cart": 0.1, "pole": 0.2})
     assert shares["θ"] == {"static": 0.0, "cart": 0.0, "pole": 0.0}  # no gains at all
     with pytest.raises(OptionError, match="states"):
-        pixel_roles(images, states[:10])
+        pixel_roles(fake_render, np.full((2, 4), np.nan))
     with pytest.raises(OptionError, match="gain_l"):
         gain_shares(np.ones((4, 3)), roles)
 
