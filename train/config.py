@@ -15,6 +15,7 @@ import yaml
 from envs.image_ops import GaussianBlur
 from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch.errors import OptionError
+from p2t_torch.robust import NoiseModel
 from p2t_torch.validation import check_int, check_number
 
 VARIANTS = ("none", "spectral", "lyapunov")
@@ -82,6 +83,9 @@ class ExperimentConfig(ConfigFile):
             weights whose success is within ``sparsity_margin`` of the best; ties as ``"best"``). Either
             way the run also records the sparsest candidate, and the report shows its heat maps.
         sparsity_margin: that margin, as a fraction of the validation starts (0.05: 5 points).
+        noise_std: the robust fit's marginalised pixel noise σ in grey levels (``p2t_torch.robust.NoiseModel``:
+            exactly a ridge ``N σ²`` on ``L`` for ``N`` samples); 0, the default, is the plain fit. σ = 1 is what
+            ``p2t robustness`` chose at 150 demonstrations.
     """
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
@@ -100,6 +104,7 @@ class ExperimentConfig(ConfigFile):
     robustness: bool = True
     selection: str = "best"
     sparsity_margin: float = 0.05
+    noise_std: float = 0.0
 
     def __post_init__(self) -> None:
         """Every value's type and range, checked when a config is made or read: one line naming the key."""
@@ -123,6 +128,7 @@ class ExperimentConfig(ConfigFile):
         if self.selection not in SELECTIONS:
             raise OptionError(f"selection: unknown option {self.selection!r}; expected one of {list(SELECTIONS)}")
         check_number(self.sparsity_margin, "sparsity_margin", low=0.0)
+        check_number(self.noise_std, "noise_std", low=0.0)
         if self.sparsity_margin > 1.0:
             raise OptionError(f"sparsity_margin: expected a fraction in [0, 1], found {self.sparsity_margin!r}")
         if not isinstance(self.robustness, bool):
@@ -133,6 +139,10 @@ class ExperimentConfig(ConfigFile):
 
     def env_config(self) -> PixelCartPoleConfig:
         return PixelCartPoleConfig.from_dict(self.env)
+
+    def disturbances(self) -> list | None:
+        """The robust fit's disturbance models (``None``: the plain fit)."""
+        return [NoiseModel(self.noise_std)] if self.noise_std > 0 else None
 
     @classmethod
     def preset(cls, name: str) -> ExperimentConfig:

@@ -67,3 +67,23 @@ def test_full_box_preset_and_demonstrations_within_the_limits():
     demos.true_states[1, 2, 0] = 0.6  # the cart beyond 0.5 m
     demos.true_states[2, 3, 1] = -0.6  # the pole beyond 30°
     np.testing.assert_array_equal(demos_within_limits(demos), [True, False, False])
+
+
+def test_the_noise_robust_sweep_fit_is_the_ridge_n_sigma_squared():
+    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t_torch.robust import NoiseModel
+    from tests.train.test_pipeline import fake_demos
+    from train.pipeline import fit_student, teacher_gain
+
+    assert ExperimentConfig().disturbances() is None
+    assert ExperimentConfig(noise_std=1.0).disturbances() == [NoiseModel(1.0)]
+    with pytest.raises(OptionError, match="noise_std"):
+        ExperimentConfig(noise_std=-1.0)
+    demos, gain = fake_demos(batch=3, horizon=6), teacher_gain(PixelCartPoleConfig(height=4, width=5))
+    samples = 3 * 5
+    robust = fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain,
+                         disturbances=ExperimentConfig(noise_std=2.0).disturbances())
+    ridged = fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2 + samples * (2.0 / 255) ** 2,
+                         form="unfolded", gain=gain)
+    np.testing.assert_allclose(robust.observer.L.detach().numpy(), ridged.observer.L.detach().numpy(), rtol=1e-9,
+                               atol=1e-12)
