@@ -23,17 +23,17 @@ def headline(metrics: dict) -> list[str]:
 
 
 def gain_reading_section(reading: dict, margin: float) -> list[str]:
-    """The sparsest observer's heat maps and where both observers' gains sit (the paper's Fig. 4 reading)."""
+    """Heat maps of the best and the sparsest candidates and where their gains sit (the paper's Fig. 4 reading)."""
     pixels = reading["pixels"]
-    lines = [f"### Where the gains sit: the chosen observer and the sparsest within {margin:.0%} of its validation "
-             "success", "", f"The sparsest candidate (l1 {reading['sparsest']['l1']:g}, "
-             f"{reading['sparsest']['nonzeros']:,} non-zero gains; the chosen one: l1 {reading['chosen']['l1']:g}, "
-             f"{reading['chosen']['nonzeros']:,}):", "", "![sparse heat maps](plots/heatmaps_sparse.png)", "",
+    lines = [f"### Where the gains sit: the best candidate on validation and the sparsest within {margin:.0%} of it",
+             "", f"Best: l1 {reading['best']['l1']:g}, {reading['best']['nonzeros']:,} non-zero gains; sparsest: "
+             f"l1 {reading['sparsest']['l1']:g}, {reading['sparsest']['nonzeros']:,}.", "",
+             "![dense heat maps](plots/heatmaps_dense.png)", "", "![sparse heat maps](plots/heatmaps_sparse.png)", "",
              f"Share of `Σ|L|` per row on the pixels the pole moves ({pixels['pole']:,}), those the cart moves "
              f"({pixels['cart']:,}) and the static ones ({pixels['static']:,}), from frames rendered across the "
              "demonstrations' range of `x` and `θ` (`train.gain_reading`):", "",
              "| observer | row | pole | cart | static |", "|---|---|---|---|---|"]
-    for name in ("chosen", "sparsest"):
+    for name in ("best", "sparsest"):
         for row, shares in reading[name]["shares"].items():
             lines.append(f"| {name} (l1 {reading[name]['l1']:g}) | {row} | {shares['pole']:.0%} | {shares['cart']:.0%} "
                          f"| {shares['static']:.0%} |")

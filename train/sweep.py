@@ -80,10 +80,10 @@ def pick_candidate(candidates: list[dict], selection: str = "best", margin: floa
 
 
 def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, gain, timer: Timer,
-                    reuse: dict | None = None) -> tuple[FittedStudent, dict, FittedStudent]:
+                    reuse: dict | None = None) -> tuple[FittedStudent, dict, dict[str, FittedStudent]]:
     """Pick ``l1`` on the validation starts (``config.selection``, see :func:`pick_candidate`), then score on the
-    test starts; returns the chosen student, its row, and the sparsest student within the margin (for the
-    heat maps; the chosen one itself under ``"sparsest"``)."""
+    test starts; returns the chosen student, its row, and the ``"best"`` and the ``"sparsest"`` candidates
+    (one of them the chosen one) for the heat maps."""
     candidates, students = [], []
     for l1 in config.l1_grid:
         started = time.perf_counter()
@@ -102,6 +102,7 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
         candidates.append({"l1": l1, "nonzeros": student.info["nonzero_L"], **validation})
         students.append(student)
     chosen = pick_candidate(candidates, config.selection, config.sparsity_margin)
+    best = pick_candidate(candidates, "best")
     sparsest = pick_candidate(candidates, "sparsest", config.sparsity_margin)
     student, validation = students[chosen], {k: v for k, v in candidates[chosen].items() if k not in ("l1", "nonzeros")}
     started = time.perf_counter()
@@ -110,7 +111,7 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
     row = {**student.info, "validation": validation, "test": test.score.summary(), "candidates": candidates,
            "sparsest": {"l1": candidates[sparsest]["l1"], "nonzeros": candidates[sparsest]["nonzeros"],
                         "success_rate": candidates[sparsest]["success_rate"]}}
-    return student, row, students[sparsest]
+    return student, row, {"best": students[best], "sparsest": students[sparsest]}
 
 
 def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dict:
@@ -126,14 +127,14 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     rows, students = [], {}
     cells = [(size, variant) for size in config.sizes for variant in config.variants]
     reuse: dict = {}
-    sparsest: dict = {}
+    candidates: dict = {}
     for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
-        student, row, sparse = choose_and_test(config, demos, size, variant, gain, timer, reuse)
+        student, row, alternatives = choose_and_test(config, demos, size, variant, gain, timer, reuse)
         row["analysis"] = linear_analysis(student, demos, env)
         student.save(out / "observers" / f"{variant}_{size}.pt")
         rows.append(row)
         students[(size, variant)] = student
-        sparsest[(size, variant)] = sparse
+        candidates[(size, variant)] = alternatives
     started = time.perf_counter()
     teacher = evaluate_teacher(config)
     timer.add("evaluation", started)
@@ -147,7 +148,7 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     best_variant = max(config.variants, key=lambda v: validation[(largest, v)])
     best = students[(largest, best_variant)]
     figures(best, demos, config, out, f"{best_variant}, {largest} trajectories")
-    metrics["gain_reading"] = gain_reading_figures(best, sparsest[(largest, best_variant)], demos, config, out,
+    metrics["gain_reading"] = gain_reading_figures(candidates[(largest, best_variant)], demos, config, out,
                                                    f"{best_variant}, {largest} trajectories")
     if config.robustness:
         started = time.perf_counter()
@@ -187,22 +188,26 @@ def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, 
     belief_frames(loop.images[0, indices], believed, indices * env.dt, out / "plots" / "beliefs.png")
 
 
-def gain_reading_figures(dense: FittedStudent, sparse: FittedStudent, demos, config: ExperimentConfig, out: Path,
+def gain_reading_figures(alternatives: dict[str, FittedStudent], demos, config: ExperimentConfig, out: Path,
                          title: str) -> dict:
-    """Heat maps of the sparsest observer within the margin (``plots/heatmaps_sparse.png``) beside the chosen
-    one's, and for both the share of ``|L|`` on pole, cart and static pixels (:mod:`train.gain_reading`)."""
-    data = demos.select(range(dense.info["size"]))
+    """Heat maps of the best candidate on validation (``plots/heatmaps_dense.png``) and of the sparsest within
+    the margin (``plots/heatmaps_sparse.png``), and for both the share of ``|L|`` on pole, cart and static
+    pixels (:mod:`train.gain_reading`)."""
+    best, sparse = alternatives["best"], alternatives["sparsest"]
+    data = demos.select(range(best.info["size"]))
     with PixelCartPole(config.env_config(), seed=0) as cart:
         outline = cart.reset(np.zeros(4))
         roles = pixel_roles(cart.reset, data.true_states)
-    label = (f"L of the sparsest {title} observer within {config.sparsity_margin:.0%} (l1 {sparse.info['l1']:g}, "
-             f"{sparse.info['nonzero_L']} non-zero gains)")
-    path = out / "plots" / "heatmaps_sparse.png"
-    gain_heatmaps(sparse.observer.L.detach().numpy(), sparse.image_shape, outline, path, label)
     reading = {"pixels": {role: int((roles == i).sum()) for i, role in enumerate(ROLES)}}
-    for name, student in (("chosen", dense), ("sparsest", sparse)):
+    for name, student, file, label in (
+            ("best", best, "heatmaps_dense.png", "best on validation"),
+            ("sparsest", sparse, "heatmaps_sparse.png", f"sparsest within {config.sparsity_margin:.0%} of the best")):
+        gain = student.observer.L.detach().numpy()
+        gain_heatmaps(gain, student.image_shape, outline, out / "plots" / file,
+                      f"L of the {title} observer {label} (l1 {student.info['l1']:g}, "
+                      f"{student.info['nonzero_L']} non-zero gains)")
         reading[name] = {"l1": student.info["l1"], "nonzeros": student.info["nonzero_L"],
-                         "shares": gain_shares(student.observer.L.detach().numpy(), roles)}
+                         "shares": gain_shares(gain, roles)}
     return reading
 
 

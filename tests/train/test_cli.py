@@ -22,7 +22,8 @@ def tiny_run(tmp_path_factory):
 
 def test_tiny_sweep_writes_every_artefact(tiny_run, capsys):
     for name in ("config.yaml", "data/train.npz", "data/train_default_look.npz", "metrics.json", "report.md",
-                 "plots/sweep.png", "plots/heatmaps.png", "plots/heatmaps_sparse.png", "plots/beliefs.png"):
+                 "plots/sweep.png", "plots/heatmaps.png", "plots/heatmaps_dense.png", "plots/heatmaps_sparse.png",
+                 "plots/beliefs.png"):
         assert (tiny_run / name).is_file(), name
     metrics = json.loads((tiny_run / "metrics.json").read_text())
     assert {(row["size"], row["variant"]) for row in metrics["sweep"]} == {
@@ -40,7 +41,9 @@ def test_tiny_sweep_writes_every_artefact(tiny_run, capsys):
     assert "The teacher (LQG on the encoders) from the same test starts" in report
     reading = metrics["gain_reading"]
     assert sum(reading["pixels"].values()) == 24 * 32 and "![sparse heat maps](plots/heatmaps_sparse.png)" in report
-    for name in ("chosen", "sparsest"):
+    assert "![dense heat maps](plots/heatmaps_dense.png)" in report
+    assert reading["sparsest"]["nonzeros"] <= reading["best"]["nonzeros"]
+    for name in ("best", "sparsest"):
         for shares in reading[name]["shares"].values():
             assert sum(shares.values()) == pytest.approx(1.0) or reading[name]["nonzeros"] == 0
     for row in metrics["sweep"]:  # the best is within its own margin, so the sparsest never has more gains
