@@ -15,7 +15,7 @@ env:
     sigma: 2.0
   image_seed: 0
 sizes:
-- 80
+- 150
 variants:
 - none
 form: unfolded
@@ -37,3 +37,4 @@ seed: 0
 robustness: false
 selection: sparsest
 sparsity_margin: 0.0
+noise_std: 0.0

@@ -1,0 +1,88 @@
+"""Which occluded test rollouts fail: success against how much of the cart-pole's region the patch covers.
+
+The plain closed-form observer of ``--size`` demonstrations (the robustness experiment's ``paper`` preset
+data, collected if missing) runs the ``paper`` preset's 100 test starts under ``envs.image_ops.Occlusion``
+(one black rectangle per episode at a random place). Each episode's rectangle is read back from its
+image pipeline, and the episodes are grouped by the share of the *swept* pixels it covers: those whose
+intensity varies over the demonstrations (standard deviation above 2 grey levels), where a linear observer's
+gains sit.
+
+    python benchmarks/occlusion_overlap.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+# isort: off
+import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
+import numpy as np  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
+from envs.image_ops import Occlusion  # noqa: E402
+from envs.pixel_cartpole import PixelCartPole  # noqa: E402
+from train.pipeline import (  # noqa: E402
+    collect_training_data, evaluate_student, fit_student, load_training_data, starts_and_seeds, teacher_gain)
+from train.robustness import RobustnessConfig  # noqa: E402
+# isort: on
+
+SECTION = "## Which occluded rollouts fail (`benchmarks/occlusion_overlap.py`)"
+BINS = ((0.0, 0.0), (0.0, 0.05), (0.05, 0.15), (0.15, 1.0))
+
+
+def covered_shares(config, env, swept: np.ndarray) -> np.ndarray:
+    """Per test start: the share of ``swept`` pixels under that episode's occlusion rectangle."""
+    starts, seeds = starts_and_seeds(config, "test", config.test)
+    shares = []
+    for start, seed in zip(starts, seeds, strict=True):
+        with PixelCartPole(env, seed=seed) as cart:  # the first episode of this seed, as the closed loop's
+            cart.reset(start)
+            boxes = cart.pipeline._episode[0]["boxes"]
+        patch = np.zeros(swept.shape, dtype=bool)
+        for top, left, height, width in boxes:
+            patch[top:top + height, left:left + width] = True
+        shares.append((patch & swept).sum() / max(int(swept.sum()), 1))
+    return np.array(shares)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--size", type=int, default=150)
+    parser.add_argument("--data", type=Path, default=Path("runs/robustness-paper/data/train.npz"))
+    args = parser.parse_args()
+    config = RobustnessConfig.preset("paper").experiment_config()
+    collect_training_data(config, args.data)
+    demos = load_training_data(args.data, config)
+    env = config.env_config()
+    student = fit_student(demos, size=args.size, variant="none", l1=0.0, ridge=1e-2, form=config.form,
+                          gain=teacher_gain(env))
+    swept = demos.images[:args.size].astype(np.float32).std(axis=(0, 1)) > 2.0
+    gain = np.abs(student.observer.L.detach().numpy()).reshape(4, *swept.shape)
+    on_swept = gain[1][swept].sum() / gain[1].sum()
+    rows = []
+    for area in (0.1, 0.2):
+        occluded = env.replace(image_ops=(Occlusion(area), *env.image_ops))
+        success = evaluate_student(student, config, purpose="test", env=occluded).score.success
+        shares = covered_shares(config, occluded, swept)
+        cells = []
+        for low, high in BINS:
+            inside = shares == 0 if high == 0 else (shares > low) & (shares <= high)
+            cells.append(f"{int(success[inside].sum())}/{int(inside.sum())}")
+        rows.append(f"| {area:.0%} | {int(success.sum())}/{len(success)} | " + " | ".join(cells) + " |")
+        print(rows[-1], flush=True)
+    lines = [f"Run {datetime.date.today().isoformat()}: the plain closed form (ridge 1e-2) of {args.size} "
+             "demonstrations, "
+             f"the paper preset's {config.test} test starts. {int(swept.sum()):,} of {swept.size:,} pixels are swept "
+             f"(std > 2 grey levels over the demonstrations); they hold {on_swept:.0%} of `Σ|L|` in the θ row. Cells: "
+             "successes / episodes whose rectangle covers that share of the swept pixels.", "",
+             "| occlusion | success | none covered | (0, 5%] | (5%, 15%] | > 15% |", "|---|---|---|---|---|---|",
+             *rows]
+    publish(SECTION, lines)
+
+
+if __name__ == "__main__":
+    main()
