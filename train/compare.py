@@ -58,7 +58,8 @@ class CompareConfig(ConfigFile):
         sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
         epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
         frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
-            of the deep Koopman losses.
+            of the deep Koopman losses; stride: steps between those windows' starts (``None``: ``window``, so
+            consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
         test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
         robustness: success under :data:`DISTURBANCES` at the largest size.
     """
@@ -72,6 +73,7 @@ class CompareConfig(ConfigFile):
     frames: int = 2
     features: int = 32
     window: int = 8
+    stride: int | None = None
     test: int = 100
     validation: int = 20
     ridge: float = 1e-2
@@ -89,6 +91,8 @@ class CompareConfig(ConfigFile):
         for name, low in (("epochs", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
                           ("validation", 1)):
             check_int(getattr(self, name), name, low=low)
+        if self.stride is not None:
+            check_int(self.stride, "stride", low=1)
         self.experiment_config()
 
     def experiment_config(self) -> ExperimentConfig:
@@ -141,8 +145,9 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
     torch.manual_seed(config.seed)
     cnn = lambda features=config.features: SmallCNN(height=height, width=width, frames=config.frames,  # noqa: E731
                                                     features=features)
-    windows = lambda window=1, frames=config.frames: DemonstrationsDataModule(  # noqa: E731
-        demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed)
+    windows = lambda window=1, frames=config.frames, stride=1: DemonstrationsDataModule(  # noqa: E731
+        demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed,
+        stride=stride)
     if name == "linear":
         states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
         observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
@@ -170,8 +175,9 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
         cache = {} if cache is None else cache
         if (size, lr) not in cache:
             model = DeepKoopman(cnn())
-            cache[size, lr] = model, _fit(DeepKoopmanTraining(model, lr=lr), windows(window=config.window),
-                                          config.epochs)
+            stride = config.window if config.stride is None else config.stride
+            cache[size, lr] = model, _fit(DeepKoopmanTraining(model, lr=lr),
+                                          windows(window=config.window, stride=stride), config.epochs)
         model, seconds = cache[size, lr]
         if name == "deep-koopman":
             observer = DeepKoopmanObserver(model)

@@ -22,7 +22,7 @@ from p2t_torch.validation import check_int, check_number
 
 
 class TrajectoryWindows(Dataset):
-    """Every window of ``window + 1`` consecutive steps of every trajectory.
+    """The windows of ``window + 1`` consecutive steps of every trajectory, starting every ``stride`` steps.
 
     Args:
         states: ``(B, T, n)`` float; inputs: ``(B, T-1, m)`` float, or ``None`` (folded observers);
@@ -30,17 +30,20 @@ class TrajectoryWindows(Dataset):
         frames: images per step: ``C > 1`` serves each step's stack of the last ``C`` frames, ``(C p)``, the
             oldest first and the trajectory's first frame repeated before it has ``C`` (as
             :func:`~p2t_torch.pixels.stack_frames` and the policy); gathered per batch, never stored.
+        stride: steps between window starts (1: every window; ``window``: windows that share only their end
+            states, so each frame is encoded about once per epoch instead of ``window + 1`` times).
     """
 
     def __init__(self, states: torch.Tensor, inputs: torch.Tensor | None, images: torch.Tensor, window: int = 1,
-                 frames: int = 1):
+                 frames: int = 1, stride: int = 1):
         self.window = check_int(window, "window", low=1)
         self.frames = check_int(frames, "frames", low=1)
+        self.stride = check_int(stride, "stride", low=1)
         batch, horizon = states.shape[:2]
         if self.window > horizon - 1:
             raise OptionError(f"window: {window} steps do not fit trajectories of {horizon} samples")
         self.states, self.inputs, self.images = states, inputs, images
-        self.starts_per_trajectory = horizon - self.window
+        self.starts_per_trajectory = (horizon - self.window - 1) // self.stride + 1
         self.trajectories = batch
 
     def __len__(self) -> int:
@@ -48,7 +51,8 @@ class TrajectoryWindows(Dataset):
 
     def locate(self, index: int) -> tuple[int, int]:
         """``(trajectory, first step)`` of window ``index``."""
-        return divmod(index, self.starts_per_trajectory)
+        trajectory, position = divmod(index, self.starts_per_trajectory)
+        return trajectory, position * self.stride
 
     def __getitem__(self, index: int | list[int]) -> dict[str, torch.Tensor]:
         """One window, or a whole batch at once for a list of indices (one gather per array, stacked along a
@@ -72,7 +76,7 @@ class TrajectoryWindows(Dataset):
         return self.images[rows, stacked].flatten(-2)
 
     def _batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
-        trajectory, start = index // self.starts_per_trajectory, index % self.starts_per_trajectory
+        trajectory, start = index // self.starts_per_trajectory, (index % self.starts_per_trajectory) * self.stride
         steps = start.unsqueeze(1) + torch.arange(self.window + 1)  # (b, k+1)
         rows = trajectory.unsqueeze(1)
         batch = {"states": self.states[rows, steps], "images": self._frames(rows, steps)}
@@ -139,12 +143,13 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         batch_size: windows per batch; ``None``: every training window in one batch (full-batch descent).
         folded: no inputs (for folded observers).
         frames: images per step (``C > 1``: stacks of the last ``C``, for encoders of frame stacks).
+        stride: steps between window starts (see :class:`TrajectoryWindows`).
         seed: the split's and the shuffling's seed.
     """
 
     def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: int | float = 0.2,
                  window: int = 1, batch_size: int | None = 256, folded: bool = False, frames: int = 1, seed: int = 0,
-                 demonstrations: Demonstrations | None = None):
+                 demonstrations: Demonstrations | None = None, stride: int = 1):
         super().__init__()
         if (path is None) == (demonstrations is None):
             raise OptionError("path: give the demonstrations file (path) or the demonstrations, not both or neither")
@@ -155,6 +160,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         self.batch_size = None if batch_size is None else check_int(batch_size, "batch_size", low=1)
         self.folded = bool(folded)
         self.frames = check_int(frames, "frames", low=1)
+        self.stride = check_int(stride, "stride", low=1)
         self.seed = check_int(seed, "seed", low=0)
         self._demonstrations = demonstrations
         self.train_set: TrajectoryWindows | None = None
@@ -181,7 +187,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         part = demos.select(np.asarray(indices))
         inputs = None if self.folded else torch.from_numpy(part.commanded)
         return TrajectoryWindows(torch.from_numpy(part.estimates), inputs, torch.from_numpy(part.observation_codes()),
-                                 self.window, self.frames)
+                                 self.window, self.frames, self.stride)
 
     @property
     def num_train_samples(self) -> int:

@@ -140,6 +140,26 @@ def test_the_split_is_by_trajectory_and_windows_never_cross_them(tmp_path):
                                                                         for b in data.train_dataloader()]
 
 
+def test_strided_windows_start_every_stride_steps():
+    from train.datamodule import TrajectoryWindows
+
+    demos = _demonstrations()
+    states, images = torch.from_numpy(demos.estimates), torch.from_numpy(demos.observation_codes())
+    inputs = torch.from_numpy(demos.commanded)
+    strided = TrajectoryWindows(states, inputs, images, window=3, stride=3)  # 9 samples: windows at 0 and 3
+    assert len(strided) == 10 * 2 and strided.locate(3) == (1, 3)
+    batch = strided[list(range(len(strided)))]
+    assert batch["states"][:, 0, 1].tolist() == [0.0, 3.0] * 10  # first steps
+    for index in (0, 5, 19):
+        one = strided[index]
+        for key in ("states", "images", "inputs"):
+            assert torch.equal(one[key], batch[key][index])
+    assert len(TrajectoryWindows(states, inputs, images, window=3)) == 10 * 6  # stride 1: every window
+    assert len(TrajectoryWindows(states, inputs, images, window=2, stride=4)) == 10 * 2  # starts 0 and 4
+    with pytest.raises(OptionError, match="stride"):
+        TrajectoryWindows(states, inputs, images, window=3, stride=0)
+
+
 def test_bad_training_setups_are_named(tmp_path):
     with pytest.raises(OptionError, match="validation: holding out 4 of 4 trajectories leaves none"):
         split_trajectories(4, 4, 0)
