@@ -15,6 +15,7 @@ lrs:
 frames: 2
 features: 32
 window: 4
+stride: null
 test: 30
 validation: 10
 ridge: 0.01
