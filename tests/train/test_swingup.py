@@ -87,3 +87,5 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
         authors_lifting([(-1.0, 1.0)])
     with pytest.raises(OptionError, match="balance"):
         fit_observer("koopman-authors+balance", fake_demos(), 2, SwingUpConfig())
+    with pytest.raises(OptionError, match="reference"):
+        fit_observer("koopman-authors+dagger", fake_demos(), 2, SwingUpConfig())
