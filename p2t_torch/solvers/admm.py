@@ -30,6 +30,8 @@ import torch
 from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.ball_only import solve_ball_only
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
+from p2t_torch.solvers.eigen_admm import applies as eigen_basis_applies
+from p2t_torch.solvers.eigen_admm import solve_eigen_admm
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
@@ -140,26 +142,31 @@ class _ThetaStep:
         return s, gain_l
 
 
-def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int = 10,
+def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int | None = None,
                rho: float | None = None, relaxation: float = 1.8) -> RegressionSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
 
-    The warm start θ0 is the θ-step from zero with a tiny penalty (``1e-6`` of the mean squared pixel):
-    the ridge solution of the reduced problem, from the same factorisation machinery, so the pixel
-    Gram is built only once; ``ψ0 = prox(θ0)`` at the first ``ρ`` (soft-thresholded: over 24
-    sketched-image problems 11% fewer steps than the unthresholded start).
+    Wide, unconstrained problems without ridge, where it pays, go to
+    :func:`~p2t_torch.solvers.eigen_admm.solve_eigen_admm` (the same iteration in the eigenbasis of the
+    sample kernel, one pass over the pixels a step). The warm start θ0 is the θ-step from zero with a tiny
+    penalty (``1e-6`` of the mean squared pixel): the ridge solution of the reduced problem, from the same
+    factorisation machinery, so the pixel Gram is built only once; ``ψ0 = prox(θ0)`` at the first ``ρ``
+    (soft-thresholded: over 24 sketched-image problems 11% fewer steps than the unthresholded start).
 
     Args:
         rho: initial penalty; default ``l1 / mean|L_warm|`` (the soft threshold ``l1 / rho`` then sits at
             the typical size of a pixel gain), times ``sqrt(N / q)`` when there are more kept pixels ``q``
             than samples ``N``; adapted by residual balancing.
+        check_every: steps between duality-gap checks (and residual balancing); default 10, or
+            :data:`~p2t_torch.solvers.eigen_admm.CHECK_EVERY` on the eigenbasis path.
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
     if not problem.has_l1 and problem.constraint is None:
         return dataclasses.replace(solve_closed_form(problem), gap=0.0)
     if not problem.has_l1:  # exact reduction to S alone: n^2 variables
-        return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter, check_every=check_every)
+        return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter,
+                               check_every=10 if check_every is None else check_every)
     reduced = ReducedProblem(problem)
     pixels = problem.penalised_values()
     tiny = 1e-6 * reduced.pixels_sq_sum() / max(pixels.shape[1], 1) + 1e-12
@@ -169,6 +176,7 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
     # Blocks with their own L1 weights (a Koopman observer's dynamics beside its pixels) get one ρ each,
     # so that every block's soft threshold l1_b / ρ_b sits at its own coefficients' typical size.
     per_block = isinstance(problem.l1, torch.Tensor) and problem.constraint is None
+    scale_rows = rho is None  # a given rho is kept as is, on every row
     if rho is None:
         # Wide problems (more kept pixels q than samples N) start lower, by sqrt(N / q). Measured over six
         # wide problems (dense noisy frames, sketches, random sparse; q/N 2.3-23): 26% less time in all,
@@ -182,6 +190,11 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
             rho = wide * l1 / max(typical, 1e-12)
     elif per_block:
         rho = torch.full_like(problem.l1, float(rho))
+    if eigen_basis_applies(problem, reduced):  # wide and unconstrained: one pass a step (see eigen_admm)
+        base = rho if isinstance(rho, torch.Tensor) else pixels.new_full((pixels.shape[1],), float(rho))
+        return solve_eigen_admm(problem, reduced, start[1], base, tol=tol, max_iter=max_iter,
+                                check_every=check_every, relaxation=relaxation, scale_rows=scale_rows)
+    check_every = 10 if check_every is None else check_every
     theta_step = _ThetaStep(reduced, rho)
     psi = reduced.prox(*start, 1.0 / rho)  # ψ0 = prox(θ0), as if θ0 were a first θ-step with w = 0
     dual = tuple(torch.zeros_like(v) for v in psi)
