@@ -23,9 +23,11 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
+from benchmarks.fit_speed import cpu_model  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from p2t_torch import KoopmanObserver  # noqa: E402
 from p2t_torch.lifting import authors_lifting, paper_lifting  # noqa: E402
+from p2t_torch.solvers import admm  # noqa: E402
 from p2t_torch.synthetic import sketch_cartpole  # noqa: E402
 
 SECTION = "## Koopman fit on swing-up-sized data (`benchmarks/koopman_fit.py`)"
@@ -49,47 +51,70 @@ def swing_ups(trajectories: int, samples: int, seed: int = 0):
     return states, inputs, frames
 
 
-def time_fit(lifting, data, options, repeats):
+def time_fit(lifting, data, options, repeats, *, plain=False):
+    """Best-of-``repeats`` seconds of one fit and its report; ``plain`` keeps the plain sample-space ADMM
+    (the eigenbasis path switched off, as before it existed), for the side-by-side baseline."""
     best, observer = math.inf, None
-    for _ in range(repeats):
-        observer = KoopmanObserver(lifting=lifting, obs_dim=data[2].shape[-1], input_dim=1).double()
-        started = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            observer.fit(*data, **options)
-        best = min(best, time.perf_counter() - started)
-    return best, observer.fit_report
+    applies = admm.eigen_basis_applies
+    if plain:
+        admm.eigen_basis_applies = lambda *args, **kwargs: False
+    try:
+        for _ in range(repeats):
+            observer = KoopmanObserver(lifting=lifting, obs_dim=data[2].shape[-1], input_dim=1).double()
+            started = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                observer.fit(*data, **options)
+            best = min(best, time.perf_counter() - started)
+    finally:
+        admm.eigen_basis_applies = applies
+    return best, observer.fit_report, int((observer.L != 0).sum())
+
+
+def cpu_facts() -> str:
+    """The CPU, torch's vector capability and any MKL / oneDNN cap in the environment."""
+    caps = [f"{key}={os.environ[key]}" for key in ("MKL_ENABLE_INSTRUCTIONS", "ONEDNN_MAX_CPU_ISA")
+            if key in os.environ]
+    return (f"{cpu_model()}, torch CPU capability {torch.backends.cpu.get_cpu_capability()}"
+            + (f", capped by {' '.join(caps)}" if caps else ""))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--trajectories", type=int, default=20)
     parser.add_argument("--samples", type=int, default=90)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=2, help="best of this many, but for the plain ADMM")
+    parser.add_argument("--label", default="", help="appended to the section title (e.g. a capped CPU run)")
     args = parser.parse_args()
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     data = swing_ups(args.trajectories, args.samples)
     rows = []
     cases = [("authors (48)", authors_lifting, dict(ridge=1e-2)),
-             ("authors (48)", authors_lifting, dict(l1=2e-3, l1_dynamics=1e-3)),
              ("authors (48)", authors_lifting, dict(l1=2e-3)),
+             ("authors (48)", authors_lifting, dict(l1=2e-3, l1_dynamics=1e-3)),
              ("paper (56)", paper_lifting, dict(l1=2e-3, l1_dynamics=1e-3))]
     for label, make, options in cases:
-        seconds, report = time_fit(make(), data, options, args.repeats)
         described = ", ".join(f"{key}={value}" for key, value in options.items())
-        gap = "" if report.gap is None else f"{report.gap / max(report.objective, 1e-300):.1e}"
-        rows.append(f"| {label} | {described} | {report.solver} | {seconds:.2f} | {report.iterations} | {gap} | "
-                    f"{'yes' if report.converged else 'no'} |")
-        print(rows[-1], flush=True)
+        paths = [("closed form", False)] if "l1" not in options else [("plain ADMM", True), ("eigenbasis ADMM", False)]
+        baseline = None
+        for path, plain in paths:
+            seconds, report, nonzeros = time_fit(make(), data, options, 1 if plain else args.repeats, plain=plain)
+            baseline = seconds if plain else baseline
+            ratio = f"{baseline / seconds:.1f}x" if baseline is not None and not plain else ""
+            gap = "" if report.gap is None else f"{report.gap / max(report.objective, 1e-300):.1e}"
+            rows.append(f"| {label} | {described} | {path} | {seconds:.2f} | {ratio} | {report.iterations} | {gap} | "
+                        f"{'yes' if report.converged else 'no'} | {report.objective:.6f} | {nonzeros:,} |")
+            print(rows[-1], flush=True)
     samples = args.trajectories * (args.samples - 1)
-    lines = [f"`python benchmarks/koopman_fit.py` on {os.cpu_count()} cores (2 threads): {args.trajectories} "
-             f"sketched swing-ups x {args.samples} samples = {samples} regression rows, 125x160 8-bit frames, "
-             f"{report.kept_pixels} of 20,000 pixels varying (wide: the solve runs in the {samples}-sample space). "
-             "Time of `fit` (lifting, screening, assembly and solve), best of "
-             f"{args.repeats}; relative duality gap at the stop (tol 1e-3).", "",
-             "| lifting | options | solver | seconds | iterations | gap | converged |", "|---|---|---|---|---|---|---|",
-             *rows]
-    publish(SECTION, lines)
+    lines = [f"`python benchmarks/koopman_fit.py` on {os.cpu_count()} cores (2 threads, {cpu_facts()}): "
+             f"{args.trajectories} sketched swing-ups x {args.samples} samples = {samples} regression rows, 125x160 "
+             f"8-bit frames, {report.kept_pixels} of 20,000 pixels varying (wide: the solve runs in the "
+             f"{samples}-sample space). Time of `fit` (lifting, screening, assembly and solve): the plain ADMM "
+             f"(the eigenbasis path switched off) once, the others best of {args.repeats}; relative duality gap at "
+             "the stop (tol 1e-3); speed-up against the plain ADMM in the same run.", "",
+             "| lifting | options | solver path | seconds | speed-up | iterations | gap | converged | objective | "
+             "non-zero gains |", "|---|---|---|---|---|---|---|---|---|---|", *rows]
+    publish(SECTION + args.label, lines)
 
 
 if __name__ == "__main__":

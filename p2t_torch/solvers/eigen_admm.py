@@ -105,6 +105,7 @@ class _Rows:
         self.index, self.psi, self.w, self.image_psi, self.image_w, self.scale = (
             index, psi, w, image_psi, image_w, scale)
         self.residuals, self.gradients = list(residuals), list(gradients)  # the last checks' dual residuals
+        self.rho = self.threshold = self.values = self.targets = None  # formed on the next step
 
     def keep(self, mask: torch.Tensor) -> _Rows:
         return _Rows(self.index[mask], self.psi[mask], self.w[mask], self.image_psi[:, mask], self.image_w[:, mask],
@@ -188,24 +189,27 @@ def solve_eigen_admm(problem: RegressionProblem, reduced: ReducedProblem, start:
         rows = state
         check = iteration % check_every == 0 or iteration == max_iter
         fast = use_float32 and not check
-        rho = rows.scale * base_rho  # (k, q)
-        values = basis.values.unsqueeze(1) / rows.scale.mT  # Λ / s (N, k)
-        residual = (basis.targets[:, rows.index] - rows.image_psi + rows.image_w) / (1.0 + 2.0 * values)
+        if rows.rho is None:  # ρ and what depends on it change only at checks
+            rows.rho = rows.scale * base_rho  # (k, q)
+            rows.threshold = l1 / rows.rho
+            rows.values = basis.values.unsqueeze(1) / rows.scale.mT  # Λ / s (N, k)
+            rows.targets = basis.targets[:, rows.index]
+        rho, threshold, values = rows.rho, rows.threshold, rows.values
+        residual = (rows.targets - rows.image_psi + rows.image_w) / (1.0 + 2.0 * values)
         step = basis.back(residual, fast).div_(rho)  # (Ỹ^T e)^T / ρ
         image_theta = rows.image_psi - rows.image_w + 2.0 * values * residual
         if check:
             theta = (rows.psi - rows.w).add_(step, alpha=2.0)
             previous = rows.psi
         shifted = torch.add(rows.psi, rows.w, alpha=1.0 - alpha).add_(step, alpha=2.0 * alpha)  # αθ + (1-α)ψ + w
-        threshold = l1 / rho
-        w = torch.maximum(torch.minimum(shifted, threshold), -threshold)
+        w = torch.clamp(shifted, min=-threshold, max=threshold)
         psi = shifted.sub_(w)  # soft(shifted, l1 / ρ), and w = shifted - ψ
         image_new = basis.image(psi, fast)
         rows.image_w = rows.image_w + alpha * image_theta + (1.0 - alpha) * rows.image_psi - image_new
         rows.psi, rows.w, rows.image_psi = psi, w, image_new
         if not check:
             continue
-        targets = basis.targets[:, rows.index]
+        targets = rows.targets
         primal_rows = primal_value(psi, image_new, targets, l1)
         sample_residual = image_theta - targets
         dual_gradient = 2.0 * basis.back(sample_residual)
@@ -233,6 +237,8 @@ def solve_eigen_admm(problem: RegressionProblem, reduced: ReducedProblem, start:
         factor[dual_residual > 10.0 * primal_residual] = 0.25
         factor[changes[rows.index] >= 20] = 1.0  # finitely many changes: the fixed-ρ convergence applies
         changes[rows.index] += (factor != 1.0).long()
+        if bool((factor != 1.0).any()):
+            rows.rho = None
         rows.scale = rows.scale * factor.unsqueeze(1)
         rows.w = rows.w / factor.unsqueeze(1)
         rows.image_w = rows.image_w / factor.unsqueeze(0)
