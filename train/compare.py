@@ -10,7 +10,9 @@ Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``cn
 encoder + linear observer, end to end); ``virtual-sensor`` (the last frames → the state, the teacher's
 gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (CNN
 encoder to a latent with stable linear dynamics and a linear decoder) with the teacher's gain on its
-decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model).
+decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model); the same two with
+bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``, ``-bilinear-lqr``: the LQR
+of its linearisation at ``z = 0, u = 0``, which is ``(A, B)``).
 """
 
 from __future__ import annotations
@@ -40,7 +42,10 @@ from train.datamodule import DemonstrationsDataModule
 from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain
 from train.training import ObserverTraining
 
-STUDENTS = ("linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman", "deep-koopman-lqr")
+STUDENTS = ("linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman", "deep-koopman-lqr",
+            "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
+DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
+                "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
 DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
                 ("camera shift 2 px", (CameraShift(0, 2),)))
 # The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
@@ -138,7 +143,7 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
                   cache: dict | None = None) -> Trained:
     """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``.
 
-    ``cache`` keeps trained deep Koopman models by ``(size, lr)``: its two controllers share one model."""
+    ``cache`` keeps trained deep Koopman models by ``(size, lr, bilinear)``: each model's two controllers share it."""
     data = demos.select(range(size))
     gain = teacher_gain(env)
     height, width = env.observation_shape
@@ -171,15 +176,16 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
         policy = ClonedPolicy(cnn(), limit=FORCE_LIMIT)
         seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs)
         return Trained(policy, seconds, _count(policy), lr)
-    if name in ("deep-koopman", "deep-koopman-lqr"):
+    if name in DEEP_KOOPMAN:
+        bilinear, latent_lqr = DEEP_KOOPMAN[name]
         cache = {} if cache is None else cache
-        if (size, lr) not in cache:
-            model = DeepKoopman(cnn())
+        if (size, lr, bilinear) not in cache:
+            model = DeepKoopman(cnn(), bilinear=bilinear)
             stride = config.window if config.stride is None else config.stride
-            cache[size, lr] = model, _fit(DeepKoopmanTraining(model, lr=lr),
-                                          windows(window=config.window, stride=stride), config.epochs)
-        model, seconds = cache[size, lr]
-        if name == "deep-koopman":
+            cache[size, lr, bilinear] = model, _fit(DeepKoopmanTraining(model, lr=lr),
+                                                    windows(window=config.window, stride=stride), config.epochs)
+        model, seconds = cache[size, lr, bilinear]
+        if not latent_lqr:
             observer = DeepKoopmanObserver(model)
             return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
                            seconds, _count(model), lr)

@@ -73,8 +73,13 @@ def test_the_losses_decrease_on_a_tiny_batch():
     assert last < 0.7 * first
 
 
-def test_the_latent_lqr_of_a_known_linear_latent_model_is_dlqr():
-    model = DeepKoopman(FlattenEncoder(height=1, width=3), state_dim=2, input_dim=1).double()
+@pytest.mark.parametrize("bilinear", [False, True], ids=["linear", "bilinear"])
+def test_the_latent_lqr_of_a_known_linear_latent_model_is_dlqr(bilinear):
+    # A bilinear model's LQR is that of its linearisation at z = 0, u = 0: (A, B), whatever C is.
+    model = DeepKoopman(FlattenEncoder(height=1, width=3), state_dim=2, input_dim=1, bilinear=bilinear).double()
+    if bilinear:
+        with torch.no_grad():
+            model.C.copy_(torch.full((1, 3, 3), 0.3, dtype=torch.float64))
     a = torch.tensor([[0.9, 0.1, 0.0], [0.0, 0.8, 0.2], [0.1, 0.0, 0.7]], dtype=torch.float64)
     b = torch.tensor([[0.0], [0.5], [1.0]], dtype=torch.float64)
     d = torch.tensor([[1.0, 0.0, 0.5], [0.0, 1.0, -0.3]], dtype=torch.float64)
