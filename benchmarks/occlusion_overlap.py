@@ -34,19 +34,25 @@ SECTION = "## Which occluded rollouts fail (`benchmarks/occlusion_overlap.py`)"
 BINS = ((0.0, 0.0), (0.0, 0.05), (0.05, 0.15), (0.15, 1.0))
 
 
-def covered_shares(config, env, swept: np.ndarray) -> np.ndarray:
-    """Per test start: the share of ``swept`` pixels under that episode's occlusion rectangle."""
+def episode_patches(config, env, shape: tuple[int, int], margin: int = 0) -> list[np.ndarray]:
+    """Per test start: the mask ``shape`` of that episode's occlusion rectangles, grown by ``margin`` pixels."""
     starts, seeds = starts_and_seeds(config, "test", config.test)
-    shares = []
+    patches = []
     for start, seed in zip(starts, seeds, strict=True):
         with PixelCartPole(env, seed=seed) as cart:  # the first episode of this seed, as the closed loop's
             cart.reset(start)
             boxes = cart.pipeline._episode[0]["boxes"]
-        patch = np.zeros(swept.shape, dtype=bool)
+        patch = np.zeros(shape, dtype=bool)
         for top, left, height, width in boxes:
-            patch[top:top + height, left:left + width] = True
-        shares.append((patch & swept).sum() / max(int(swept.sum()), 1))
-    return np.array(shares)
+            patch[max(0, top - margin):top + height + margin, max(0, left - margin):left + width + margin] = True
+        patches.append(patch)
+    return patches
+
+
+def covered_shares(config, env, swept: np.ndarray) -> np.ndarray:
+    """Per test start: the share of ``swept`` pixels under that episode's occlusion rectangle."""
+    return np.array([(patch & swept).sum() / max(int(swept.sum()), 1)
+                     for patch in episode_patches(config, env, swept.shape)])
 
 
 def main() -> None:

@@ -9,6 +9,8 @@ students:
 - cloned-cnn
 - deep-koopman
 - deep-koopman-lqr
+- deep-koopman-bilinear
+- deep-koopman-bilinear-lqr
 epochs: 5
 lrs:
 - 0.001
