@@ -129,6 +129,9 @@ def dual_value(residual: torch.Tensor, gradient: torch.Tensor, targets: torch.Te
     smooth = residual.square().sum(0)
     alpha = torch.where(smooth > 0, -slope / (2.0 * smooth).clamp(min=1e-300), alpha_max)
     alpha = alpha.clamp(min=0.0).minimum(alpha_max)
+    # R = 0 (a row its regressors fit exactly, or a target that the free blocks explain): D = 0 for any α,
+    # and α = inf would give inf * 0.
+    alpha = torch.where(smooth > 0, alpha, torch.zeros_like(alpha))
     return -alpha * slope - alpha * alpha * smooth
 
 

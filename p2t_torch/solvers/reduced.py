@@ -239,7 +239,9 @@ class ReducedProblem:
             alpha_max = torch.where(grad_inf > 0, self.l1 / grad_inf.clamp(min=1e-300),
                                     torch.full_like(slope, math.inf))
         alpha = torch.where(smooth > 0, -slope / (2.0 * smooth).clamp(min=1e-300), alpha_max)
-        candidates = [alpha.clamp(min=0.0).minimum(alpha_max)]
+        # A row fitted exactly (zero residual, e.g. a target that is constant in the data) adds D_i = 0 at any
+        # alpha_i: take 0, since alpha_max = inf there would give inf * 0.
+        candidates = [torch.where(smooth > 0, alpha.clamp(min=0.0).minimum(alpha_max), torch.zeros_like(alpha))]
         if self.constrained:  # the ball term couples the components: also try one common alpha
             common = -(float(slope.sum()) + self.radius * float(torch.linalg.matrix_norm(
                 self.pull_back(grad_m), ord="nuc"))) / (2.0 * max(float(smooth.sum()), 1e-300))

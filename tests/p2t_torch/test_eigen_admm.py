@@ -106,3 +106,30 @@ def test_extrapolation_cancels_two_geometric_modes():
     residual, gradient = extrapolated(residuals, gradients)
     torch.testing.assert_close(residual, limit, rtol=0, atol=1e-5)
     torch.testing.assert_close(gradient, (2.0 * residual).mT, rtol=1e-9, atol=1e-9)
+
+
+def test_float64_steps_alone_reach_the_same_certified_optimum(monkeypatch, eigen_path_taken):
+    # STALL_CHECKS = 0 switches the float32 steps off at the first check: every step in float64.
+    states, inputs, images = _wide_data(seed=5)
+    fits = []
+    for stall in (eigen_admm.STALL_CHECKS, 0):
+        monkeypatch.setattr(eigen_admm, "STALL_CHECKS", stall)
+        observer = KoopmanObserver(lifting=_lifting(), obs_dim=60, input_dim=1).double()
+        fits.append(observer.fit(states, inputs, images, l1=2e-3, tol=1e-6, max_iter=200_000).fit_report)
+    assert len(eigen_path_taken) == 2 and all(report.converged for report in fits)
+    mixed, plain = fits
+    assert abs(mixed.objective - plain.objective) <= mixed.gap + plain.gap
+
+
+def test_rows_that_the_pixels_fit_exactly_stop_at_once(eigen_path_taken):
+    # Targets that are an exact sparse pixel combination for one row and zero for another: both still certify.
+    g = torch.Generator().manual_seed(6)
+    images = torch.rand(2, 12, 60, generator=g, **f64)
+    states = torch.zeros(2, 12, 2, **f64)
+    states[:, 1:, 0] = 3.0 * images[:, 1:, 7]  # x_{k+1} = 3 y_{k+1, 7}: one pixel, no dynamics
+    observer = LinearObserver(state_dim=2, obs_dim=60).double()
+    observer.fit(states, None, images, l1=1e-4, tol=1e-6, max_iter=200_000)
+    assert len(eigen_path_taken) == 1 and observer.fit_report.converged
+    gain = observer.L.detach()
+    assert float(gain[1].abs().max()) == 0.0  # the zero row: nothing to explain
+    assert float(gain[0, 7]) == pytest.approx(3.0, rel=1e-2)

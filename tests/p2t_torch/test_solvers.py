@@ -155,3 +155,16 @@ def test_pixel_or_sample_space_by_cost():
     assert ReducedProblem(problem).gram_ll is None and ReducedProblem(problem, space="pixel").gram_ll is not None
     with pytest.raises(OptionError, match="space: expected 'auto', 'pixel' or 'sample', found 'dual'"):
         ReducedProblem(problem, space="dual")
+
+
+@pytest.mark.parametrize("horizon", [12, 80], ids=["wide", "tall"])
+def test_a_state_the_data_never_move_still_certifies(horizon):
+    # The second state is 0 throughout: its row's residual is 0, and its dual term must be 0, not inf * 0.
+    g = torch.Generator().manual_seed(6)
+    images = torch.rand(2, horizon, 60, generator=g, dtype=torch.float64)
+    states = torch.zeros(2, horizon, 2, dtype=torch.float64)
+    states[:, 1:, 0] = 3.0 * images[:, 1:, 7]
+    observer = LinearObserver(state_dim=2, obs_dim=60).double()
+    observer.fit(states, None, images, l1=1e-4, ridge=1e-3, tol=1e-6, max_iter=20_000)  # ridge: the plain ADMM
+    assert observer.fit_report.converged and observer.fit_report.iterations < 1_000
+    assert float(observer.L.detach()[1].abs().max()) == 0.0
