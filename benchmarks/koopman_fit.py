@@ -21,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from benchmarks.fit_speed import cpu_model  # noqa: E402
@@ -49,6 +50,15 @@ def swing_ups(trajectories: int, samples: int, seed: int = 0):
     inputs = 3.0 * torch.sin(2 * math.pi * phase[:-1]).expand(trajectories, -1).unsqueeze(2) + 0.1 * noise(
         trajectories, samples - 1, 1)
     return states, inputs, frames
+
+
+def recorded_swing_ups(path: Path, trajectories: int):
+    """``(estimates, applied forces, frames uint8 (B, T, H*W))`` of the first ``trajectories`` recorded swing-ups
+    (a ``p2t swingup`` run's ``data/train.npz``)."""
+    saved = np.load(path)
+    frames = saved["images"][:trajectories]
+    return (torch.as_tensor(saved["estimates"][:trajectories]), torch.as_tensor(saved["applied"][:trajectories]),
+            torch.as_tensor(frames.reshape(*frames.shape[:2], -1)))
 
 
 def time_fit(lifting, data, options, repeats, *, plain=False):
@@ -85,36 +95,46 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=90)
     parser.add_argument("--repeats", type=int, default=2, help="best of this many, but for the plain ADMM")
     parser.add_argument("--label", default="", help="appended to the section title (e.g. a capped CPU run)")
+    parser.add_argument("--demonstrations", type=Path, default=None,
+                        help="fit the first --trajectories recorded swing-ups of this train.npz instead (its own "
+                             "section; the plain ADMM stops at 2,000 steps)")
     args = parser.parse_args()
     torch.set_num_threads(min(2, os.cpu_count() or 1))
-    data = swing_ups(args.trajectories, args.samples)
+    recorded = args.demonstrations is not None
+    data = recorded_swing_ups(args.demonstrations, args.trajectories) if recorded else swing_ups(
+        args.trajectories, args.samples)
     rows = []
     cases = [("authors (48)", authors_lifting, dict(ridge=1e-2)),
              ("authors (48)", authors_lifting, dict(l1=2e-3)),
              ("authors (48)", authors_lifting, dict(l1=2e-3, l1_dynamics=1e-3)),
-             ("paper (56)", paper_lifting, dict(l1=2e-3, l1_dynamics=1e-3))]
+             ("paper (56)", paper_lifting, dict(l1=2e-3, l1_dynamics=1e-3))][:3 if recorded else 4]
     for label, make, options in cases:
         described = ", ".join(f"{key}={value}" for key, value in options.items())
         paths = [("closed form", False)] if "l1" not in options else [("plain ADMM", True), ("eigenbasis ADMM", False)]
         baseline = None
         for path, plain in paths:
-            seconds, report, nonzeros = time_fit(make(), data, options, 1 if plain else args.repeats, plain=plain)
+            stop = {"max_iter": 2000} if recorded and plain else {}
+            seconds, report, nonzeros = time_fit(make(), data, {**options, **stop}, 1 if plain else args.repeats,
+                                                 plain=plain)
             baseline = seconds if plain else baseline
             ratio = f"{baseline / seconds:.1f}x" if baseline is not None and not plain else ""
             gap = "" if report.gap is None else f"{report.gap / max(report.objective, 1e-300):.1e}"
             rows.append(f"| {label} | {described} | {path} | {seconds:.2f} | {ratio} | {report.iterations} | {gap} | "
                         f"{'yes' if report.converged else 'no'} | {report.objective:.6f} | {nonzeros:,} |")
             print(rows[-1], flush=True)
-    samples = args.trajectories * (args.samples - 1)
-    lines = [f"`python benchmarks/koopman_fit.py` on {os.cpu_count()} cores (2 threads, {cpu_facts()}): "
-             f"{args.trajectories} sketched swing-ups x {args.samples} samples = {samples} regression rows, 125x160 "
+    samples = report.num_samples
+    what = (f"the first {args.trajectories} recorded swing-ups of `{args.demonstrations}` (the plain ADMM stopped at "
+            f"2,000 steps)" if recorded else f"{args.trajectories} sketched swing-ups x {args.samples} samples")
+    lines = [f"`python benchmarks/koopman_fit.py{' --demonstrations ' + str(args.demonstrations) if recorded else ''}` "
+             f"on {os.cpu_count()} cores (2 threads, {cpu_facts()}): "
+             f"{what} = {samples} regression rows, 125x160 "
              f"8-bit frames, {report.kept_pixels} of 20,000 pixels varying (wide: the solve runs in the "
              f"{samples}-sample space). Time of `fit` (lifting, screening, assembly and solve): the plain ADMM "
              f"(the eigenbasis path switched off) once, the others best of {args.repeats}; relative duality gap at "
              "the stop (tol 1e-3); speed-up against the plain ADMM in the same run.", "",
              "| lifting | options | solver path | seconds | speed-up | iterations | gap | converged | objective | "
              "non-zero gains |", "|---|---|---|---|---|---|---|---|---|---|", *rows]
-    publish(SECTION + args.label, lines)
+    publish(SECTION + (" on recorded swing-ups" if recorded else "") + args.label, lines)
 
 
 if __name__ == "__main__":
