@@ -22,9 +22,10 @@ sample-space ADMM (:mod:`~p2t_torch.solvers.admm`) makes two passes and two ``N 
 
 - a row whose gap has fallen below ``SHARE / n`` of the tolerance stops iterating (its best ``ψ`` and dual
   bound kept): rows are independent, and most converge in a third of the slowest row's steps;
-- the steps between checks run their two products in float32 (half the time); the check steps, and every
-  certificate, in float64. Only the tracked images ``ỹ(ψ), ỹ(w)`` drift by float32 rounding: a check's
-  primal value uses a float64 image of ``ψ``, and its dual bound holds for any residual. The float32 steps
+- the steps between checks (every ``CHECK_EVERY``) run their two products in float32 (half the time); the
+  check steps, and every certificate, in float64. Only the tracked images ``ỹ(ψ), ỹ(w)`` drift by float32
+  rounding: a check's primal value uses a float64 image of ``ψ``, and its dual bound holds for any
+  residual. The float32 steps
   stop if the gap stalls;
 - the dual bound also tries the extrapolated residual of the last checks (Massias et al. 2018).
 
@@ -42,7 +43,8 @@ import torch
 from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.reduced import ReducedProblem
 
-CHECK_EVERY = 25  # steps between certificates here: each check step runs in float64 and costs one more pass
+CHECK_EVERY = 50  # steps between checks: each runs in float64 and costs one more pass. Measured on the benchmark:
+# 25, 40, 50, 100 took 725, 560, 550, 600 steps with L1 on every block (fewer ρ changes), 600-640 on the pixels
 SHARE = 0.25  # a row stops once its gap is below SHARE / n of the tolerance (measured: 0.5 took 25% more steps)
 EXTRAPOLATION = 5  # residuals that the dual extrapolation combines
 STALL_CHECKS = 8  # checks without a 10% better gap after which the float32 steps are switched off
