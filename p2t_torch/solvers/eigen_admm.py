@@ -25,8 +25,7 @@ sample-space ADMM (:mod:`~p2t_torch.solvers.admm`) makes two passes and two ``N 
 - the steps between checks (every ``CHECK_EVERY``) run their two products in float32 (half the time); the
   check steps, and every certificate, in float64. Only the tracked images ``ỹ(ψ), ỹ(w)`` drift by float32
   rounding: a check's primal value uses a float64 image of ``ψ``, and its dual bound holds for any
-  residual. The float32 steps
-  stop if the gap stalls;
+  residual. The float32 steps stop if the gap stalls;
 - the dual bound also tries the extrapolated residual of the last checks (Massias et al. 2018).
 
 The stop is the same certificate as the other solvers': the sum over rows of the best primal value minus
