@@ -44,7 +44,7 @@ from p2t_torch.solvers.reduced import ReducedProblem
 
 CHECK_EVERY = 50  # steps between checks: each runs in float64 and costs one more pass. Measured on the benchmark:
 # 25, 40, 50, 100 took 725, 560, 550, 600 steps with L1 on every block (fewer ρ changes), 600-640 on the pixels
-SHARE = 0.25  # a row stops once its gap is below SHARE / n of the tolerance (measured: 0.5 took 25% more steps)
+SHARE = 0.25  # a row stops once its gap is below SHARE / n of the tolerance (measured: 0.5 took 20% more steps)
 EXTRAPOLATION = 5  # residuals that the dual extrapolation combines
 STALL_CHECKS = 8  # checks without a 10% better gap after which the float32 steps are switched off
 
