@@ -49,6 +49,17 @@ def episode_patches(config, env, shape: tuple[int, int], margin: int = 0) -> lis
     return patches
 
 
+def plain_paper_student(data: Path, size: int):
+    """``(config, demos, env, fit options, student)``: the robustness experiment's ``paper`` data (collected if
+    missing) and the plain closed form (ridge 1e-2) of its first ``size`` demonstrations."""
+    config = RobustnessConfig.preset("paper").experiment_config()
+    collect_training_data(config, data)
+    demos = load_training_data(data, config)
+    env = config.env_config()
+    fit = dict(size=size, variant="none", l1=0.0, ridge=1e-2, form=config.form, gain=teacher_gain(env))
+    return config, demos, env, fit, fit_student(demos, **fit)
+
+
 def covered_shares(config, env, swept: np.ndarray) -> np.ndarray:
     """Per test start: the share of ``swept`` pixels under that episode's occlusion rectangle."""
     return np.array([(patch & swept).sum() / max(int(swept.sum()), 1)
@@ -60,12 +71,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=150)
     parser.add_argument("--data", type=Path, default=Path("runs/robustness-paper/data/train.npz"))
     args = parser.parse_args()
-    config = RobustnessConfig.preset("paper").experiment_config()
-    collect_training_data(config, args.data)
-    demos = load_training_data(args.data, config)
-    env = config.env_config()
-    student = fit_student(demos, size=args.size, variant="none", l1=0.0, ridge=1e-2, form=config.form,
-                          gain=teacher_gain(env))
+    config, demos, env, _, student = plain_paper_student(args.data, args.size)
     swept = demos.images[:args.size].astype(np.float32).std(axis=(0, 1)) > 2.0
     gain = np.abs(student.observer.L.detach().numpy()).reshape(4, *swept.shape)
     on_swept = gain[1][swept].sum() / gain[1].sum()

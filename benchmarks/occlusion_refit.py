@@ -26,12 +26,10 @@ import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
-from benchmarks.occlusion_overlap import episode_patches  # noqa: E402
+from benchmarks.occlusion_overlap import episode_patches, plain_paper_student  # noqa: E402
 from envs.closed_loop import run_closed_loops  # noqa: E402
 from envs.image_ops import Occlusion  # noqa: E402
-from train.pipeline import (  # noqa: E402
-    collect_training_data, evaluate_student, fit_student, load_training_data, starts_and_seeds, teacher_gain)
-from train.robustness import RobustnessConfig  # noqa: E402
+from train.pipeline import evaluate_student, fit_student, starts_and_seeds  # noqa: E402
 # isort: on
 
 SECTION = "## Refitting without the occluded pixels (`benchmarks/occlusion_refit.py`)"
@@ -44,12 +42,7 @@ def main() -> None:
     parser.add_argument("--margin", type=int, default=6, help="pixels the patch is grown by (the blur's reach)")
     parser.add_argument("--data", type=Path, default=Path("runs/robustness-paper/data/train.npz"))
     args = parser.parse_args()
-    config = RobustnessConfig.preset("paper").experiment_config()
-    collect_training_data(config, args.data)
-    demos = load_training_data(args.data, config)
-    env = config.env_config()
-    fit = dict(size=args.size, variant="none", l1=0.0, ridge=1e-2, form=config.form, gain=teacher_gain(env))
-    plain = fit_student(demos, **fit)
+    config, demos, env, fit, plain = plain_paper_student(args.data, args.size)
     occluded = env.replace(image_ops=(Occlusion(args.area), *env.image_ops))
     success = evaluate_student(plain, config, purpose="test", env=occluded).score.success
     patches = episode_patches(config, occluded, tuple(env.observation_shape), margin=args.margin)
