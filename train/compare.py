@@ -6,13 +6,14 @@ the sweep's scoring. Rows: success, error median, training wall-clock, parameter
 (one image, a batch of 1,000), the frames of data used, and (at the largest size) success under the
 sweep's image disturbances.
 
-Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``cnn-linear`` (a small CNN
-encoder + linear observer, end to end); ``virtual-sensor`` (the last frames → the state, the teacher's
-gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (CNN
-encoder to a latent with stable linear dynamics and a linear decoder) with the teacher's gain on its
-decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model); the same two with
-bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``, ``-bilinear-lqr``: the LQR
-of its linearisation at ``z = 0, u = 0``, which is ``(A, B)``).
+Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``pooled-linear`` (a frozen
+preprocessing encoder, ``pooling x pooling`` area averaging, and the closed form on its features);
+``cnn-linear`` (a small CNN encoder + linear observer, end to end); ``virtual-sensor`` (the last frames →
+the state, the teacher's gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning);
+``deep-koopman`` (CNN encoder to a latent with stable linear dynamics and a linear decoder) with the
+teacher's gain on its decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model);
+the same two with bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``,
+``-bilinear-lqr``: the LQR of its linearisation at ``z = 0, u = 0``, which is ``(A, B)``).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from tqdm import tqdm
 
 from envs.closed_loop import run_closed_loops
 from envs.image_ops import CameraShift, Occlusion, PixelNoise
-from models import EncodedObserver, SmallCNN
+from models import EncodedObserver, PreprocessEncoder, SmallCNN
 from models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
 from p2t_torch import LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
@@ -42,8 +43,9 @@ from train.datamodule import DemonstrationsDataModule
 from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain
 from train.training import ObserverTraining
 
-STUDENTS = ("linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman", "deep-koopman-lqr",
-            "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
+STUDENTS = ("linear", "pooled-linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman",
+            "deep-koopman-lqr", "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
+CLOSED_FORMS = ("linear", "pooled-linear")  # fitted by one solve: no learning rate to choose
 DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
                 "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
 DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
@@ -62,6 +64,7 @@ class CompareConfig(ConfigFile):
         experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
         sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
         epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
+        pooling: the ``pooled-linear`` encoder's area-averaging factor (it must divide the frame's height and width).
         frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
             of the deep Koopman losses; stride: steps between those windows' starts (``None``: ``window``, so
             consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
@@ -75,6 +78,7 @@ class CompareConfig(ConfigFile):
     students: list[str] = field(default_factory=lambda: list(STUDENTS))
     epochs: int = 30
     lrs: list[float] = field(default_factory=lambda: [3e-4, 1e-3, 3e-3])
+    pooling: int = 5
     frames: int = 2
     features: int = 32
     window: int = 8
@@ -93,12 +97,15 @@ class CompareConfig(ConfigFile):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
             raise OptionError(f"lrs: expected positive learning rates, found {self.lrs!r}")
-        for name, low in (("epochs", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
+        for name, low in (("epochs", 1), ("pooling", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
                           ("validation", 1)):
             check_int(getattr(self, name), name, low=low)
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
-        self.experiment_config()
+        height, width = self.experiment_config().env_config().observation_shape
+        if height % self.pooling or width % self.pooling:
+            raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
+                              f"{height}x{width} frames")
 
     def experiment_config(self) -> ExperimentConfig:
         """The sweep's settings (camera, data, starts) with this comparison's sizes and counts."""
@@ -117,7 +124,7 @@ class CompareConfig(ConfigFile):
             return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10)
         if name == "tiny":
             return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
-                       window=4, robustness=False)
+                       window=4, pooling=4, robustness=False)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 
 
@@ -153,9 +160,14 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
     windows = lambda window=1, frames=config.frames, stride=1: DemonstrationsDataModule(  # noqa: E731
         demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed,
         stride=stride)
-    if name == "linear":
+    if name in CLOSED_FORMS:  # one solve, on the pixels or on a frozen encoder's features
         states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
-        observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
+        if name == "linear":
+            observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
+        else:
+            encoder = PreprocessEncoder(height=height, width=width, downsample=config.pooling)
+            observer = EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
+                                                               input_dim=1)).double()
         started = time.perf_counter()
         observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=config.ridge)
         return Trained(OutputFeedbackPolicy(observer, gain, limit=FORCE_LIMIT), time.perf_counter() - started,
@@ -245,7 +257,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
     for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
         if size > len(demos):
             raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
-        candidates = [None] if name == "linear" else list(config.lrs)
+        candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
         best, best_validation = None, -1.0
         for lr in candidates:
             trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache)

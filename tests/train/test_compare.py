@@ -26,6 +26,7 @@ def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, 
     ({"epochs": 0}, "epochs: expected an int >= 1"),
     ({"lrs": []}, "lrs: expected positive learning rates"),
     ({"stride": 0}, "stride: expected an int >= 1"),
+    ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
     ({"baseline": "x"}, "config: unknown setting(s) ['baseline']"),
 ])
 def test_bad_compare_settings_end_in_one_line(tmp_path, capsys, settings, message):
