@@ -79,7 +79,7 @@ class ExperimentConfig(ConfigFile):
         seed: base of every seed (training, validation and test starts are drawn from distinct seeds).
         robustness: run the robustness table on the largest size's unconstrained observer.
         selection: how a cell's L1 weight is chosen on the validation starts: ``"best"`` (the highest
-            success, then the lower median error) or ``"sparsest"`` (the fewest non-zero gains among the
+            success; ties go to the smaller L1 weight) or ``"sparsest"`` (the fewest non-zero gains among the
             weights whose success is within ``sparsity_margin`` of the best; ties as ``"best"``). Either
             way the run also records the sparsest candidate, and the report shows its heat maps.
         sparsity_margin: that margin, as a fraction of the validation starts (0.05: 5 points).

@@ -64,11 +64,15 @@ def prepare_run(config: ExperimentConfig, out: Path) -> Path:
 def pick_candidate(candidates: list[dict], selection: str = "best", margin: float = 0.0) -> int:
     """The index of the chosen candidate, each ``{"success_rate", "error_median", "nonzeros"}`` on validation.
 
-    ``"best"``: the highest success, then the lower median error (the first on a full tie). ``"sparsest"``: the
-    fewest non-zero gains among those whose success is at least the best's minus ``margin``, then as ``"best"``.
+    ``"best"``: the highest success; ties go to the smaller ``l1`` (the fit nearest the plain least squares).
+    ``"sparsest"``: the fewest non-zero gains among those whose success is at least the best's minus ``margin``,
+    then as ``"best"``. Ties do not go to the lower median error: a ridge moved by one part in a million moves a
+    candidate's validation median by up to 18%, more than the candidates differ, and flipped the choice at 40 and
+    80 demonstrations; the smaller ``l1`` chose the same weight in every bootstrap draw of the validation starts
+    (``benchmarks/selection_stability.py``).
     """
     def merit(i: int) -> tuple[float, float]:
-        return candidates[i]["success_rate"], -candidates[i]["error_median"]
+        return candidates[i]["success_rate"], -candidates[i]["l1"]
 
     indices = range(len(candidates))
     if selection == "best":

@@ -9,20 +9,25 @@ from train.gain_reading import gain_shares, pixel_roles
 from train.sweep import pick_candidate
 
 
-def candidate(rate, error, nonzeros):
-    return {"success_rate": rate, "error_median": error, "nonzeros": nonzeros}
+def candidate(rate, error, nonzeros, l1=0.0):
+    return {"success_rate": rate, "error_median": error, "nonzeros": nonzeros, "l1": l1}
 
 
 def test_best_and_sparsest_within_the_margin():
-    candidates = [candidate(1.0, 0.05, 20000), candidate(0.95, 0.04, 3000), candidate(0.95, 0.03, 1500),
-                  candidate(0.80, 0.02, 100)]
+    candidates = [candidate(1.0, 0.05, 20000, 0.0), candidate(0.95, 0.04, 3000, 1e-4),
+                  candidate(0.95, 0.03, 1500, 1e-3), candidate(0.80, 0.02, 100, 1e-2)]
     assert pick_candidate(candidates, "best") == 0
     assert pick_candidate(candidates, "sparsest", 0.05) == 2  # 100 gains are 20 points below the best
     assert pick_candidate(candidates, "sparsest", 0.0) == 0
     assert pick_candidate(candidates, "sparsest", 0.2) == 3
-    tied = [candidate(0.9, 0.05, 50), candidate(0.9, 0.03, 50)]
-    assert pick_candidate(tied, "sparsest", 0.0) == 1  # equal sparsity: the lower median error
-    assert pick_candidate([candidate(0.9, 0.05, 10), candidate(0.9, 0.05, 10)], "best") == 0  # full tie: first
+    tied = [candidate(0.9, 0.03, 50, 1e-3), candidate(0.9, 0.05, 50, 1e-4)]
+    assert pick_candidate(tied, "sparsest", 0.0) == 1  # equal sparsity: the smaller l1
+
+
+def test_best_breaks_ties_on_the_smaller_l1_not_on_the_error_median():
+    tied = [candidate(1.0, 0.0697, 956, 1e-3), candidate(1.0, 0.0725, 8544, 0.0), candidate(0.95, 0.01, 7489, 1e-5)]
+    assert pick_candidate(tied, "best") == 1  # the 80-demonstration tie that chose 1e-3 on its median
+    assert pick_candidate(tied, "sparsest", 0.0) == 0
 
 
 def fake_render(state):
