@@ -8,7 +8,7 @@
     p2t report   --out DIR                      (re)write DIR/report.md from DIR/metrics.json
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
     p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
-    p2t compare  --out DIR [--preset main]      the linear observer against deep baselines, report
+    p2t compare  --out DIR [--preset main|search]  the linear observer against deep baselines, report
     p2t robustness --out DIR [--preset main]    plain against robust (marginalised) observers, report
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
            sweep_presets)
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"), sweep_presets)
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
-    common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"))
+    common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"),
+           ("paper", "main", "search", "tiny"))  # train.compare.COMPARE_PRESETS (imported lazily)
     common(commands.add_parser("robustness", help="the plain observer against robust (marginalised) fits under "
                                                   "occlusion, noise and camera shift, report"))
     commands.add_parser("train", help="train an observer by gradient descent: p2t train --config FILE.yaml "

@@ -45,6 +45,7 @@ from train.training import ObserverTraining
 
 STUDENTS = ("linear", "pooled-linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman",
             "deep-koopman-lqr", "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
+COMPARE_PRESETS = ("paper", "main", "search", "tiny")
 CLOSED_FORMS = ("linear", "pooled-linear")  # fitted by one solve: no learning rate to choose
 DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
                 "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
@@ -122,10 +123,15 @@ class CompareConfig(ConfigFile):
             # 40 demonstrations only, 5 epochs and 4-step windows: what fits ~15 minutes on 2 cores (measured:
             # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
             return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10)
+        if name == "search":
+            # main's data and starts, a fairer budget: three learning rates chosen on the validation starts and 3x
+            # the epochs (about an hour on 2 cores)
+            return cls(experiment="main", sizes=[40], epochs=15, lrs=[3e-4, 1e-3, 3e-3], window=4, test=30,
+                       validation=10)
         if name == "tiny":
             return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
                        window=4, pooling=4, robustness=False)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of {list(COMPARE_PRESETS)}")
 
 
 @dataclass

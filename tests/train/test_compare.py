@@ -5,8 +5,8 @@ import json
 import pytest
 import yaml
 
-from train.cli import main
-from train.compare import STUDENTS, CompareConfig
+from train.cli import build_parser, main
+from train.compare import COMPARE_PRESETS, STUDENTS, CompareConfig
 
 
 def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, capsys):
@@ -40,5 +40,9 @@ def test_bad_compare_settings_end_in_one_line(tmp_path, capsys, settings, messag
 def test_presets_and_their_experiment():
     assert CompareConfig.preset("main").experiment_config().test == 30
     assert CompareConfig.preset("paper").sizes == [10, 20, 40, 80, 150]
+    search = CompareConfig.preset("search")
+    assert len(search.lrs) == 3 and search.epochs > CompareConfig.preset("main").epochs
     with pytest.raises(Exception, match="preset: unknown preset 'huge'"):
         CompareConfig.preset("huge")
+    for name in COMPARE_PRESETS:  # the CLI offers every preset
+        assert build_parser().parse_args(["compare", "--preset", name]).preset == name
