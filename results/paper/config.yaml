@@ -39,3 +39,6 @@ box_scale: 0.6
 workers: 2
 seed: 0
 robustness: true
+selection: best
+sparsity_margin: 0.05
+noise_std: 0.0
