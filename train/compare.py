@@ -264,16 +264,18 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
         if size > len(demos):
             raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
         candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
-        best, best_validation = None, -1.0
+        best, best_validation, by_lr = None, -1.0, {}
         for lr in candidates:
             trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache)
             validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
                           if len(candidates) > 1 else 0.0)
-            if validation > best_validation:
+            if len(candidates) > 1:
+                by_lr[str(lr)] = validation
+            if validation > best_validation:  # ties keep the first rate
                 best, best_validation = trained, validation
         test = closed_loops(best.policy, experiment, "test")
         row = {"student": name, "size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
-               "lr": best.lr, "train_seconds": best.seconds, "parameters": best.parameters,
+               "lr": best.lr, "validation_by_lr": by_lr, "train_seconds": best.seconds, "parameters": best.parameters,
                "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
                "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3), "test": test}
         if config.robustness and size == max(config.sizes):

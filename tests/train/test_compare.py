@@ -16,9 +16,22 @@ def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, 
     assert [row["student"] for row in metrics["rows"]] == list(STUDENTS)
     for row in metrics["rows"]:
         assert row["test"]["rollouts"] == 2 and row["parameters"] > 0 and row["latency_one_ms"] > 0
+        assert row["validation_by_lr"] == {}  # one rate (or a closed form): nothing to choose on validation
     report = (out / "report.md").read_text()
     assert "| linear | 3 |" in report and "deep-koopman-lqr" in report and (out / "plots" / "compare.png").is_file()
     assert "linear at 3:" in capsys.readouterr().out
+
+
+def test_each_learning_rate_is_scored_on_validation_and_the_best_kept(tmp_path):
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "lrs": [1e-3, 3e-3], "robustness": False}))
+    assert main(["compare", "--preset", "tiny", "--out", str(tmp_path / "run"), "--config", str(path), "--quiet"]) == 0
+    linear, cloned = json.loads((tmp_path / "run" / "metrics.json").read_text())["rows"]
+    assert linear["validation_by_lr"] == {} and linear["lr"] is None
+    rates = cloned["validation_by_lr"]
+    assert set(rates) == {"0.001", "0.003"} and all(0 <= v <= 1 for v in rates.values())
+    assert rates[str(cloned["lr"])] == max(rates.values())  # ties keep the first rate
+    assert cloned["lr"] == 1e-3 or rates["0.003"] > rates["0.001"]
 
 
 @pytest.mark.parametrize("settings,message", [
