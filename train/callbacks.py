@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import copy
+import time
+from collections.abc import Callable
+
 import pytorch_lightning as pl
 import torch
+from torch import nn
 
 from envs.closed_loop import run_closed_loop
 from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch import OutputFeedbackPolicy
+from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
 from train.config import ExperimentConfig
 from train.pipeline import FORCE_LIMIT, starts_and_seeds, teacher_gain
@@ -55,4 +61,58 @@ class ClosedLoopValidation(pl.Callback):
         return float(summary["success_rate"]), float(summary["error_median"])
 
 
-__all__ = ["ClosedLoopValidation"]
+class BestEpochOnValidation(pl.Callback):
+    """Keep, for each controller, the weights of the epoch it closed the loop best on the validation starts.
+
+    Every ``every_n_epochs`` training epochs and after the last one, each controller is built from ``model``'s
+    current weights, ``controllers[name](model) -> policy``, and scored, ``score(policy) -> float`` (the
+    fraction of validation starts held). A copy of the weights is kept at each controller's best score; ties
+    keep the earlier epoch. :meth:`best_model` returns a copy of ``model`` with them.
+
+    Attributes:
+        history: ``{name: [(epoch, score), ...]}``, epochs counted from 1.
+        seconds: wall-clock spent building and scoring, to subtract from the training time.
+    """
+
+    def __init__(self, model: nn.Module, controllers: dict[str, Callable[[nn.Module], object]],
+                 score: Callable[[object], float], every_n_epochs: int):
+        if not controllers:
+            raise OptionError("controllers: expected at least one controller to score")
+        self.model, self.controllers, self.score = model, dict(controllers), score
+        self.every_n_epochs = check_int(every_n_epochs, "every_n_epochs", low=1)
+        self.history: dict[str, list[tuple[int, float]]] = {name: [] for name in self.controllers}
+        self.best: dict[str, tuple[int, float, dict]] = {}
+        self.seconds = 0.0
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        epoch = trainer.current_epoch + 1
+        if epoch % self.every_n_epochs and epoch != trainer.max_epochs:
+            return
+        started = time.perf_counter()
+        was_training = self.model.training
+        self.model.eval()
+        with torch.no_grad():
+            for name, build in self.controllers.items():
+                value = float(self.score(build(self.model)))
+                self.history[name].append((epoch, value))
+                if name not in self.best or value > self.best[name][1]:
+                    self.best[name] = (epoch, value, copy.deepcopy(self.model.state_dict()))
+        self.model.train(was_training)
+        self.seconds += time.perf_counter() - started
+
+    def best_epoch(self, name: str) -> tuple[int, float]:
+        """``(epoch, score)`` of controller ``name``'s best check."""
+        if name not in self.best:
+            raise OptionError(f"name: no check of controller {name!r} yet; scored: {sorted(self.best)}")
+        epoch, value, _ = self.best[name]
+        return epoch, value
+
+    def best_model(self, name: str) -> nn.Module:
+        """A copy of ``model`` holding the weights of controller ``name``'s best epoch."""
+        self.best_epoch(name)
+        model = copy.deepcopy(self.model)
+        model.load_state_dict(self.best[name][2])
+        return model
+
+
+__all__ = ["BestEpochOnValidation", "ClosedLoopValidation"]

@@ -38,6 +38,7 @@ from p2t_torch import LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
 from train.baselines import CloningTraining, DeepKoopmanTraining
+from train.callbacks import BestEpochOnValidation
 from train.config import ConfigFile, ExperimentConfig
 from train.datamodule import DemonstrationsDataModule
 from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain
@@ -71,6 +72,9 @@ class CompareConfig(ConfigFile):
             consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
         test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
         robustness: success under :data:`DISTURBANCES` at the largest size.
+        checkpoint_every: 0 keeps each learned student's last epoch; ``k > 0`` closes its loop on the validation
+            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights, ties to the earlier
+            (:class:`~train.callbacks.BestEpochOnValidation`); that check's success is also what chooses the rate.
     """
 
     env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
@@ -88,6 +92,7 @@ class CompareConfig(ConfigFile):
     validation: int = 20
     ridge: float = 1e-2
     robustness: bool = True
+    checkpoint_every: int = 0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -103,6 +108,7 @@ class CompareConfig(ConfigFile):
             check_int(getattr(self, name), name, low=low)
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
+        check_int(self.checkpoint_every, "checkpoint_every", low=0)
         height, width = self.experiment_config().env_config().observation_shape
         if height % self.pooling or width % self.pooling:
             raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
@@ -124,10 +130,10 @@ class CompareConfig(ConfigFile):
             # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
             return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10)
         if name == "search":
-            # main's data and starts, a fairer budget: three learning rates chosen on the validation starts and 3x
-            # the epochs (about an hour on 2 cores)
+            # main's data and starts, a fairer budget: three learning rates and the epoch (checked every 3)
+            # chosen on the validation starts, 3x main's epochs (about an hour on 2 cores)
             return cls(experiment="main", sizes=[40], epochs=15, lrs=[3e-4, 1e-3, 3e-3], window=4, test=30,
-                       validation=10)
+                       validation=10, checkpoint_every=3)
         if name == "tiny":
             return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
                        window=4, pooling=4, robustness=False)
@@ -136,27 +142,45 @@ class CompareConfig(ConfigFile):
 
 @dataclass
 class Trained:
-    """A trained student: its closed-loop policy, training seconds and parameter count."""
+    """A trained student: its closed-loop policy, training seconds and parameter count; with epoch checks, the
+    kept epoch, its validation success and every check's ``{epoch: success}``."""
 
     policy: torch.nn.Module
     seconds: float
     parameters: int
     lr: float | None = None
+    epoch: int | None = None
+    validation: float | None = None
+    validation_by_epoch: dict = field(default_factory=dict)
 
 
-def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int) -> float:
+def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int,
+         check: BestEpochOnValidation | None = None) -> float:
+    """Train; the seconds of training, without the epoch checks' closed loops."""
     trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
+                         enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+                         callbacks=[check] if check is not None else [])
     started = time.perf_counter()
     trainer.fit(module, data)
-    return time.perf_counter() - started
+    return time.perf_counter() - started - (check.seconds if check is not None else 0.0)
+
+
+def _trained(name: str, model: torch.nn.Module, build, seconds: float, parameters: int, lr: float,
+             check: BestEpochOnValidation | None) -> Trained:
+    """The student ``name`` from ``build(model)``, at its best checked epoch when there is a ``check``."""
+    if check is None:
+        return Trained(build(model), seconds, parameters, lr)
+    epoch, validation = check.best_epoch(name)
+    return Trained(build(check.best_model(name)), seconds, parameters, lr, epoch, validation,
+                   {str(e): v for e, v in check.history[name]})
 
 
 def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float,
-                  cache: dict | None = None) -> Trained:
+                  cache: dict | None = None, score=None) -> Trained:
     """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``.
 
-    ``cache`` keeps trained deep Koopman models by ``(size, lr, bilinear)``: each model's two controllers share it."""
+    ``cache`` keeps trained deep Koopman models by ``(size, lr, bilinear)``: each model's two controllers share it.
+    ``score(policy) -> float`` (validation success) checks the epochs when ``config.checkpoint_every > 0``."""
     data = demos.select(range(size))
     gain = teacher_gain(env)
     height, width = env.observation_shape
@@ -178,6 +202,11 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
         observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=config.ridge)
         return Trained(OutputFeedbackPolicy(observer, gain, limit=FORCE_LIMIT), time.perf_counter() - started,
                        _count(observer))
+    checking = config.checkpoint_every > 0 and score is not None
+    check_for = lambda model, controllers: (  # noqa: E731
+        BestEpochOnValidation(model, controllers, score, config.checkpoint_every) if checking else None)
+    on_state = lambda observer: OutputFeedbackPolicy(  # noqa: E731  (the teacher's gain on the estimate)
+        observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT)
     if name in ("cnn-linear", "virtual-sensor"):
         if name == "cnn-linear":  # the observer recursion on one frame's CNN features
             frames = 1
@@ -187,30 +216,40 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
             frames = config.frames
             observer = VirtualSensor(cnn())
         ridge = config.ridge if name == "cnn-linear" else 0.0  # the sensor has no pixel gain L
-        seconds = _fit(ObserverTraining(observer, ridge=ridge, lr=lr), windows(frames=frames), config.epochs)
-        return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
-                       seconds, _count(observer), lr)
+        check = check_for(observer, {name: on_state})
+        seconds = _fit(ObserverTraining(observer, ridge=ridge, lr=lr), windows(frames=frames), config.epochs, check)
+        return _trained(name, observer, on_state, seconds, _count(observer), lr, check)
     if name == "cloned-cnn":
         policy = ClonedPolicy(cnn(), limit=FORCE_LIMIT)
-        seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs)
-        return Trained(policy, seconds, _count(policy), lr)
+        check = check_for(policy, {name: lambda model: model})
+        seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs, check)
+        return _trained(name, policy, lambda model: model, seconds, _count(policy), lr, check)
     if name in DEEP_KOOPMAN:
-        bilinear, latent_lqr = DEEP_KOOPMAN[name]
+        bilinear, _ = DEEP_KOOPMAN[name]
         cache = {} if cache is None else cache
         if (size, lr, bilinear) not in cache:
             model = DeepKoopman(cnn(), bilinear=bilinear)
             stride = config.window if config.stride is None else config.stride
-            cache[size, lr, bilinear] = model, _fit(DeepKoopmanTraining(model, lr=lr),
-                                                    windows(window=config.window, stride=stride), config.epochs)
-        model, seconds = cache[size, lr, bilinear]
-        if not latent_lqr:
-            observer = DeepKoopmanObserver(model)
-            return Trained(OutputFeedbackPolicy(observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT),
-                           seconds, _count(model), lr)
-        q, r = LQR_WEIGHTS
-        latent_gain = model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]]))
-        return Trained(LatentLQRPolicy(model, latent_gain, limit=FORCE_LIMIT), seconds, _count(model), lr)
+            check = check_for(model, {other: _koopman_controller(other, on_state)
+                                      for other, (shared, _) in DEEP_KOOPMAN.items()
+                                      if shared == bilinear and (other in config.students or other == name)})
+            cache[size, lr, bilinear] = model, check, _fit(
+                DeepKoopmanTraining(model, lr=lr), windows(window=config.window, stride=stride), config.epochs, check)
+        model, check, seconds = cache[size, lr, bilinear]
+        return _trained(name, model, _koopman_controller(name, on_state), seconds, _count(model), lr, check)
     raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+
+
+def _koopman_controller(name: str, on_state):
+    """``model -> policy`` for a deep Koopman student: the teacher's gain on the decoded state, or the latent LQR."""
+    if not DEEP_KOOPMAN[name][1]:
+        return lambda model: on_state(DeepKoopmanObserver(model))
+
+    def latent_lqr(model: DeepKoopman) -> LatentLQRPolicy:
+        q, r = LQR_WEIGHTS
+        return LatentLQRPolicy(model, model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]])),
+                               limit=FORCE_LIMIT)
+    return latent_lqr
 
 
 def _count(module: torch.nn.Module) -> int:
@@ -258,6 +297,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
     else:
         demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
     pixels = env.observation_shape[0] * env.observation_shape[1]
+    score = lambda policy: closed_loops(policy, experiment, "validation")["success_rate"]  # noqa: E731
     rows, cache = [], {}
     jobs = [(size, name) for size in config.sizes for name in config.students]
     for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
@@ -266,16 +306,20 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
         candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
         best, best_validation, by_lr = None, -1.0, {}
         for lr in candidates:
-            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache)
-            validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
-                          if len(candidates) > 1 else 0.0)
-            if len(candidates) > 1:
+            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache, score)
+            validation = trained.validation
+            if validation is None:
+                validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
+                              if len(candidates) > 1 else 0.0)
+            if len(candidates) > 1 or trained.validation is not None:
                 by_lr[str(lr)] = validation
             if validation > best_validation:  # ties keep the first rate
                 best, best_validation = trained, validation
         test = closed_loops(best.policy, experiment, "test")
         row = {"student": name, "size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
-               "lr": best.lr, "validation_by_lr": by_lr, "train_seconds": best.seconds, "parameters": best.parameters,
+               "lr": best.lr, "validation_by_lr": by_lr, "epoch": best.epoch,
+               "validation_by_epoch": best.validation_by_epoch, "train_seconds": best.seconds,
+               "parameters": best.parameters,
                "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
                "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3), "test": test}
         if config.robustness and size == max(config.sizes):
@@ -315,17 +359,21 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     test = metrics["test_starts"]
     lines = [f"# Closed-form linear observer against deep baselines ({config.experiment} data)", "",
              f"Every student learns from the same demonstrations; learning rates chosen on {config.validation} "
-             f"validation starts; success over the same {test} test starts, scored as the sweep. "
+             "validation starts" + (f" (and the epoch, checked every {config.checkpoint_every})"
+                                    if config.checkpoint_every else "") +
+             f"; success over the same {test} test starts, scored as the sweep. "
              f"Pixel RL for reference (literature, not run): DrQ-v2 needs ~{metrics['pixel_rl_frames']:,} frames "
              "of interaction to balance dm-control's cart-pole.", "",
              "| student | demos | frames of data | success | error median | train (s) | parameters | "
-             "latency 1 image (ms) | latency 1,000 (ms) | lr |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "latency 1 image (ms) | latency 1,000 (ms) | lr | epoch |", "|---|---|---|---|---|---|---|---|---|---|"
+             "---|"]
     for row in rows:
         t = row["test"]
         lines.append(f"| {row['student']} | {row['size']} | {row['frames_of_data']:,} | "
                      f"{t['successes']}/{t['rollouts']} | {t['error_median']:.3f} | {row['train_seconds']:.1f} | "
                      f"{row['parameters']:,} | "
-                     f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} |")
+                     f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} | "
+                     f"{row.get('epoch') or '–'} |")
     robust = [row for row in rows if "robustness" in row]
     if robust:
         labels = [label for label, _ in DISTURBANCES]

@@ -39,6 +39,7 @@ def test_each_learning_rate_is_scored_on_validation_and_the_best_kept(tmp_path):
     ({"epochs": 0}, "epochs: expected an int >= 1"),
     ({"lrs": []}, "lrs: expected positive learning rates"),
     ({"stride": 0}, "stride: expected an int >= 1"),
+    ({"checkpoint_every": -1}, "checkpoint_every: expected an int >= 0"),
     ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
     ({"baseline": "x"}, "config: unknown setting(s) ['baseline']"),
 ])
@@ -54,8 +55,23 @@ def test_presets_and_their_experiment():
     assert CompareConfig.preset("main").experiment_config().test == 30
     assert CompareConfig.preset("paper").sizes == [10, 20, 40, 80, 150]
     search = CompareConfig.preset("search")
-    assert len(search.lrs) == 3 and search.epochs > CompareConfig.preset("main").epochs
+    assert len(search.lrs) == 3 and search.epochs > CompareConfig.preset("main").epochs and search.checkpoint_every == 3
     with pytest.raises(Exception, match="preset: unknown preset 'huge'"):
         CompareConfig.preset("huge")
     for name in COMPARE_PRESETS:  # the CLI offers every preset
         assert build_parser().parse_args(["compare", "--preset", name]).preset == name
+
+
+def test_epoch_checks_keep_each_students_best_epoch_and_choose_the_rate_by_it(tmp_path):
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn", "deep-koopman", "deep-koopman-lqr"],
+                                    "lrs": [1e-3, 3e-3], "epochs": 2, "checkpoint_every": 1, "robustness": False}))
+    assert main(["compare", "--preset", "tiny", "--out", str(tmp_path / "run"), "--config", str(path), "--quiet"]) == 0
+    rows = json.loads((tmp_path / "run" / "metrics.json").read_text())["rows"]
+    assert rows[0]["epoch"] is None and rows[0]["validation_by_epoch"] == {}  # a closed form has no epochs
+    for row in rows[1:]:
+        by_epoch, by_lr = row["validation_by_epoch"], row["validation_by_lr"]
+        assert set(by_epoch) == {"1", "2"} and set(by_lr) == {"0.001", "0.003"}
+        assert by_epoch[str(row["epoch"])] == max(by_epoch.values()) == by_lr[str(row["lr"])] == max(by_lr.values())
+        assert row["epoch"] == 1 or by_epoch["2"] > by_epoch["1"]  # ties keep the earlier epoch
+    assert "| epoch |" in (tmp_path / "run" / "report.md").read_text()
