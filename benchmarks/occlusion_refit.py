@@ -8,6 +8,15 @@ with those pixels held constant in every demonstration (so its gains there are 0
 rerun with that observer. Its successes bound from above what an occlusion-aware linear read-out (detect
 the patch, re-solve the gain on the visible pixels) can rescue.
 
+A second oracle keeps the observer and fills the hidden pixels instead: every frame, the pixels under the
+(grown) rectangle are replaced by a clean render of the cart-pole at the observer's one-step prediction of
+the position, ``(x̂, θ̂) + dt (x̂', θ̂')``, which is what a Kalman filter does with a missing measurement (zero
+innovation) given a perfect image model. All test starts are rerun this way.
+
+A third line asks whether the cart's motion alone carries the pole's angle, as it does in the linearised
+model (the cart's position alone makes it observable): the paper's LQG teacher on the clean plant from the
+same test starts, its pole encoder's variance raised to 1e8 so that its Kalman filter reads only the cart's.
+
     python benchmarks/occlusion_refit.py
 """
 
@@ -24,15 +33,45 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 # isort: off
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from benchmarks.occlusion_overlap import episode_patches, plain_paper_student  # noqa: E402
-from envs.closed_loop import run_closed_loops  # noqa: E402
+from envs.closed_loop import run_closed_loop, run_closed_loops  # noqa: E402
 from envs.image_ops import Occlusion  # noqa: E402
+from envs.pixel_cartpole import PixelCartPole  # noqa: E402
+from envs.rendering import to_float  # noqa: E402
+from envs.teachers import lqg_teacher  # noqa: E402
 from train.pipeline import evaluate_student, fit_student, starts_and_seeds  # noqa: E402
 # isort: on
 
 SECTION = "## Refitting without the occluded pixels (`benchmarks/occlusion_refit.py`)"
+
+
+class PredictedFill:
+    """A policy that fills ``masks (B, p)`` of each image from a render at the inner policy's predicted position."""
+
+    def __init__(self, inner, masks: np.ndarray, clean_env, dt: float):
+        self.inner, self.masks, self.dt = inner, torch.from_numpy(masks), dt
+        self.cart = PixelCartPole(clean_env, seed=0)
+
+    @property
+    def estimate(self) -> torch.Tensor:
+        return self.inner.estimate
+
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        return self.inner.reset(initial_estimate)
+
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        estimate = self.inner.estimate.detach().double().numpy()
+        position = estimate[:, :2] + self.dt * estimate[:, 2:]
+        renders = np.stack([self.cart.reset(np.array([x, theta, 0.0, 0.0])) for x, theta in position])
+        predicted = torch.from_numpy(to_float(renders).reshape(len(renders), -1)).to(image.dtype)
+        image = torch.where(self.masks, predicted, image)
+        return self.inner.step(image)
+
+    def close(self) -> None:
+        self.cart.close()
 
 
 def main() -> None:
@@ -59,6 +98,14 @@ def main() -> None:
         loop = run_closed_loops(refit.policy(), starts[index:index + 1], seeds[index:index + 1], config=occluded,
                                 horizon=config.test_horizon, observe="pixels", workers=1)
         rescued += bool(loop.score.success[0])
+    fill = PredictedFill(plain.policy(), np.stack([patch.reshape(-1) for patch in patches]), env, env.dt)
+    try:
+        filled = run_closed_loop(fill, starts, seeds, config=occluded, horizon=config.test_horizon,
+                                 observe="pixels", progress=True).score.success
+    finally:
+        fill.close()
+    cart_only = run_closed_loops(lqg_teacher(dt=env.dt, measurement_cov=(2.0, 1e8)), starts, seeds, config=env,
+                                 horizon=config.test_horizon, observe="encoders", workers=config.workers).score.success
     total = len(success)
     lines = [f"Run {datetime.date.today().isoformat()}: the plain closed form (ridge 1e-2) of {args.size} "
              f"demonstrations on the paper preset's {total} test starts, under one black rectangle of {args.area:.0%} "
@@ -67,7 +114,12 @@ def main() -> None:
              "and the episode rerun.", "",
              "| occlusion | plain | lost | rescued by the oracle refit | at most |", "|---|---|---|---|---|",
              f"| {args.area:.0%} | {int(success.sum())}/{total} | {len(failures)} | {rescued}/{len(failures)} | "
-             f"{int(success.sum()) + rescued}/{total} |"]
+             f"{int(success.sum()) + rescued}/{total} |", "",
+             "Filling the hidden pixels from a clean render at the observer's predicted position (same rectangles):",
+             "", "| occlusion | plain | filled | rescued | lost |", "|---|---|---|---|---|",
+             f"| {args.area:.0%} | {int(success.sum())}/{total} | {int(filled.sum())}/{total} | "
+             f"{int((filled & ~success).sum())} | {int((success & ~filled).sum())} |", "",
+             f"The LQG teacher reading only the cart's encoder (no occlusion): {int(cart_only.sum())}/{total}."]
     publish(SECTION, lines)
 
 
