@@ -9,6 +9,7 @@
     p2t swingup  --out DIR [--preset main]      the pixel swing-up experiment (Koopman observers), report
     p2t train    --config train/configs/linear.yaml   gradient training in Lightning (see train.train_cli)
     p2t compare  --out DIR [--preset main|search]  the linear observer against deep baselines, report
+                                                (--resume: keep an interrupted run's rows, train the rest)
     p2t robustness --out DIR [--preset main]    plain against robust (marginalised) observers, report
 
 Every command takes ``--config FILE.yaml`` (settings over the preset's) and writes DIR/config.yaml.
@@ -61,8 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
            sweep_presets)
     common(commands.add_parser("report", help="write report.md from a run's metrics.json"), sweep_presets)
     common(commands.add_parser("swingup", help="the pixel swing-up experiment: teacher, Koopman and linear students"))
-    common(commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report"),
-           ("paper", "main", "search", "tiny"))  # train.compare.COMPARE_PRESETS (imported lazily)
+    compare = commands.add_parser("compare", help="the closed-form linear observer against deep baselines, report")
+    common(compare, ("paper", "main", "search", "tiny"))  # train.compare.COMPARE_PRESETS (imported lazily)
+    compare.add_argument("--resume", action="store_true",
+                         help="keep the rows an interrupted run of the same settings left in --out; train the rest")
     common(commands.add_parser("robustness", help="the plain observer against robust (marginalised) fits under "
                                                   "occlusion, noise and camera shift, report"))
     commands.add_parser("train", help="train an observer by gradient descent: p2t train --config FILE.yaml "
@@ -99,7 +102,7 @@ def run_compare_command(args) -> int:
 
     base = CompareConfig.preset(args.preset)
     config = CompareConfig.load(args.config, base=base) if args.config is not None else base
-    metrics = run_compare(config, args.out, progress=not args.quiet)
+    metrics = run_compare(config, args.out, progress=not args.quiet, resume=args.resume)
     print(f"report: {args.out / 'report.md'}")
     for row in metrics["rows"]:
         test = row["test"]

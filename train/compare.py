@@ -18,6 +18,7 @@ the same two with bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytorch_lightning as pl
 import torch
+import yaml
 from tqdm import tqdm
 
 from envs.closed_loop import run_closed_loops
@@ -281,11 +283,37 @@ def latency(policy, pixels: int, batch: int, repeats: int) -> float:
     return float(np.median(times))
 
 
-def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict:
-    """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``)."""
+def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dict]:
+    """The rows an earlier run of the same ``config`` left in ``out/metrics.json``, by ``(size, student)``.
+
+    Raises:
+        OptionError: when ``out`` holds a comparison with other settings (the differing ones are named).
+    """
+    metrics, saved = out / "metrics.json", out / "compare.yaml"
+    if not metrics.is_file():
+        return {}
+    if not saved.is_file():
+        raise OptionError(f"resume: {out} has metrics.json but no compare.yaml to check its settings against")
+    mine = dataclasses.asdict(config)
+    theirs = yaml.safe_load(saved.read_text()) or {}
+    differing = sorted(name for name in set(mine) | set(theirs) if mine.get(name) != theirs.get(name))
+    if differing:
+        raise OptionError(f"resume: {out} holds a comparison with other settings ({', '.join(differing)}); "
+                          "give another --out, or leave out --resume to start it again")
+    return {(row["size"], row["student"]): row for row in json.loads(metrics.read_text())["rows"]}
+
+
+def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
+    """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``, after every row).
+
+    With ``resume``, the rows an interrupted run of the same settings left in ``out`` are kept and only the
+    others are trained (:func:`finished_rows`). A deep Koopman model whose other controller's row was kept is
+    trained again, from the same seed.
+    """
     warnings.filterwarnings("ignore", module="pytorch_lightning")
     logging.getLogger("pytorch_lightning").setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
+    kept = finished_rows(config, out) if resume else {}
     config.save(out / "compare.yaml")
     experiment = config.experiment_config()
     env = experiment.env_config()
@@ -303,6 +331,10 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
     for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
         if size > len(demos):
             raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
+        if (size, name) in kept:
+            rows.append(kept[size, name])
+            metrics = _write(out, rows, len(jobs), config)
+            continue
         candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
         best, best_validation, by_lr = None, -1.0, {}
         for lr in candidates:
@@ -327,10 +359,16 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True) -> dict
                                                      env.replace(image_ops=ops + tuple(env.image_ops)))
                                  for label, ops in DISTURBANCES}
         rows.append(row)
-        metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
-                   "experiment": config.experiment, "finished": len(rows) == len(jobs)}
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))  # after every row: a stopped run keeps them
-        write_compare_report(out, metrics, config)
+        metrics = _write(out, rows, len(jobs), config)
+    return metrics
+
+
+def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dict:
+    """``out/metrics.json`` and the report, after every row: a stopped run keeps them (and resumes from them)."""
+    metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
+               "experiment": config.experiment, "finished": len(rows) == jobs}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_compare_report(out, metrics, config)
     return metrics
 
 
@@ -390,4 +428,5 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     return path
 
 
-__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "run_compare", "train_student", "write_compare_report"]
+__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "finished_rows", "run_compare", "train_student",
+           "write_compare_report"]

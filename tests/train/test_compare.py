@@ -75,3 +75,23 @@ def test_epoch_checks_keep_each_students_best_epoch_and_choose_the_rate_by_it(tm
         assert by_epoch[str(row["epoch"])] == max(by_epoch.values()) == by_lr[str(row["lr"])] == max(by_lr.values())
         assert row["epoch"] == 1 or by_epoch["2"] > by_epoch["1"]  # ties keep the earlier epoch
     assert "| epoch |" in (tmp_path / "run" / "report.md").read_text()
+
+
+def test_a_resumed_comparison_keeps_the_finished_rows_and_trains_the_rest(tmp_path, capsys):
+    path, out = tmp_path / "settings.yaml", tmp_path / "run"
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "robustness": False}))
+    command = ["compare", "--preset", "tiny", "--out", str(out), "--config", str(path), "--quiet"]
+    assert main(command) == 0
+    first = json.loads((out / "metrics.json").read_text())
+    interrupted = {**first, "rows": first["rows"][:1], "finished": False}
+    (out / "metrics.json").write_text(json.dumps(interrupted))
+    assert main([*command, "--resume"]) == 0
+    resumed = json.loads((out / "metrics.json").read_text())
+    assert resumed["finished"] and [row["student"] for row in resumed["rows"]] == ["linear", "cloned-cnn"]
+    assert resumed["rows"][0] == first["rows"][0]  # kept as it was, not fitted again (its timings are equal)
+    assert resumed["rows"][1]["train_seconds"] != first["rows"][1]["train_seconds"]  # trained again
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "robustness": False, "epochs": 2}))
+    capsys.readouterr()
+    assert main([*command, "--resume"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "resume:" in error and "other settings (epochs)" in error and "\n" not in error
