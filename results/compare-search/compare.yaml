@@ -26,4 +26,5 @@ test: 30
 validation: 10
 ridge: 0.01
 robustness: true
+checkpoint_every: 3
 seed: 0
