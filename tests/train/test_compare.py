@@ -95,3 +95,14 @@ def test_a_resumed_comparison_keeps_the_finished_rows_and_trains_the_rest(tmp_pa
     assert main([*command, "--resume"]) == 2
     error = capsys.readouterr().err.strip()
     assert "resume:" in error and "other settings (epochs)" in error and "\n" not in error
+
+
+def test_resuming_a_folder_without_its_settings_is_refused(tmp_path):
+    from p2t_torch.errors import OptionError
+    from train.compare import finished_rows
+
+    config = CompareConfig.preset("tiny")
+    assert finished_rows(config, tmp_path) == {}  # nothing to resume: a fresh start
+    (tmp_path / "metrics.json").write_text(json.dumps({"rows": []}))
+    with pytest.raises(OptionError, match="resume: .* has metrics.json but no compare.yaml"):
+        finished_rows(config, tmp_path)
