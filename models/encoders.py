@@ -225,11 +225,17 @@ class PreprocessEncoder(ImageEncoder):
 @register_encoder
 class SmallCNN(ImageEncoder):
     """Three strided 3x3 convolutions (``channels``, ×2, ×2; ReLU), global average pooling to a 4x4 grid,
-    and a linear layer to ``features``."""
+    and a linear layer to ``features``.
+
+    ``channels_last`` (the default) keeps the convolution weights and activations in NHWC order, a layout
+    only: the same function up to rounding, and faster on CPU in every case measured (a training step
+    1.5-1.7x, a forward pass 1.2-1.7x; AVX-512 and AVX2, float32 and float64; ``benchmarks/cnn_speed.py``).
+    ``False`` is the plain NCHW path."""
 
     kind = "cnn"
 
-    def __init__(self, *, height: int, width: int, frames: int = 1, features: int = 32, channels: int = 16):
+    def __init__(self, *, height: int, width: int, frames: int = 1, features: int = 32, channels: int = 16,
+                 channels_last: bool = True):
         super().__init__(height=height, width=width, frames=frames)
         self.features = check_int(features, "features", low=1)
         self.channels = check_int(channels, "channels", low=1)
@@ -242,11 +248,16 @@ class SmallCNN(ImageEncoder):
             nn.Conv2d(2 * c, 4 * c, 3, stride=2, padding=1), nn.ReLU(),
             nn.AdaptiveAvgPool2d((4, 4)), nn.Flatten(), nn.Linear(4 * c * 16, self.features))
         self.output_dim = self.features
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            self.body.to(memory_format=torch.channels_last)  # later .double() or .to(device) keep the layout
 
     def spec(self) -> dict[str, Any]:
         return {**super().spec(), "features": self.features, "channels": self.channels}
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
+        if self.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
         return self.body(images)
 
 

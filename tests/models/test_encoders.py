@@ -91,6 +91,22 @@ def test_uint8_frames_read_as_code_over_255():
     torch.testing.assert_close(encoder(codes), encoder(codes.float() / 255))
 
 
+def test_channels_last_cnn_is_the_plain_cnn_in_another_layout():
+    torch.manual_seed(0)
+    fast = SmallCNN(height=24, width=30, frames=2, features=5).double()
+    plain = SmallCNN(height=24, width=30, frames=2, features=5, channels_last=False).double()
+    plain.load_state_dict(fast.state_dict())
+    assert fast.body[0].weight.is_contiguous(memory_format=torch.channels_last)  # kept through .double()
+    assert plain.body[0].weight.is_contiguous()
+    frames = torch.rand(3, 2, 24, 30, dtype=torch.float64, requires_grad=True)
+    out_fast, out_plain = fast(frames), plain(frames)
+    torch.testing.assert_close(out_fast, out_plain)
+    grad_fast = torch.autograd.grad(out_fast.square().sum(), [frames, fast.body[0].weight])
+    grad_plain = torch.autograd.grad(out_plain.square().sum(), [frames, plain.body[0].weight])
+    for a, b in zip(grad_fast, grad_plain, strict=True):
+        torch.testing.assert_close(a, b)
+
+
 def test_resnet18_builds_offline_with_random_weights(monkeypatch):
     import urllib.request
 
