@@ -18,6 +18,8 @@ from p2t_torch.validation import check_int
 from train.config import ExperimentConfig
 from train.pipeline import FORCE_LIMIT, starts_and_seeds, teacher_gain
 
+EPOCH_TIES = ("later", "earlier")  # which of two equally scored epochs BestEpochOnValidation keeps
+
 
 class ClosedLoopValidation(pl.Callback):
     """Every ``every_n_epochs`` validation epochs, close the loop on pixels from ``starts`` of the
@@ -67,7 +69,9 @@ class BestEpochOnValidation(pl.Callback):
     Every ``every_n_epochs`` training epochs and after the last one, each controller is built from ``model``'s
     current weights, ``controllers[name](model) -> policy``, and scored, ``score(policy) -> float`` (the
     fraction of validation starts held). A copy of the weights is kept at each controller's best score; ties
-    keep the earlier epoch. :meth:`best_model` returns a copy of ``model`` with them.
+    keep the ``"later"`` epoch (the default: among equals, the longer-trained model, so a run whose checks all
+    tie keeps what a run without checks would) or the ``"earlier"`` one. :meth:`best_model` returns a copy of
+    ``model`` with them.
 
     Attributes:
         history: ``{name: [(epoch, score), ...]}``, epochs counted from 1.
@@ -75,9 +79,12 @@ class BestEpochOnValidation(pl.Callback):
     """
 
     def __init__(self, model: nn.Module, controllers: dict[str, Callable[[nn.Module], object]],
-                 score: Callable[[object], float], every_n_epochs: int):
+                 score: Callable[[object], float], every_n_epochs: int, ties: str = "later"):
         if not controllers:
             raise OptionError("controllers: expected at least one controller to score")
+        if ties not in EPOCH_TIES:
+            raise OptionError(f"ties: expected one of {list(EPOCH_TIES)}, found {ties!r}")
+        self.ties = ties
         self.model, self.controllers, self.score = model, dict(controllers), score
         self.every_n_epochs = check_int(every_n_epochs, "every_n_epochs", low=1)
         self.history: dict[str, list[tuple[int, float]]] = {name: [] for name in self.controllers}
@@ -95,7 +102,8 @@ class BestEpochOnValidation(pl.Callback):
             for name, build in self.controllers.items():
                 value = float(self.score(build(self.model)))
                 self.history[name].append((epoch, value))
-                if name not in self.best or value > self.best[name][1]:
+                kept = self.best[name][1] if name in self.best else float("-inf")
+                if value > kept or (value == kept and self.ties == "later"):
                     self.best[name] = (epoch, value, copy.deepcopy(self.model.state_dict()))
         self.model.train(was_training)
         self.seconds += time.perf_counter() - started
@@ -115,4 +123,4 @@ class BestEpochOnValidation(pl.Callback):
         return model
 
 
-__all__ = ["BestEpochOnValidation", "ClosedLoopValidation"]
+__all__ = ["EPOCH_TIES", "BestEpochOnValidation", "ClosedLoopValidation"]

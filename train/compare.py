@@ -40,7 +40,7 @@ from p2t_torch import LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
 from train.baselines import CloningTraining, DeepKoopmanTraining
-from train.callbacks import BestEpochOnValidation
+from train.callbacks import EPOCH_TIES, BestEpochOnValidation
 from train.config import ConfigFile, ExperimentConfig
 from train.datamodule import DemonstrationsDataModule
 from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain
@@ -75,16 +75,18 @@ class CompareConfig(ConfigFile):
         test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
         robustness: success under :data:`DISTURBANCES` at the largest size.
         checkpoint_every: 0 keeps each learned student's last epoch; ``k > 0`` closes its loop on the validation
-            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights, ties to the earlier
+            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights
             (:class:`~train.callbacks.BestEpochOnValidation`); that check's success is also what chooses the rate.
+        epoch_ties: which of two equally scored checks is kept, ``"later"`` (the longer-trained model) or
+            ``"earlier"`` (what the committed ``search`` run used).
     """
 
     env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
     experiment: str = "paper"
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
     students: list[str] = field(default_factory=lambda: list(STUDENTS))
-    epochs: int = 30
-    lrs: list[float] = field(default_factory=lambda: [3e-4, 1e-3, 3e-3])
+    epochs: int = 15
+    lrs: list[float] = field(default_factory=lambda: [1e-3, 3e-3])
     pooling: int = 5
     frames: int = 2
     features: int = 32
@@ -94,7 +96,8 @@ class CompareConfig(ConfigFile):
     validation: int = 20
     ridge: float = 1e-2
     robustness: bool = True
-    checkpoint_every: int = 0
+    checkpoint_every: int = 5
+    epoch_ties: str = "later"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -111,6 +114,8 @@ class CompareConfig(ConfigFile):
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
         check_int(self.checkpoint_every, "checkpoint_every", low=0)
+        if self.epoch_ties not in EPOCH_TIES:
+            raise OptionError(f"epoch_ties: expected one of {list(EPOCH_TIES)}, found {self.epoch_ties!r}")
         height, width = self.experiment_config().env_config().observation_shape
         if height % self.pooling or width % self.pooling:
             raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
@@ -126,19 +131,22 @@ class CompareConfig(ConfigFile):
     @classmethod
     def preset(cls, name: str) -> CompareConfig:
         if name == "paper":
+            # 5 sizes, 15 epochs checked every 5; the rates are the search's that held a validation start or tied
+            # (3e-4 held none for any student there): about 4 h on 2 cores, run in pieces with --resume
             return cls()
         if name == "main":
             # 40 demonstrations only, 5 epochs and 4-step windows: what fits ~15 minutes on 2 cores (measured:
             # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
-            return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10)
+            return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10,
+                       checkpoint_every=0)
         if name == "search":
             # main's data and starts, a fairer budget: three learning rates and the epoch (checked every 3)
             # chosen on the validation starts, 3x main's epochs (about an hour on 2 cores)
             return cls(experiment="main", sizes=[40], epochs=15, lrs=[3e-4, 1e-3, 3e-3], window=4, test=30,
-                       validation=10, checkpoint_every=3)
+                       validation=10, checkpoint_every=3, epoch_ties="earlier")
         if name == "tiny":
             return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
-                       window=4, pooling=4, robustness=False)
+                       window=4, pooling=4, robustness=False, checkpoint_every=0)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of {list(COMPARE_PRESETS)}")
 
 
@@ -206,7 +214,8 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
                        _count(observer))
     checking = config.checkpoint_every > 0 and score is not None
     check_for = lambda model, controllers: (  # noqa: E731
-        BestEpochOnValidation(model, controllers, score, config.checkpoint_every) if checking else None)
+        BestEpochOnValidation(model, controllers, score, config.checkpoint_every, config.epoch_ties)
+        if checking else None)
     on_state = lambda observer: OutputFeedbackPolicy(  # noqa: E731  (the teacher's gain on the estimate)
         observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT)
     if name in ("cnn-linear", "virtual-sensor"):
@@ -397,7 +406,8 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     test = metrics["test_starts"]
     lines = [f"# Closed-form linear observer against deep baselines ({config.experiment} data)", "",
              f"Every student learns from the same demonstrations; learning rates chosen on {config.validation} "
-             "validation starts" + (f" (and the epoch, checked every {config.checkpoint_every})"
+             "validation starts" + (f" (and the epoch, checked every {config.checkpoint_every}; ties keep the "
+                                    f"{config.epoch_ties} epoch)"
                                     if config.checkpoint_every else "") +
              f"; success over the same {test} test starts, scored as the sweep. "
              f"Pixel RL for reference (literature, not run): DrQ-v2 needs ~{metrics['pixel_rl_frames']:,} frames "

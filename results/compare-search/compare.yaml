@@ -28,3 +28,4 @@ ridge: 0.01
 robustness: true
 checkpoint_every: 3
 seed: 0
+epoch_ties: earlier

@@ -40,6 +40,7 @@ def test_each_learning_rate_is_scored_on_validation_and_the_best_kept(tmp_path):
     ({"lrs": []}, "lrs: expected positive learning rates"),
     ({"stride": 0}, "stride: expected an int >= 1"),
     ({"checkpoint_every": -1}, "checkpoint_every: expected an int >= 0"),
+    ({"epoch_ties": "first"}, "epoch_ties: expected one of ['later', 'earlier'], found 'first'"),
     ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
     ({"baseline": "x"}, "config: unknown setting(s) ['baseline']"),
 ])
@@ -53,9 +54,12 @@ def test_bad_compare_settings_end_in_one_line(tmp_path, capsys, settings, messag
 
 def test_presets_and_their_experiment():
     assert CompareConfig.preset("main").experiment_config().test == 30
-    assert CompareConfig.preset("paper").sizes == [10, 20, 40, 80, 150]
+    paper = CompareConfig.preset("paper")
+    assert paper.sizes == [10, 20, 40, 80, 150] and paper.checkpoint_every > 0 and paper.epoch_ties == "later"
+    assert CompareConfig.preset("main").checkpoint_every == CompareConfig.preset("tiny").checkpoint_every == 0
     search = CompareConfig.preset("search")
     assert len(search.lrs) == 3 and search.epochs > CompareConfig.preset("main").epochs and search.checkpoint_every == 3
+    assert search.epoch_ties == "earlier"  # as its committed run
     with pytest.raises(Exception, match="preset: unknown preset 'huge'"):
         CompareConfig.preset("huge")
     for name in COMPARE_PRESETS:  # the CLI offers every preset
@@ -73,7 +77,7 @@ def test_epoch_checks_keep_each_students_best_epoch_and_choose_the_rate_by_it(tm
         by_epoch, by_lr = row["validation_by_epoch"], row["validation_by_lr"]
         assert set(by_epoch) == {"1", "2"} and set(by_lr) == {"0.001", "0.003"}
         assert by_epoch[str(row["epoch"])] == max(by_epoch.values()) == by_lr[str(row["lr"])] == max(by_lr.values())
-        assert row["epoch"] == 1 or by_epoch["2"] > by_epoch["1"]  # ties keep the earlier epoch
+        assert row["epoch"] == 2 or by_epoch["1"] > by_epoch["2"]  # ties keep the later epoch
     assert "| epoch |" in (tmp_path / "run" / "report.md").read_text()
 
 
