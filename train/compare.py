@@ -382,15 +382,18 @@ def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dic
 
 
 def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Path:
-    """``out/report.md``: the table and the plots (success against demonstrations, latency against success)."""
+    """``out/report.md``: the tables and the plots (success against demonstrations, latency against success, and
+    bars of success under each disturbance when the rows were scored under them)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rows = metrics["rows"]
-    (out / "plots").mkdir(exist_ok=True)
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    robust = [row for row in rows if "robustness" in row]
+    labels = [label for label, _ in DISTURBANCES]
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    figure, axes = plt.subplots(1, 3 if robust else 2, figsize=(17 if robust else 11, 4))
     for name in dict.fromkeys(row["student"] for row in rows):
         mine = [row for row in rows if row["student"] == name]
         axes[0].plot([r["size"] for r in mine], [100 * r["test"]["success_rate"] for r in mine], "o-", label=name)
@@ -400,6 +403,17 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     axes[1].set(xlabel="policy latency, one image (ms)", ylabel="test success (%)", xscale="log",
                 title="latency against success")
     axes[0].legend(fontsize=7)
+    if robust:  # grouped bars: one group per student, one bar per condition
+        width = 0.8 / (1 + len(labels))
+        for k, condition in enumerate(["clean", *labels]):
+            heights = [100 * (row["test"] if condition == "clean" else row["robustness"][condition])["success_rate"]
+                       for row in robust]
+            axes[2].bar(np.arange(len(robust)) + k * width, heights, width, label=condition)
+        axes[2].set_xticks(np.arange(len(robust)) + 0.4 - width / 2, [row["student"] for row in robust],
+                           rotation=35, ha="right", fontsize=7)
+        axes[2].set(ylabel="test success (%)", ylim=(0, 105),
+                    title=f"robustness at {robust[0]['size']} demonstrations")
+        axes[2].legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(out / "plots" / "compare.png", dpi=120)
     plt.close(figure)
@@ -422,9 +436,7 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
                      f"{row['parameters']:,} | "
                      f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} | "
                      f"{row.get('epoch') or '–'} |")
-    robust = [row for row in rows if "robustness" in row]
     if robust:
-        labels = [label for label, _ in DISTURBANCES]
         lines += ["", f"Success under image disturbances at {robust[0]['size']} demonstrations:", "",
                   "| student | clean | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
         for row in robust:
@@ -432,7 +444,8 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
                      for label in labels]
             lines.append(f"| {row['student']} | {row['test']['successes']}/{row['test']['rollouts']} | "
                          + " | ".join(cells) + " |")
-    lines += ["", "![success and latency](plots/compare.png)", ""]
+    lines += ["", "![success against data, latency against success" + (", robustness" if robust else "") +
+              "](plots/compare.png)", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

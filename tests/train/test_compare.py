@@ -110,3 +110,23 @@ def test_resuming_a_folder_without_its_settings_is_refused(tmp_path):
     (tmp_path / "metrics.json").write_text(json.dumps({"rows": []}))
     with pytest.raises(OptionError, match="resume: .* has metrics.json but no compare.yaml"):
         finished_rows(config, tmp_path)
+
+
+def test_the_report_draws_robustness_bars_when_the_rows_were_disturbed(tmp_path):
+    from matplotlib.image import imread
+
+    from train.compare import DISTURBANCES, write_compare_report
+
+    def score(successes):
+        return {"successes": successes, "rollouts": 4, "success_rate": successes / 4, "error_median": 0.1}
+
+    row = {"student": "linear", "size": 3, "frames_of_data": 30, "lr": None, "epoch": None, "train_seconds": 0.1,
+           "parameters": 10, "latency_one_ms": 0.1, "latency_batch_ms": 1.0, "test": score(4)}
+    disturbed = {**row, "robustness": {label: score(k) for k, (label, _) in enumerate(DISTURBANCES)}}
+    widths = []
+    for name, rows in (("plain", [row]), ("disturbed", [disturbed])):
+        metrics = {"rows": rows, "pixel_rl_frames": 1, "test_starts": 4, "experiment": "tiny", "finished": True}
+        report = write_compare_report(tmp_path / name, metrics, CompareConfig.preset("tiny")).read_text()
+        widths.append(imread(tmp_path / name / "plots" / "compare.png").shape[1])
+        assert ("| linear | 4/4 | 0/4 | 1/4 | 2/4 |" in report) == (name == "disturbed")
+    assert widths[1] > 1.4 * widths[0]  # a third panel: the bars
