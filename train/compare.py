@@ -381,6 +381,15 @@ def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dic
     return metrics
 
 
+def size_axis(axis, sizes: list[int]) -> None:
+    """Ticks at the demonstration ``sizes``; a log scale when they span 4× or more (10..150: doublings evenly)."""
+    sizes = sorted(set(sizes))
+    if sizes and sizes[-1] >= 4 * sizes[0]:
+        axis.set_xscale("log")
+        axis.minorticks_off()
+    axis.set_xticks(sizes, [str(size) for size in sizes])
+
+
 def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Path:
     """``out/report.md``: the tables and the plots (success against demonstrations, latency against success, and
     bars of success under each disturbance when the rows were scored under them)."""
@@ -400,6 +409,7 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
         axes[1].scatter([r["latency_one_ms"] for r in mine], [100 * r["test"]["success_rate"] for r in mine],
                         label=name)
     axes[0].set(xlabel="demonstrations", ylabel="test success (%)", title="success against data")
+    size_axis(axes[0], [row["size"] for row in rows])
     axes[1].set(xlabel="policy latency, one image (ms)", ylabel="test success (%)", xscale="log",
                 title="latency against success")
     axes[0].legend(fontsize=7)
@@ -451,5 +461,5 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     return path
 
 
-__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "finished_rows", "run_compare", "train_student",
+__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "finished_rows", "run_compare", "size_axis", "train_student",
            "write_compare_report"]

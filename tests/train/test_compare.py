@@ -130,3 +130,20 @@ def test_the_report_draws_robustness_bars_when_the_rows_were_disturbed(tmp_path)
         widths.append(imread(tmp_path / name / "plots" / "compare.png").shape[1])
         assert ("| linear | 4/4 | 0/4 | 1/4 | 2/4 |" in report) == (name == "disturbed")
     assert widths[1] > 1.4 * widths[0]  # a third panel: the bars
+
+
+def test_the_success_panel_puts_data_sizes_on_a_log_axis_when_they_span_4x():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from train.compare import size_axis
+
+    figure, (wide, narrow) = plt.subplots(1, 2)
+    size_axis(wide, [10, 20, 40, 80, 150, 10])
+    size_axis(narrow, [3, 5])
+    assert wide.get_xscale() == "log" and list(wide.get_xticks()) == [10, 20, 40, 80, 150]
+    assert [tick.get_text() for tick in wide.get_xticklabels()] == ["10", "20", "40", "80", "150"]
+    assert narrow.get_xscale() == "linear" and list(narrow.get_xticks()) == [3, 5]
+    plt.close(figure)
