@@ -103,6 +103,20 @@ class Demonstrations:
         return Demonstrations(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in ARRAYS},
                               config=dict(parts[0].config))
 
+    def mirrored(self) -> Demonstrations:
+        """The cart-pole's reflection about the camera's centre line: every frame flipped left to right, every
+        state and force negated (``x, θ, ẋ, θ̇, u → -x, -θ, -ẋ, -θ̇, -u``); new arrays, ``self`` is untouched.
+
+        The balance task's dynamics are odd (``f(-x, -u) = -f(x, u)``) and the ``fixed`` camera looks at the
+        origin from the front, so a mirrored demonstration is one the teacher could have given from the
+        mirrored start, up to the renderer's anti-aliasing, which is not exactly symmetric (measured in
+        ``benchmarks/mirror_small_data.py``). Swing-up is not: its angle winds from ``π``, not about 0.
+        """
+        flipped = {"estimates": -self.estimates, "true_states": -self.true_states, "commanded": -self.commanded,
+                   "applied": -self.applied, "images": np.ascontiguousarray(self.images[..., ::-1])}
+        return Demonstrations(**{name: flipped.get(name, getattr(self, name).copy()) for name in ARRAYS},
+                              config={**self.config, "mirrored": not self.config.get("mirrored", False)})
+
     def save(self, path: str | Path) -> Path:
         """Write one compressed ``.npz``, atomically: a temporary file in the same folder, then a rename,
         so an interrupted write never leaves a file that reads as whole."""

@@ -39,6 +39,23 @@ def test_select_and_concatenate():
     assert np.array_equal(both.images, demos.images) and len(both) == 3
 
 
+def test_mirrored_flips_frames_and_negates_states_and_forces_without_touching_the_original():
+    demos = _demos()
+    before = demos.images.copy()
+    mirror = demos.mirrored()
+    np.testing.assert_array_equal(mirror.images, demos.images[..., ::-1])
+    for name in ("estimates", "true_states", "commanded", "applied"):
+        np.testing.assert_array_equal(getattr(mirror, name), -getattr(demos, name))
+    np.testing.assert_array_equal(mirror.saturated, demos.saturated)
+    np.testing.assert_array_equal(demos.images, before)
+    assert mirror.images.flags.c_contiguous and not np.shares_memory(mirror.images, demos.images)
+    assert mirror.config["mirrored"] and demos.config == {"rate": 60, "note": "test"}
+    twice = mirror.mirrored()
+    assert not twice.config["mirrored"]
+    for name in ("estimates", "images", "commanded"):
+        np.testing.assert_array_equal(getattr(twice, name), getattr(demos, name))
+
+
 def test_missing_truncated_and_foreign_files(tmp_path):
     with pytest.raises(DatasetError, match="no such demonstrations file"):
         Demonstrations.load(tmp_path / "absent.npz")

@@ -48,6 +48,20 @@ def test_tilting_the_pole_right_moves_its_tip_right(physics):
     assert centroid(tilted) > centroid(upright) + 2
 
 
+def test_the_fixed_camera_sees_the_mirrored_state_as_the_mirrored_frame(physics):
+    """What ``Demonstrations.mirrored`` relies on, up to anti-aliasing (which is not exactly symmetric)."""
+    renderer = CartPoleRenderer(physics.model.ptr)  # the paper's 125x160
+    columns = np.arange(160)
+    for position, angle in ((0.0, 0.0), (0.3, 0.2), (-0.4, 0.1)):
+        frame = _frame(physics, renderer, position, angle).astype(float)
+        mirror = _frame(physics, renderer, -position, -angle)[:, ::-1].astype(float)
+        assert np.abs(frame - mirror).mean() < 0.5  # grey levels; the bodies alone are ~280 lit pixels
+        centroid = lambda f: float((f.sum(0) * columns).sum() / f.sum())  # noqa: E731
+        assert abs(centroid(frame) - centroid(mirror)) < 0.05
+    shifted = _frame(physics, renderer, 0.02, 0.0)[:, ::-1].astype(float)  # 2 cm off: no longer the mirror
+    assert np.abs(_frame(physics, renderer).astype(float) - shifted).mean() > 0.5
+
+
 def test_default_look_is_not_sparse_and_physics_model_is_untouched(physics):
     before = physics.model.geom_rgba.copy()
     clean = CartPoleRenderer(physics.model.ptr, height=30, width=40)
