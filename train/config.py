@@ -86,6 +86,9 @@ class ExperimentConfig(ConfigFile):
         noise_std: the robust fit's marginalised pixel noise σ in grey levels (``p2t_torch.robust.NoiseModel``:
             exactly a ridge ``N σ²`` on ``L`` for ``N`` samples); 0, the default, is the plain fit. σ = 1 is what
             ``p2t robustness`` chose at 150 demonstrations.
+        mirror: fit every observer on the demonstrations and their mirrors (frames flipped left to right, states
+            and forces negated: the cart-pole's reflection symmetry), twice the samples from the same
+            demonstrations (see ``benchmarks/mirror_small_data.py``).
     """
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
@@ -105,6 +108,7 @@ class ExperimentConfig(ConfigFile):
     selection: str = "best"
     sparsity_margin: float = 0.05
     noise_std: float = 0.0
+    mirror: bool = False
 
     def __post_init__(self) -> None:
         """Every value's type and range, checked when a config is made or read: one line naming the key."""
@@ -131,8 +135,9 @@ class ExperimentConfig(ConfigFile):
         check_number(self.noise_std, "noise_std", low=0.0)
         if self.sparsity_margin > 1.0:
             raise OptionError(f"sparsity_margin: expected a fraction in [0, 1], found {self.sparsity_margin!r}")
-        if not isinstance(self.robustness, bool):
-            raise OptionError(f"robustness: expected true or false, found {self.robustness!r}")
+        for name in ("robustness", "mirror"):
+            if not isinstance(getattr(self, name), bool):
+                raise OptionError(f"{name}: expected true or false, found {getattr(self, name)!r}")
         if not isinstance(self.env, dict):
             raise OptionError(f"env: expected a mapping of camera and plant settings, found {self.env!r}")
         self.env_config()  # validates the env fields

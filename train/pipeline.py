@@ -114,18 +114,24 @@ class FittedStudent:
 
 
 def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
-                gain: torch.Tensor, disturbances=None) -> FittedStudent:
+                gain: torch.Tensor, disturbances=None, mirror: bool = False) -> FittedStudent:
     """Fit the observer on the first ``size`` demonstrations.
 
     ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
     fit when its ``ρ(A - B K) < 1`` (certified by its own Lyapunov ``P``), else refits with
     ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= 1``, ``P`` from the current fit's dynamics scaled to ``ρ = 0.99``
     (up to three times). ``disturbances``: marginalised image disturbances (:mod:`p2t_torch.robust`), the
-    robust fit of the expected loss (a mask model needs ``l1 = 0`` and the variant ``"none"``).
+    robust fit of the expected loss (a mask model needs ``l1 = 0`` and the variant ``"none"``). ``mirror``:
+    fit on the demonstrations and their mirrors (:meth:`~envs.demonstrations.Demonstrations.mirrored`), the
+    cart-pole's reflection symmetry; the balance task only.
     """
     if size > len(demos):
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
     data = demos.select(range(size))
+    if not isinstance(mirror, bool):
+        raise OptionError(f"mirror: expected True or False, found {mirror!r}")
+    if mirror:
+        data = Demonstrations.concatenate([data, data.mirrored()])
     states = torch.from_numpy(data.estimates)
     images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
     folded = form == "folded"
@@ -150,7 +156,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             "seconds": time.perf_counter() - started, "solver": report.solver, "converged": report.converged,
             "spectral_norm": certificate.spectral_norm, "spectral_radius": certificate.spectral_radius,
             "lyapunov_norm": certificate.lyapunov_norm, "nonzero_L": int((observer.L != 0).sum()),
-            "kept_pixels": report.kept_pixels,
+            "kept_pixels": report.kept_pixels, "mirror": mirror,
             "disturbances": [{"kind": type(model).__name__, **dataclasses.asdict(model)}
                              for model in disturbances or ()]}
     return FittedStudent(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info)

@@ -53,7 +53,8 @@ def write_report(out: Path) -> Path:
              f"{(config.test_horizon - 1) / env.control_rate:g} s rollouts stopped beyond |x| > 0.5 m or |θ| > 30°; "
              "success when the last 30 states average within l/2 and 2°. L1 weight chosen per cell on "
              f"{config.validation} validation starts (closed-loop success, then median error), from "
-             f"{config.l1_grid}; scored on {config.test} other test starts; ridge {config.ridge} on `L`.", "",
+             f"{config.l1_grid}; scored on {config.test} other test starts; ridge {config.ridge} on `L`"
+             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "") + ".", "",
              "## Data efficiency", "", "![sweep](plots/sweep.png)", "",
              "| trajectories | variant | chosen l1 | validation | test success | error median [5%, 95%] | "
              "ρ(A-BK) | ‖A-BK‖₂ | predicted closed-loop ρ | ρ((I-LC)A) | non-zero L |",

@@ -92,7 +92,7 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
     for l1 in config.l1_grid:
         started = time.perf_counter()
         student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form, gain=gain,
-                              disturbances=config.disturbances())
+                              disturbances=config.disturbances(), mirror=config.mirror)
         timer.add("fitting", started)
         key = (l1, tuple(np.asarray(student.observer.A.detach()).ravel()))
         started = time.perf_counter()
@@ -230,7 +230,7 @@ def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, vari
     default_config = dataclasses.replace(config, env=default_env.to_dict())
     demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
     refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"], ridge=config.ridge,
-                        form=config.form, gain=student.gain, disturbances=config.disturbances())
+                        form=config.form, gain=student.gain, disturbances=config.disturbances(), mirror=config.mirror)
     summary = evaluate_student(refit, default_config).score.summary()
     results.append({"condition": "default dm-control look (refitted)", **summary})
     return results

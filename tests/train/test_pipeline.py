@@ -77,3 +77,25 @@ def test_fit_student_forms_and_constraint(form):
     assert (student.policy().limit == 10.0) == (form == "unfolded")
     with pytest.raises(OptionError, match="5 trajectories requested, the data hold 4"):
         fit_student(demos, size=5, variant="none", l1=0.0, ridge=1e-2, form=form, gain=gain)
+
+
+def test_a_mirrored_fit_is_equivariant_under_the_reflection():
+    """On data closed under ``(x, u, y) -> (-x, -u, flipped y)`` the unique ridge fit maps a flipped image to the
+    negated gain and has no offset: ``L Π = -L``, ``d = 0``."""
+    from train.pipeline import fit_student
+
+    demos = fake_demos(batch=4, horizon=12)
+    gain = teacher_gain(PixelCartPoleConfig(height=4, width=5))
+    plain = fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain)
+    mirrored = fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain,
+                           mirror=True)
+    flip = np.arange(20).reshape(4, 5)[:, ::-1].ravel()  # row-major pixel index of each flipped pixel
+    for student, symmetric in ((plain, False), (mirrored, True)):
+        L, d = student.observer.L.detach().numpy(), student.observer.d.detach().numpy()
+        asymmetry = np.linalg.norm(L + L[:, flip]) / np.linalg.norm(L)
+        assert (asymmetry < 1e-8) == symmetric and (np.abs(d).max() < 1e-8) == symmetric
+    assert mirrored.info["mirror"] and mirrored.info["size"] == 3
+    with pytest.raises(OptionError, match="mirror: expected True or False"):
+        fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, mirror="yes")
+    with pytest.raises(OptionError, match="mirror: expected true or false"):
+        ExperimentConfig(mirror=1)
