@@ -22,6 +22,7 @@ from train.sweep import load_metrics  # noqa: E402
 # isort: on
 
 SECTION = "## Pixels-to-torques sweep (`p2t sweep`, `benchmarks/sweep_table.py`)"
+MIRRORED_SECTION = "## Pixels-to-torques sweep on mirrored demonstrations (`p2t sweep` with `mirror: true`)"
 
 
 def main() -> None:
@@ -33,7 +34,9 @@ def main() -> None:
     lines = [
              f"Table written {datetime.date.today().isoformat()} from `{args.run}` (sizes {config.sizes}, "
              f"{config.validation} validation and {config.test} test starts, {config.form} observer, L1 from "
-             f"{config.l1_grid} chosen on validation). The paper's targets: ≥ 97% at 40 trajectories, 100% at 80.", "",
+             f"{config.l1_grid} chosen on validation"
+             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "") +
+             "). The paper's targets: ≥ 97% at 40 trajectories, 100% at 80.", "",
              "| trajectories | variant | chosen l1 | test success | error median [5%, 95%] | ρ(A-BK) | ‖A-BK‖₂ | "
              "predicted closed-loop ρ |", "|---|---|---|---|---|---|---|---|"]
     for row in metrics["sweep"]:
@@ -51,7 +54,7 @@ def main() -> None:
                          f"({entry['successes']}/{entry['rollouts']}) | {entry['error_median']:.3f} |")
     lines += ["", "Wall-clock of the sweep (2 cores): " + ", ".join(
         f"{phase} {seconds / 60:.1f} min" for phase, seconds in metrics["seconds"].items()) + "."]
-    publish(SECTION, lines)
+    publish(MIRRORED_SECTION if config.mirror else SECTION, lines)
 
 
 if __name__ == "__main__":
