@@ -66,17 +66,15 @@ def main() -> None:
     gap = mirror_render_gap(demos.select(range(max(args.sizes))), env, args.frames)
     rows = []
     for size, mirror in tqdm([(s, m) for s in args.sizes for m in (False, True)], desc="fits", unit="fit"):
-        data = demos.select(range(size))
-        if mirror:
-            data = Demonstrations.concatenate([data, data.mirrored()])
         started = time.perf_counter()
-        student = fit_student(data, size=len(data), variant="none", l1=0.0, ridge=args.ridge, form=config.form,
-                              gain=gain)
+        student = fit_student(demos, size=size, variant="none", l1=0.0, ridge=args.ridge, form=config.form,
+                              gain=gain, mirror=mirror)
         seconds = time.perf_counter() - started
         validation = evaluate_student(student, config, purpose="validation").score.summary()
         test = evaluate_student(student, config, purpose="test").score.summary()
-        rows.append(f"| {size} | {'demonstrations + mirrors' if mirror else 'demonstrations'} | {len(data)} | "
-                    f"{seconds:.2f} | {validation['successes']}/{validation['rollouts']} | "
+        fitted_on = "demonstrations + mirrors" if mirror else "demonstrations"
+        rows.append(f"| {size} | {fitted_on} | {size * (2 if mirror else 1)} | {seconds:.2f} | "
+                    f"{validation['successes']}/{validation['rollouts']} | "
                     f"{test['successes']}/{test['rollouts']} | {test['error_median']:.4f} |")
         print(rows[-1], flush=True)
     lines = [f"Run {datetime.date.today().isoformat()}: the plain closed form (l1 0, ridge {args.ridge:g}) of the "
