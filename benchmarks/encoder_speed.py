@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -21,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 # isort: off
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
+from benchmarks.cnn_speed import median_seconds  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from models.encoders import PreprocessEncoder  # noqa: E402
 # isort: on
@@ -42,16 +42,6 @@ def out_of_place(encoder: PreprocessEncoder, images: torch.Tensor) -> torch.Tens
     return (codes / 255.0).reshape(batch, -1)
 
 
-def median_ms(step, repeats: int) -> float:
-    step()
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - started)
-    return 1e3 * sorted(times)[len(times) // 2]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 1000])
@@ -63,8 +53,8 @@ def main() -> None:
         images = torch.randint(0, 256, (batch, 1, 125, 160), dtype=torch.float64) / 255.0
         if not torch.equal(encoder.encode(images), out_of_place(encoder, images)):
             raise SystemExit("the two paths disagree")
-        before = median_ms(lambda images=images: out_of_place(encoder, images), args.repeats)
-        after = median_ms(lambda images=images: encoder.encode(images), args.repeats)
+        before = 1e3 * median_seconds(lambda images=images: out_of_place(encoder, images), args.repeats)
+        after = 1e3 * median_seconds(lambda images=images: encoder.encode(images), args.repeats)
         rows.append(f"| {batch:,} | {before:.3f} | {after:.3f} | {before / after:.2f}× |")
     publish(SECTION, [f"Run {datetime.date.today().isoformat()} on {torch.get_num_threads()} threads: 125×160 float64 "
                       "frames pooled 5×5 (the compare's `pooled-linear` encoder), median ms of "
