@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.rendering import to_float
-from p2t_torch.errors import DatasetError, ShapeError
+from p2t_torch.errors import DatasetError, OptionError, ShapeError
 from p2t_torch.validation import check_path
 
 FORMAT = "p2t_torch.demonstrations/1"
@@ -116,6 +116,46 @@ class Demonstrations:
                    "applied": -self.applied, "images": np.ascontiguousarray(self.images[..., ::-1])}
         return Demonstrations(**{name: flipped.get(name, getattr(self, name).copy()) for name in ARRAYS},
                               config={**self.config, "mirrored": not self.config.get("mirrored", False)})
+
+    def translated(self, pixels: int, metres_per_pixel: float) -> Demonstrations:
+        """The cart-pole moved along the rail: every frame shifted ``pixels`` columns to the right (left when
+        negative) over the black background, and ``x`` of every state moved by ``pixels * metres_per_pixel``;
+        new arrays, ``self`` is untouched.
+
+        The plant does not depend on ``x``, and a camera square-on to the rail sees the move as a shift
+        (:meth:`envs.pixel_cartpole.PixelCartPole.metres_per_pixel`), so a translated demonstration is the
+        teacher's estimates and forces from a start ``pixels * metres_per_pixel`` along the rail, up to
+        perspective on the bodies' sides (measured in ``benchmarks/symmetry_small_data.py``).
+
+        Raises:
+            OptionError: ``pixels`` not an int, or ``metres_per_pixel`` not a positive number.
+            DatasetError: a lit pixel would leave the frame (the column shifted out is not black: a
+                background such as dm-control's floor, or a cart near the edge).
+        """
+        if isinstance(pixels, bool) or not isinstance(pixels, int | np.integer):
+            raise OptionError(f"pixels: expected a whole number of pixels, found {pixels!r}")
+        if (isinstance(metres_per_pixel, bool) or not isinstance(metres_per_pixel, int | float)
+                or not 0 < metres_per_pixel < np.inf):
+            raise OptionError(f"metres_per_pixel: expected a positive number, found {metres_per_pixel!r}")
+        pixels = int(pixels)
+        width = self.images.shape[-1]
+        if abs(pixels) >= width:
+            raise OptionError(f"pixels: a shift of {pixels} leaves nothing of {width}-pixel-wide frames")
+        leaving = self.images[..., width - pixels:] if pixels > 0 else self.images[..., :-pixels]
+        if leaving.any():
+            raise DatasetError(f"pixels: a shift of {pixels} would move lit pixels off the frame (up to grey "
+                               f"{int(leaving.max())}); translation needs a black background with the cart-pole "
+                               "away from the edges")
+        images = np.zeros_like(self.images)
+        if pixels >= 0:
+            images[..., pixels:] = self.images[..., :width - pixels]
+        else:
+            images[..., :pixels] = self.images[..., -pixels:]
+        move = np.zeros(self.estimates.shape[-1])
+        move[0] = pixels * float(metres_per_pixel)
+        moved = {"estimates": self.estimates + move, "true_states": self.true_states + move, "images": images}
+        return Demonstrations(**{name: moved.get(name, getattr(self, name).copy()) for name in ARRAYS},
+                              config={**self.config, "translated_px": self.config.get("translated_px", 0) + pixels})
 
     def save(self, path: str | Path) -> Path:
         """Write one compressed ``.npz``, atomically: a temporary file in the same folder, then a rename,

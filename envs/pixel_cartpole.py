@@ -8,6 +8,7 @@ quantised encoders for the teacher, after the paper's simulation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -161,6 +162,10 @@ class PixelCartPole:
         """The student's frame: the camera image through :attr:`PixelCartPoleConfig.image_ops`."""
         return self.pipeline(self.renderer.render(self.physics.data.ptr))
 
+    def metres_per_pixel(self) -> float:
+        """Metres along the rail per pixel across the frame (:meth:`CartPoleRenderer.metres_per_pixel`)."""
+        return self.renderer.metres_per_pixel(self.physics.data.ptr)
+
     def close(self) -> None:
         """Free the renderer's GL context (if this cart-pole made it); safe to call twice.
 
@@ -215,6 +220,17 @@ class PixelCartPole:
         for _ in range(self.substeps):
             self.physics.step()
         return self.render() if render else None
+
+
+def rail_metres_per_pixel(config: PixelCartPoleConfig) -> float:
+    """:meth:`PixelCartPole.metres_per_pixel` of ``config``'s camera (a renderer is made once per camera and size)."""
+    return _rail_metres_per_pixel(config.task, config.camera, config.height, config.width)
+
+
+@functools.cache
+def _rail_metres_per_pixel(task: str, camera: str, height: int, width: int) -> float:
+    with PixelCartPole(PixelCartPoleConfig(task=task, camera=camera, height=height, width=width)) as cart:
+        return cart.metres_per_pixel()
 
 
 def wrap_angle_np(theta: float) -> float:

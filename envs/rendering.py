@@ -89,6 +89,29 @@ class CartPoleRenderer:
         self.renderer.render(out=self._rgb)
         return cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY)  # ITU-R 601 luma, rounded
 
+    def metres_per_pixel(self, data: mujoco.MjData) -> float:
+        """Metres along the rail per pixel across the frame, at the cart's depth: ``2 D tan(fovy / 2) / H``.
+
+        ``D`` is the distance from the camera to the rail along its view axis, read from the scene's
+        OpenGL camera (the mean of its two eyes). Moving the cart by ``s`` times this moves its image by ``s``
+        pixels to the right, exactly for the bodies' faces at that depth (perspective shows the sides a
+        little). Raises ``OptionError`` when the camera is not square-on to the rail (the rail not along the
+        frame's rows), where a move along the rail is not a shift of the frame.
+        """
+        self.renderer.update_scene(data, camera=self._view)
+        eyes = [self.renderer.scene.camera[i] for i in range(2)]
+        position = np.mean([eye.pos for eye in eyes], axis=0)
+        forward, up = np.asarray(eyes[0].forward, float), np.asarray(eyes[0].up, float)
+        right = np.cross(forward, up)
+        rail = np.array([1.0, 0.0, 0.0])  # the cart's slide joint moves along world x
+        if abs(right @ rail - 1.0) > 1e-6 or abs(forward @ rail) > 1e-6:
+            raise OptionError(f"camera: {self.camera!r} is not square-on to the rail (its right axis is "
+                              f"{np.round(right, 3).tolist()}), so a move along the rail is not a shift of the frame")
+        cart = data.xpos[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "cart")]
+        depth = float((cart - position) @ forward)
+        camera = eyes[0]
+        return depth * (camera.frustum_top - camera.frustum_bottom) / camera.frustum_near / self.height
+
     def close(self) -> None:
         self.renderer.close()
 

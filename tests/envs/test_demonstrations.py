@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs.demonstrations import Demonstrations
-from p2t_torch.errors import DatasetError, ShapeError
+from p2t_torch.errors import DatasetError, OptionError, ShapeError
 
 
 def _demos(batch=3, horizon=5, seed=0):
@@ -54,6 +54,50 @@ def test_mirrored_flips_frames_and_negates_states_and_forces_without_touching_th
     assert not twice.config["mirrored"]
     for name in ("estimates", "images", "commanded"):
         np.testing.assert_array_equal(getattr(twice, name), getattr(demos, name))
+
+
+def _dark_edged(demos, margin=2):
+    demos.images[..., :margin] = 0
+    demos.images[..., -margin:] = 0
+    return demos
+
+
+def test_translated_shifts_frames_and_moves_x_only_without_touching_the_original():
+    demos = _dark_edged(_demos())
+    before = demos.images.copy()
+    right = demos.translated(2, 0.05)
+    np.testing.assert_array_equal(right.images[..., 2:], demos.images[..., :-2])
+    assert not right.images[..., :2].any()
+    for name in ("estimates", "true_states"):
+        np.testing.assert_allclose(getattr(right, name)[..., 0], getattr(demos, name)[..., 0] + 0.1, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(getattr(right, name)[..., 1:], getattr(demos, name)[..., 1:])
+    for name in ("commanded", "applied", "saturated", "seeds"):
+        np.testing.assert_array_equal(getattr(right, name), getattr(demos, name))
+    np.testing.assert_array_equal(demos.images, before)
+    assert not np.shares_memory(right.images, demos.images)
+    assert right.config["translated_px"] == 2 and "translated_px" not in demos.config
+    back = right.translated(-2, 0.05)
+    np.testing.assert_array_equal(back.images, demos.images)
+    np.testing.assert_allclose(back.estimates, demos.estimates, rtol=0, atol=1e-15)
+    assert back.config["translated_px"] == 0
+    np.testing.assert_array_equal(demos.translated(0, 0.05).images, demos.images)
+
+
+def test_translated_refuses_to_push_lit_pixels_off_the_frame_and_bad_arguments():
+    demos = _dark_edged(_demos(), margin=1)
+    demos.translated(1, 0.05)
+    demos.translated(-1, 0.05)
+    with pytest.raises(DatasetError, match="a shift of 2 would move lit pixels off the frame"):
+        demos.translated(2, 0.05)
+    with pytest.raises(DatasetError, match="a shift of -2 would move lit pixels off the frame"):
+        demos.translated(-2, 0.05)
+    with pytest.raises(OptionError, match="pixels: expected a whole number of pixels, found 1.5"):
+        demos.translated(1.5, 0.05)
+    with pytest.raises(OptionError, match="pixels: a shift of 8 leaves nothing"):
+        demos.translated(8, 0.05)
+    for bad in (0.0, -0.1, float("nan"), "0.1"):
+        with pytest.raises(OptionError, match="metres_per_pixel: expected a positive number"):
+            demos.translated(1, bad)
 
 
 def test_missing_truncated_and_foreign_files(tmp_path):

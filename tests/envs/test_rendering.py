@@ -62,6 +62,36 @@ def test_the_fixed_camera_sees_the_mirrored_state_as_the_mirrored_frame(physics)
     assert np.abs(_frame(physics, renderer).astype(float) - shifted).mean() > 0.5
 
 
+@pytest.mark.parametrize(("camera", "distance"), [("fixed", 4.0), ("close", 2.8)])
+def test_metres_per_pixel_is_the_frustum_at_the_rails_depth(physics, camera, distance):
+    """Pencil and paper: MuJoCo's 45° fovy at ``distance`` m spans ``2 distance tan(22.5°)`` over the rows."""
+    renderer = CartPoleRenderer(physics.model.ptr, height=125, width=160, camera=camera)
+    assert renderer.metres_per_pixel(physics.data.ptr) == pytest.approx(
+        2 * distance * np.tan(np.radians(22.5)) / 125, rel=1e-6)
+
+
+def test_the_fixed_camera_sees_a_move_along_the_rail_as_a_shift_of_the_frame(physics):
+    """What ``Demonstrations.translated`` relies on, up to perspective on the bodies' sides."""
+    renderer = CartPoleRenderer(physics.model.ptr)  # the paper's 125x160
+    pitch = renderer.metres_per_pixel(physics.data.ptr)
+    gaps = {}
+    for scale in (1.0, 1.1):  # the right pitch, and one 10% off
+        gaps[scale] = []
+        for position, angle, pixels in ((0.0, 0.0, 2), (0.3, 0.2, -3), (-0.4, 0.1, 4)):
+            frame = _frame(physics, renderer, position, angle).astype(float)
+            moved = _frame(physics, renderer, position + scale * pixels * pitch, angle).astype(float)
+            gaps[scale].append(np.abs(moved - np.roll(frame, pixels, axis=1)).mean())
+    assert max(gaps[1.0]) < 0.1  # grey levels per pixel
+    assert min(gaps[1.1]) > 2 * max(gaps[1.0])
+
+
+def test_a_camera_not_square_on_to_the_rail_has_no_metres_per_pixel(physics):
+    renderer = CartPoleRenderer(physics.model.ptr, height=30, width=40, camera="close")
+    renderer._view.azimuth = 60.0  # looking at the rail obliquely
+    with pytest.raises(OptionError, match="camera: 'close' is not square-on to the rail"):
+        renderer.metres_per_pixel(physics.data.ptr)
+
+
 def test_default_look_is_not_sparse_and_physics_model_is_untouched(physics):
     before = physics.model.geom_rgba.copy()
     clean = CartPoleRenderer(physics.model.ptr, height=30, width=40)
