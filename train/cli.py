@@ -159,7 +159,8 @@ def run(args) -> int:
         env = config.env_config()
         student = pipeline.fit_student(demos, size=args.size, variant=args.variant, l1=args.l1, ridge=config.ridge,
                                        form=config.form, gain=pipeline.teacher_gain(env),
-                                       disturbances=config.disturbances(), mirror=config.mirror)
+                                       disturbances=config.disturbances(), mirror=config.mirror,
+                                       translate=config.translate)
         path = student.save(out / "observers" / f"{args.variant}_{args.size}.pt")
         pipeline.write_json(path.with_suffix(".json"), student.info)
         print(f"fitted {path}: ρ(A-BK) {student.info['spectral_radius']:.3f}, ‖A-BK‖₂ "

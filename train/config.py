@@ -88,7 +88,11 @@ class ExperimentConfig(ConfigFile):
             ``p2t robustness`` chose at 150 demonstrations.
         mirror: fit every observer on the demonstrations and their mirrors (frames flipped left to right, states
             and forces negated: the cart-pole's reflection symmetry), twice the samples from the same
-            demonstrations (see ``benchmarks/mirror_small_data.py``).
+            demonstrations (see ``benchmarks/symmetry_small_data.py``).
+        translate: fit every observer also on the demonstrations moved along the rail by each whole number of
+            pixels up to ``translate`` either way (frames shifted, ``x`` moved by the camera's metres per pixel:
+            the plant does not depend on ``x``), ``2 translate + 1`` times the samples; 0, the default, is off.
+            The clean look only.
     """
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
@@ -109,6 +113,7 @@ class ExperimentConfig(ConfigFile):
     sparsity_margin: float = 0.05
     noise_std: float = 0.0
     mirror: bool = False
+    translate: int = 0
 
     def __post_init__(self) -> None:
         """Every value's type and range, checked when a config is made or read: one line naming the key."""
@@ -121,7 +126,7 @@ class ExperimentConfig(ConfigFile):
             raise OptionError(f"sizes: expected positive whole numbers of trajectories, found {self.sizes!r}")
         for name in ("validation", "test", "workers"):
             check_int(getattr(self, name), name, low=1)
-        for name, low in (("horizon", 2), ("test_horizon", 31), ("seed", 0)):
+        for name, low in (("horizon", 2), ("test_horizon", 31), ("seed", 0), ("translate", 0)):
             check_int(getattr(self, name), name, low=low)
         check_number(self.ridge, "ridge", low=0.0)
         check_number(self.box_scale, "box_scale", low=0.0, strict=True)
@@ -140,7 +145,9 @@ class ExperimentConfig(ConfigFile):
                 raise OptionError(f"{name}: expected true or false, found {getattr(self, name)!r}")
         if not isinstance(self.env, dict):
             raise OptionError(f"env: expected a mapping of camera and plant settings, found {self.env!r}")
-        self.env_config()  # validates the env fields
+        env = self.env_config()  # validates the env fields
+        if self.translate and env.look != "clean":
+            raise OptionError(f"translate: needs the clean look's black background, found look {env.look!r}")
 
     def env_config(self) -> PixelCartPoleConfig:
         return PixelCartPoleConfig.from_dict(self.env)

@@ -23,7 +23,7 @@ from envs.closed_loop import ClosedLoop, run_closed_loops
 from envs.collect import collect
 from envs.demonstrations import Demonstrations
 from envs.initial_states import draw_initial_states
-from envs.pixel_cartpole import PixelCartPoleConfig
+from envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
 from envs.teachers import lqg_teacher
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
 from p2t_torch.control import linearize
@@ -114,7 +114,7 @@ class FittedStudent:
 
 
 def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
-                gain: torch.Tensor, disturbances=None, mirror: bool = False) -> FittedStudent:
+                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0) -> FittedStudent:
     """Fit the observer on the first ``size`` demonstrations.
 
     ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
@@ -123,7 +123,11 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     (up to three times). ``disturbances``: marginalised image disturbances (:mod:`p2t_torch.robust`), the
     robust fit of the expected loss (a mask model needs ``l1 = 0`` and the variant ``"none"``). ``mirror``:
     fit on the demonstrations and their mirrors (:meth:`~envs.demonstrations.Demonstrations.mirrored`), the
-    cart-pole's reflection symmetry; the balance task only.
+    cart-pole's reflection symmetry; the balance task only. ``translate``: also fit on them moved along the
+    rail by every whole number of pixels in ``[-translate, translate]``
+    (:meth:`~envs.demonstrations.Demonstrations.translated`, the plant's invariance to ``x``; after the
+    mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
+    background), with the camera the demonstrations were taken with.
     """
     if size > len(demos):
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
@@ -132,6 +136,10 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
         raise OptionError(f"mirror: expected True or False, found {mirror!r}")
     if mirror:
         data = Demonstrations.concatenate([data, data.mirrored()])
+    if isinstance(translate, bool) or not isinstance(translate, int) or translate < 0:
+        raise OptionError(f"translate: expected a whole number of pixels >= 0, found {translate!r}")
+    if translate:
+        data = translations(data, translate)
     states = torch.from_numpy(data.estimates)
     images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
     folded = form == "folded"
@@ -156,10 +164,26 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             "seconds": time.perf_counter() - started, "solver": report.solver, "converged": report.converged,
             "spectral_norm": certificate.spectral_norm, "spectral_radius": certificate.spectral_radius,
             "lyapunov_norm": certificate.lyapunov_norm, "nonzero_L": int((observer.L != 0).sum()),
-            "kept_pixels": report.kept_pixels, "mirror": mirror,
+            "kept_pixels": report.kept_pixels, "mirror": mirror, "translate": translate,
             "disturbances": [{"kind": type(model).__name__, **dataclasses.asdict(model)}
                              for model in disturbances or ()]}
     return FittedStudent(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info)
+
+
+def translations(data: Demonstrations, translate: int) -> Demonstrations:
+    """``data`` moved along the rail by each of ``-translate, ..., translate`` pixels, in one set; the pitch
+    from the camera recorded with the data (:func:`envs.pixel_cartpole.rail_metres_per_pixel`)."""
+    if "env" not in data.config:
+        raise OptionError("translate: the demonstrations do not record the camera they were taken with")
+    env = PixelCartPoleConfig.from_dict(data.config["env"])
+    if env.look != "clean":
+        raise OptionError(f"translate: needs the clean look's black background; these frames have the "
+                          f"{env.look!r} look, whose floor and rails stay put when the cart moves")
+    pitch = rail_metres_per_pixel(env)
+    shifts = list(range(-translate, translate + 1))
+    moved = Demonstrations.concatenate([data.translated(pixels, pitch) for pixels in shifts])
+    moved.config = {**data.config, "translations_px": shifts}
+    return moved
 
 
 # -- evaluate -------------------------------------------------------------------------------------

@@ -54,7 +54,9 @@ def write_report(out: Path) -> Path:
              "success when the last 30 states average within l/2 and 2°. L1 weight chosen per cell on "
              f"{config.validation} validation starts (closed-loop success, then median error), from "
              f"{config.l1_grid}; scored on {config.test} other test starts; ridge {config.ridge} on `L`"
-             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "") + ".", "",
+             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "")
+             + (f"; every fit also on them moved along the rail by up to ±{config.translate} px" if config.translate
+                else "") + ".", "",
              "## Data efficiency", "", "![sweep](plots/sweep.png)", "",
              "| trajectories | variant | chosen l1 | validation | test success | error median [5%, 95%] | "
              "ρ(A-BK) | ‖A-BK‖₂ | predicted closed-loop ρ | ρ((I-LC)A) | non-zero L |",

@@ -92,7 +92,8 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
     for l1 in config.l1_grid:
         started = time.perf_counter()
         student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form, gain=gain,
-                              disturbances=config.disturbances(), mirror=config.mirror)
+                              disturbances=config.disturbances(), mirror=config.mirror,
+                              translate=config.translate)
         timer.add("fitting", started)
         key = (l1, tuple(np.asarray(student.observer.A.detach()).ravel()))
         started = time.perf_counter()
@@ -227,12 +228,14 @@ def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, vari
         summary = evaluate_student(student, config, env=disturbed).score.summary()
         results.append({"condition": name, **summary})
     default_env = env.replace(look="default")
-    default_config = dataclasses.replace(config, env=default_env.to_dict())
+    # The default look's floor and rails stay put when the cart moves: no translations there.
+    default_config = dataclasses.replace(config, env=default_env.to_dict(), translate=0)
     demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
     refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"], ridge=config.ridge,
                         form=config.form, gain=student.gain, disturbances=config.disturbances(), mirror=config.mirror)
     summary = evaluate_student(refit, default_config).score.summary()
-    results.append({"condition": "default dm-control look (refitted)", **summary})
+    condition = "default dm-control look (refitted" + (", without translations)" if config.translate else ")")
+    results.append({"condition": condition, **summary})
     return results
 
 

@@ -9,7 +9,7 @@ from envs.demonstrations import Demonstrations
 from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch import LinearObserver
 from p2t_torch.control import linearize
-from p2t_torch.errors import OptionError
+from p2t_torch.errors import DatasetError, OptionError
 from train.config import ExperimentConfig
 from train.pipeline import FittedStudent, linear_analysis, starts_and_seeds, teacher_gain
 
@@ -99,3 +99,40 @@ def test_a_mirrored_fit_is_equivariant_under_the_reflection():
         fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, mirror="yes")
     with pytest.raises(OptionError, match="mirror: expected true or false"):
         ExperimentConfig(mirror=1)
+
+
+def test_a_translated_fit_is_the_plain_fit_on_the_moved_demonstrations():
+    from envs.pixel_cartpole import rail_metres_per_pixel
+    from train.pipeline import fit_student
+
+    env = PixelCartPoleConfig(height=4, width=7)
+    demos = fake_demos(batch=4, horizon=12, width=7)
+    demos.images[..., :2] = demos.images[..., -2:] = 0  # the black background at the edges
+    demos.config = {"env": env.to_dict()}
+    gain = teacher_gain(env)
+    pitch = rail_metres_per_pixel(env)
+    assert pitch == pytest.approx(2 * 4.0 * np.tan(np.radians(22.5)) / 4, rel=1e-6)
+    student = fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain,
+                          mirror=True, translate=2)
+    first = demos.select(range(3))
+    first = Demonstrations.concatenate([first, first.mirrored()])
+    moved = Demonstrations.concatenate([first.translated(s, pitch) for s in (-2, -1, 0, 1, 2)])
+    by_hand = fit_student(moved, size=len(moved), variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain)
+    for name in ("A", "B", "L", "d"):
+        torch.testing.assert_close(getattr(student.observer, name), getattr(by_hand.observer, name))
+    assert student.info["translate"] == 2 and student.info["size"] == 3
+    with pytest.raises(DatasetError, match="a shift of -3 would move lit pixels off the frame"):
+        fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, translate=3)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(OptionError, match="translate: expected a whole number of pixels >= 0"):
+            fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, translate=bad)
+    demos.config = {"env": env.replace(look="default").to_dict()}
+    with pytest.raises(OptionError, match="translate: needs the clean look's black background"):
+        fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, translate=1)
+    demos.config = {}
+    with pytest.raises(OptionError, match="translate: the demonstrations do not record the camera"):
+        fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, translate=1)
+    with pytest.raises(OptionError, match="translate: needs the clean look's black background, found look 'default'"):
+        ExperimentConfig(translate=1, env=env.replace(look="default").to_dict())
+    with pytest.raises(OptionError, match="translate"):
+        ExperimentConfig(translate=-1)
