@@ -110,7 +110,7 @@ class Demonstrations:
         The balance task's dynamics are odd (``f(-x, -u) = -f(x, u)``) and the ``fixed`` camera looks at the
         origin from the front, so a mirrored demonstration is one the teacher could have given from the
         mirrored start, up to the renderer's anti-aliasing, which is not exactly symmetric (measured in
-        ``benchmarks/mirror_small_data.py``). Swing-up is not: its angle winds from ``π``, not about 0.
+        ``benchmarks/symmetry_small_data.py``). Swing-up is not: its angle winds from ``π``, not about 0.
         """
         flipped = {"estimates": -self.estimates, "true_states": -self.true_states, "commanded": -self.commanded,
                    "applied": -self.applied, "images": np.ascontiguousarray(self.images[..., ::-1])}
