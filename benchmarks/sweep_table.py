@@ -18,11 +18,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
 from train.config import ExperimentConfig  # noqa: E402
+from train.report import augmentation_note  # noqa: E402
 from train.sweep import load_metrics  # noqa: E402
 # isort: on
 
 SECTION = "## Pixels-to-torques sweep (`p2t sweep`, `benchmarks/sweep_table.py`)"
 MIRRORED_SECTION = "## Pixels-to-torques sweep on mirrored demonstrations (`p2t sweep` with `mirror: true`)"
+
+
+def section(config: ExperimentConfig) -> str:
+    """The plain sweep, the mirrored one and a moved one each keep their own section."""
+    if config.translate:
+        mirrored = "mirrored and " if config.mirror else ""
+        options = ("`mirror: true`, " if config.mirror else "") + f"`translate: {config.translate}`"
+        return f"## Pixels-to-torques sweep on {mirrored}moved demonstrations (`p2t sweep` with {options})"
+    return MIRRORED_SECTION if config.mirror else SECTION
 
 
 def main() -> None:
@@ -35,8 +45,7 @@ def main() -> None:
              f"Table written {datetime.date.today().isoformat()} from `{args.run}` (sizes {config.sizes}, "
              f"{config.validation} validation and {config.test} test starts, {config.form} observer, L1 from "
              f"{config.l1_grid} chosen on validation"
-             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "") +
-             "). The paper's targets: ≥ 97% at 40 trajectories, 100% at 80.", "",
+             + augmentation_note(config) + "). The paper's targets: ≥ 97% at 40 trajectories, 100% at 80.", "",
              "| trajectories | variant | chosen l1 | test success | error median [5%, 95%] | ρ(A-BK) | ‖A-BK‖₂ | "
              "predicted closed-loop ρ |", "|---|---|---|---|---|---|---|---|"]
     for row in metrics["sweep"]:
@@ -54,7 +63,7 @@ def main() -> None:
                          f"({entry['successes']}/{entry['rollouts']}) | {entry['error_median']:.3f} |")
     lines += ["", "Wall-clock of the sweep (2 cores): " + ", ".join(
         f"{phase} {seconds / 60:.1f} min" for phase, seconds in metrics["seconds"].items()) + "."]
-    publish(MIRRORED_SECTION if config.mirror else SECTION, lines)
+    publish(section(config), lines)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,13 @@ def gain_reading_section(reading: dict, margin: float) -> list[str]:
     return lines + [""]
 
 
+def augmentation_note(config: ExperimentConfig) -> str:
+    """``"; every fit on ..."`` when the fits see mirrored or moved copies of the demonstrations, else ``""``."""
+    copies = (["their mirrors"] if config.mirror else []) + (
+        [f"copies moved along the rail by up to ±{config.translate} px"] if config.translate else [])
+    return "; every fit on the demonstrations and " + " and ".join(copies) if copies else ""
+
+
 def write_report(out: Path) -> Path:
     """``report.md`` from ``metrics.json`` and the plots of ``out``."""
     metrics = load_metrics(out)
@@ -54,9 +61,7 @@ def write_report(out: Path) -> Path:
              "success when the last 30 states average within l/2 and 2°. L1 weight chosen per cell on "
              f"{config.validation} validation starts (closed-loop success, then median error), from "
              f"{config.l1_grid}; scored on {config.test} other test starts; ridge {config.ridge} on `L`"
-             + ("; every fit on the demonstrations and their mirrors" if config.mirror else "")
-             + (f"; every fit also on them moved along the rail by up to ±{config.translate} px" if config.translate
-                else "") + ".", "",
+             + augmentation_note(config) + ".", "",
              "## Data efficiency", "", "![sweep](plots/sweep.png)", "",
              "| trajectories | variant | chosen l1 | validation | test success | error median [5%, 95%] | "
              "ρ(A-BK) | ‖A-BK‖₂ | predicted closed-loop ρ | ρ((I-LC)A) | non-zero L |",

@@ -136,3 +136,12 @@ def test_a_translated_fit_is_the_plain_fit_on_the_moved_demonstrations():
         ExperimentConfig(translate=1, env=env.replace(look="default").to_dict())
     with pytest.raises(OptionError, match="translate"):
         ExperimentConfig(translate=-1)
+
+
+def test_the_report_says_which_copies_the_fits_saw():
+    from train.report import augmentation_note
+
+    assert augmentation_note(ExperimentConfig()) == ""
+    assert augmentation_note(ExperimentConfig(mirror=True)) == "; every fit on the demonstrations and their mirrors"
+    assert augmentation_note(ExperimentConfig(mirror=True, translate=2)) == (
+        "; every fit on the demonstrations and their mirrors and copies moved along the rail by up to ±2 px")
