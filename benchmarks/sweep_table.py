@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
 from train.config import ExperimentConfig  # noqa: E402
-from train.report import augmentation_note  # noqa: E402
+from train.config import augmentation_note  # noqa: E402
 from train.sweep import load_metrics  # noqa: E402
 # isort: on
 

@@ -169,3 +169,10 @@ class ExperimentConfig(ConfigFile):
             return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
                        horizon=31, workers=1, robustness=True)
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['full-box', 'main', 'paper', 'tiny']")
+
+
+def augmentation_note(config: ExperimentConfig) -> str:
+    """``"; every fit on ..."`` when the fits see mirrored or moved copies of the demonstrations, else ``""``."""
+    copies = (["their mirrors"] if config.mirror else []) + (
+        [f"copies moved along the rail by up to ±{config.translate} px"] if config.translate else [])
+    return "; every fit on the demonstrations and " + " and ".join(copies) if copies else ""

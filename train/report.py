@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from train.config import ExperimentConfig
+from train.config import ExperimentConfig, augmentation_note
 from train.sweep import load_metrics
 
 
@@ -38,13 +38,6 @@ def gain_reading_section(reading: dict, margin: float) -> list[str]:
             lines.append(f"| {name} (l1 {reading[name]['l1']:g}) | {row} | {shares['pole']:.0%} | {shares['cart']:.0%} "
                          f"| {shares['static']:.0%} |")
     return lines + [""]
-
-
-def augmentation_note(config: ExperimentConfig) -> str:
-    """``"; every fit on ..."`` when the fits see mirrored or moved copies of the demonstrations, else ``""``."""
-    copies = (["their mirrors"] if config.mirror else []) + (
-        [f"copies moved along the rail by up to ±{config.translate} px"] if config.translate else [])
-    return "; every fit on the demonstrations and " + " and ".join(copies) if copies else ""
 
 
 def write_report(out: Path) -> Path:

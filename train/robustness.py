@@ -17,6 +17,7 @@ Run folder::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from tqdm import tqdm
 from envs.image_ops import CameraShift, Occlusion, PixelNoise
 from p2t_torch.errors import OptionError
 from p2t_torch.robust import NoiseModel, OcclusionModel
-from train.config import ConfigFile, ExperimentConfig
+from train.config import ConfigFile, ExperimentConfig, augmentation_note
 from train.pipeline import collect_training_data, evaluate_student, fit_student, load_training_data, teacher_gain
 
 
@@ -44,6 +45,8 @@ class RobustnessConfig(ConfigFile):
         occlusions, noises, shifts: the test curves: occluded fraction, noise σ, camera shift (px).
         validation_conditions: the disturbances the validation score averages over, beside the clean loops.
         test, validation: closed-loop starts; ridge: on ``L``.
+        mirror, translate: both fits, plain and robust, also on the demonstrations' mirrors and moved copies
+            (:attr:`ExperimentConfig.mirror`, :attr:`ExperimentConfig.translate`); off by default.
     """
 
     env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
@@ -61,6 +64,8 @@ class RobustnessConfig(ConfigFile):
     validation: int = 20
     ridge: float = 1e-2
     seed: int = 0
+    mirror: bool = False
+    translate: int = 0
 
     def __post_init__(self) -> None:
         for name in ("areas", "occlusions"):
@@ -84,7 +89,8 @@ class RobustnessConfig(ConfigFile):
         if self.size is not None:
             base.sizes = sorted(set(base.sizes) | {self.size})
         base.test, base.validation, base.seed, base.ridge = self.test, self.validation, self.seed, self.ridge
-        return base
+        # replace() checks the copies against the camera (translate needs the clean look) and their types
+        return dataclasses.replace(base, mirror=self.mirror, translate=self.translate)
 
     @property
     def fitted_size(self) -> int:
@@ -136,7 +142,8 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True) -
     seconds["collection"] = time.perf_counter() - started
     env = experiment.env_config()
     gain, size, shape = teacher_gain(env), config.fitted_size, tuple(env.observation_shape)
-    fit = dict(size=size, variant="none", l1=0.0, ridge=config.ridge, form=experiment.form, gain=gain)
+    fit = dict(size=size, variant="none", l1=0.0, ridge=config.ridge, form=experiment.form, gain=gain,
+               mirror=experiment.mirror, translate=experiment.translate)
     validation_envs = [("clean", env), (f"occlusion {config.validation_area:.0%}",
                                         env.replace(image_ops=(Occlusion(config.validation_area), *env.image_ops))),
                        (f"noise σ={config.validation_std:g}",
@@ -201,7 +208,8 @@ def write_robustness_report(out: Path, metrics: dict, config: RobustnessConfig) 
              f"strength chosen on {config.validation} validation starts (mean success clean, occluded "
              f"{config.validation_area:.0%} and noisy σ={config.validation_std:g}): **occlusion area "
              f"{chosen['area']:g} in a {chosen['probability']:g} fraction of frames, noise σ={chosen['std']:g}**. "
-             f"Test: {config.test} starts, scored as the sweep.", "",
+             f"Test: {config.test} starts, scored as the sweep"
+             + augmentation_note(config.experiment_config()).replace("; every fit", "; both fits") + ".", "",
              "| condition | plain | robust | plain error median | robust error median |", "|---|---|---|---|---|"]
     for row in rows:
         plain, robust = row["plain"], row["robust"]

@@ -139,7 +139,7 @@ def test_a_translated_fit_is_the_plain_fit_on_the_moved_demonstrations():
 
 
 def test_the_report_says_which_copies_the_fits_saw():
-    from train.report import augmentation_note
+    from train.config import augmentation_note
 
     assert augmentation_note(ExperimentConfig()) == ""
     assert augmentation_note(ExperimentConfig(mirror=True)) == "; every fit on the demonstrations and their mirrors"

@@ -40,6 +40,8 @@ def test_the_models_and_conditions_of_a_config():
     ({"stds": []}, "areas, probabilities, stds: the robust fit needs at least one candidate"),
     ({"probabilities": [0.0]}, "probabilities: expected fractions of frames in (0, 1]"),
     ({"strength": 3}, "config: unknown setting(s) ['strength']"),
+    ({"mirror": "yes"}, "mirror: expected true or false"),
+    ({"translate": -1}, "translate"),
 ])
 def test_bad_robustness_settings_end_in_one_line(tmp_path, capsys, settings, message):
     path = tmp_path / "settings.yaml"
@@ -47,3 +49,25 @@ def test_bad_robustness_settings_end_in_one_line(tmp_path, capsys, settings, mes
     assert main(["robustness", "--preset", "tiny", "--out", str(tmp_path / "run"), "--config", str(path)]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and message in error[0]
+
+
+def test_the_plain_and_robust_fits_see_the_mirrors_and_moved_copies_asked_for(tmp_path, monkeypatch):
+    import dataclasses
+
+    import train.robustness as robustness
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def recorder(demos, **options):
+        seen.append(options)
+        raise Stop
+
+    monkeypatch.setattr(robustness, "fit_student", recorder)
+    config = dataclasses.replace(RobustnessConfig.preset("tiny"), mirror=True, translate=1)
+    assert config.experiment_config().mirror and config.experiment_config().translate == 1
+    with pytest.raises(Stop):
+        robustness.run_robustness(config, tmp_path / "run", progress=False)
+    assert seen[0]["mirror"] is True and seen[0]["translate"] == 1
