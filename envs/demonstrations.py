@@ -132,30 +132,48 @@ class Demonstrations:
             DatasetError: a lit pixel would leave the frame (the column shifted out is not black: a
                 background such as dm-control's floor, or a cart near the edge).
         """
-        if isinstance(pixels, bool) or not isinstance(pixels, int | np.integer):
-            raise OptionError(f"pixels: expected a whole number of pixels, found {pixels!r}")
+        moved = self.translations([pixels], metres_per_pixel)
+        moved.config = {**self.config, "translated_px": self.config.get("translated_px", 0) + int(pixels)}
+        return moved
+
+    def translations(self, shifts, metres_per_pixel: float) -> Demonstrations:
+        """:meth:`translated` by each of ``shifts`` (pixels), concatenated in that order into one set, written
+        once into arrays ``len(shifts)`` times the size (no intermediate copies); the same errors."""
+        shifts = list(shifts)
+        for pixels in shifts:
+            if isinstance(pixels, bool) or not isinstance(pixels, int | np.integer):
+                raise OptionError(f"pixels: expected a whole number of pixels, found {pixels!r}")
         if (isinstance(metres_per_pixel, bool) or not isinstance(metres_per_pixel, int | float)
                 or not 0 < metres_per_pixel < np.inf):
             raise OptionError(f"metres_per_pixel: expected a positive number, found {metres_per_pixel!r}")
-        pixels = int(pixels)
         width = self.images.shape[-1]
-        if abs(pixels) >= width:
-            raise OptionError(f"pixels: a shift of {pixels} leaves nothing of {width}-pixel-wide frames")
-        leaving = self.images[..., width - pixels:] if pixels > 0 else self.images[..., :-pixels]
-        if leaving.any():
-            raise DatasetError(f"pixels: a shift of {pixels} would move lit pixels off the frame (up to grey "
-                               f"{int(leaving.max())}); translation needs a black background with the cart-pole "
-                               "away from the edges")
-        images = np.zeros_like(self.images)
-        if pixels >= 0:
-            images[..., pixels:] = self.images[..., :width - pixels]
-        else:
-            images[..., :pixels] = self.images[..., -pixels:]
-        move = np.zeros(self.estimates.shape[-1])
-        move[0] = pixels * float(metres_per_pixel)
-        moved = {"estimates": self.estimates + move, "true_states": self.true_states + move, "images": images}
-        return Demonstrations(**{name: moved.get(name, getattr(self, name).copy()) for name in ARRAYS},
-                              config={**self.config, "translated_px": self.config.get("translated_px", 0) + pixels})
+        for pixels in shifts:
+            pixels = int(pixels)
+            if abs(pixels) >= width:
+                raise OptionError(f"pixels: a shift of {pixels} leaves nothing of {width}-pixel-wide frames")
+            leaving = self.images[..., width - pixels:] if pixels > 0 else self.images[..., :-pixels]
+            if leaving.any():
+                raise DatasetError(f"pixels: a shift of {pixels} would move lit pixels off the frame (up to grey "
+                                   f"{int(leaving.max())}); translation needs a black background with the "
+                                   "cart-pole away from the edges")
+        batch = len(self)
+        arrays = {name: np.empty((len(shifts) * batch, *getattr(self, name).shape[1:]), getattr(self, name).dtype)
+                  for name in ARRAYS}
+        for index, pixels in enumerate(int(p) for p in shifts):
+            rows = slice(index * batch, (index + 1) * batch)
+            for name in ARRAYS:
+                if name != "images":
+                    arrays[name][rows] = getattr(self, name)
+            for name in ("estimates", "true_states"):
+                arrays[name][rows, ..., 0] += pixels * float(metres_per_pixel)
+            images = arrays["images"][rows]
+            if pixels >= 0:
+                images[..., :pixels] = 0
+                images[..., pixels:] = self.images[..., :width - pixels]
+            else:
+                images[..., pixels:] = 0
+                images[..., :pixels] = self.images[..., -pixels:]
+        return Demonstrations(**arrays, config={**self.config, "translations_px": [int(p) for p in shifts]})
 
     def save(self, path: str | Path) -> Path:
         """Write one compressed ``.npz``, atomically: a temporary file in the same folder, then a rename,

@@ -171,8 +171,8 @@ class ExperimentConfig(ConfigFile):
         raise OptionError(f"preset: unknown preset {name!r}; expected one of ['full-box', 'main', 'paper', 'tiny']")
 
 
-def augmentation_note(config: ExperimentConfig) -> str:
-    """``"; every fit on ..."`` when the fits see mirrored or moved copies of the demonstrations, else ``""``."""
+def augmentation_note(config: ExperimentConfig, fits: str = "every fit") -> str:
+    """``"; <fits> on ..."`` when the fits see mirrored or moved copies of the demonstrations, else ``""``."""
     copies = (["their mirrors"] if config.mirror else []) + (
         [f"copies moved along the rail by up to ±{config.translate} px"] if config.translate else [])
-    return "; every fit on the demonstrations and " + " and ".join(copies) if copies else ""
+    return f"; {fits} on the demonstrations and " + " and ".join(copies) if copies else ""

@@ -21,7 +21,7 @@ import torch
 from envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from envs.closed_loop import ClosedLoop, run_closed_loops
 from envs.collect import collect
-from envs.demonstrations import ARRAYS, Demonstrations
+from envs.demonstrations import Demonstrations
 from envs.initial_states import draw_initial_states
 from envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
 from envs.teachers import lqg_teacher
@@ -179,17 +179,7 @@ def translations(data: Demonstrations, translate: int) -> Demonstrations:
     if env.look != "clean":
         raise OptionError(f"translate: needs the clean look's black background; these frames have the "
                           f"{env.look!r} look, whose floor and rails stay put when the cart moves")
-    pitch = rail_metres_per_pixel(env)
-    shifts = list(range(-translate, translate + 1))
-    batch = len(data)
-    # Filled one copy at a time: the whole set is (2 translate + 1) times the data, twice that as a list of copies.
-    arrays = {name: np.empty((len(shifts) * batch, *getattr(data, name).shape[1:]), getattr(data, name).dtype)
-              for name in ARRAYS}
-    for index, pixels in enumerate(shifts):
-        moved = data.translated(pixels, pitch)
-        for name in ARRAYS:
-            arrays[name][index * batch:(index + 1) * batch] = getattr(moved, name)
-    return Demonstrations(**arrays, config={**data.config, "translations_px": shifts})
+    return data.translations(range(-translate, translate + 1), rail_metres_per_pixel(env))
 
 
 # -- evaluate -------------------------------------------------------------------------------------

@@ -209,7 +209,7 @@ def write_robustness_report(out: Path, metrics: dict, config: RobustnessConfig) 
              f"{config.validation_area:.0%} and noisy σ={config.validation_std:g}): **occlusion area "
              f"{chosen['area']:g} in a {chosen['probability']:g} fraction of frames, noise σ={chosen['std']:g}**. "
              f"Test: {config.test} starts, scored as the sweep"
-             + augmentation_note(config.experiment_config()).replace("; every fit", "; both fits") + ".", "",
+             + augmentation_note(config.experiment_config(), fits="both fits") + ".", "",
              "| condition | plain | robust | plain error median | robust error median |", "|---|---|---|---|---|"]
     for row in rows:
         plain, robust = row["plain"], row["robust"]

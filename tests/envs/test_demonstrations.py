@@ -83,6 +83,17 @@ def test_translated_shifts_frames_and_moves_x_only_without_touching_the_original
     np.testing.assert_array_equal(demos.translated(0, 0.05).images, demos.images)
 
 
+def test_translations_are_the_translated_sets_one_after_another():
+    demos = _dark_edged(_demos())
+    together = demos.translations([-2, 0, 1], 0.05)
+    apart = Demonstrations.concatenate([demos.translated(s, 0.05) for s in (-2, 0, 1)])
+    for name in ("estimates", "true_states", "commanded", "applied", "saturated", "images", "seeds"):
+        np.testing.assert_array_equal(getattr(together, name), getattr(apart, name))
+    assert together.config["translations_px"] == [-2, 0, 1]
+    with pytest.raises(DatasetError, match="a shift of 3 would move lit pixels off the frame"):
+        demos.translations([1, 3], 0.05)
+
+
 def test_translated_refuses_to_push_lit_pixels_off_the_frame_and_bad_arguments():
     demos = _dark_edged(_demos(), margin=1)
     demos.translated(1, 0.05)

@@ -145,3 +145,5 @@ def test_the_report_says_which_copies_the_fits_saw():
     assert augmentation_note(ExperimentConfig(mirror=True)) == "; every fit on the demonstrations and their mirrors"
     assert augmentation_note(ExperimentConfig(mirror=True, translate=2)) == (
         "; every fit on the demonstrations and their mirrors and copies moved along the rail by up to ±2 px")
+    assert augmentation_note(ExperimentConfig(translate=1), fits="both fits") == (
+        "; both fits on the demonstrations and copies moved along the rail by up to ±1 px")
