@@ -30,7 +30,7 @@ demo: $(STAMP)
 	$(BIN)/p2t swingup --preset main --out runs/swingup-main
 
 synthetic-demo: $(STAMP)
-	$(BIN)/python -m train.demo
+	$(BIN)/python -m p2t.experiments.demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .

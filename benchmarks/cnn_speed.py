@@ -44,7 +44,7 @@ def median_seconds(call, repeats: int) -> float:
 
 def measure() -> list[dict]:
     """Every case on both layouts in this process: ``[{case, plain_ms, channels_last_ms}]``."""
-    from models import SmallCNN
+    from p2t.models import SmallCNN
 
     rows = []
     for frames, label in ((1, "training step, batch 128, 1 frame"), (2, "training step, batch 128, 2 frames")):

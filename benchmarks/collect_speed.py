@@ -1,6 +1,6 @@
 """Collection speed: LQG-teacher demonstrations (151 steps, 125x160 clean frames) with 1 and 2 workers.
 
-Times :func:`envs.collect.collect` end to end (worker start-up, rendering, teacher, atomic writes,
+Times :func:`~p2t.envs.collect.collect` end to end (worker start-up, rendering, teacher, atomic writes,
 final file) for the same seeded initial states, and checks that both runs give identical data.
 
 Run: ``python benchmarks/collect_speed.py [--trajectories 16]``; writes its table into ``BENCHMARKS.md``.
@@ -20,12 +20,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 
 from benchmarks.markdown import publish  # noqa: E402
-from envs.collect import collect  # noqa: E402
-from envs.initial_states import draw_initial_states  # noqa: E402
+from p2t.envs.collect import collect  # noqa: E402
+from p2t.envs.initial_states import draw_initial_states  # noqa: E402
 # isort: on
 
 SECTION = "## Collection speed (`benchmarks/collect_speed.py`)"

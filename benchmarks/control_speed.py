@@ -17,8 +17,9 @@ import scipy.linalg
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole  # noqa: E402
+
 from benchmarks.markdown import publish  # noqa: E402
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole  # noqa: E402
 from p2t_torch.control import ExtendedKalmanFilter, dare_residual, dlqr, linearize, solve_dare  # noqa: E402
 
 SECTION = "## Control speed (`benchmarks/control_speed.py`)"

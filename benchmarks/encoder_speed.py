@@ -22,7 +22,7 @@ import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 from benchmarks.cnn_speed import median_seconds  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
-from models.encoders import PreprocessEncoder  # noqa: E402
+from p2t.models.encoders import PreprocessEncoder  # noqa: E402
 # isort: on
 
 SECTION = "## The pooling encoder on a batch (`benchmarks/encoder_speed.py`)"

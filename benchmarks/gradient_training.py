@@ -23,16 +23,21 @@ sys.path.insert(0, str(ROOT))
 
 import pytorch_lightning as pl  # noqa: E402
 import torch  # noqa: E402
+from p2t.envs.closed_loop import run_closed_loops  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.pipeline import (  # noqa: E402
+    FORCE_LIMIT,
+    collect_training_data,
+    load_training_data,
+    starts_and_seeds,
+    teacher_gain,
+)
+from p2t.models import EncodedObserver, PreprocessEncoder, SmallCNN  # noqa: E402
+from p2t.train.datamodule import DemonstrationsDataModule  # noqa: E402
+from p2t.train.training import ObserverTraining, full_objective  # noqa: E402
 
-import envs  # noqa: E402,F401 - before dm_control
 from benchmarks.markdown import publish  # noqa: E402
-from envs.closed_loop import run_closed_loops  # noqa: E402
-from models import EncodedObserver, PreprocessEncoder, SmallCNN  # noqa: E402
 from p2t_torch import LinearObserver, OutputFeedbackPolicy  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.datamodule import DemonstrationsDataModule  # noqa: E402
-from train.pipeline import FORCE_LIMIT, collect_training_data, load_training_data, starts_and_seeds, teacher_gain  # noqa: E402
-from train.training import ObserverTraining, full_objective  # noqa: E402
 
 SECTION = "## Gradient training against the closed form (`benchmarks/gradient_training.py`)"
 RIDGE = 1e-2

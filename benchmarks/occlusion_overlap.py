@@ -22,14 +22,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
-from envs.image_ops import Occlusion  # noqa: E402
-from envs.pixel_cartpole import PixelCartPole  # noqa: E402
-from train.pipeline import (  # noqa: E402
+from p2t.envs.image_ops import Occlusion  # noqa: E402
+from p2t.envs.pixel_cartpole import PixelCartPole  # noqa: E402
+from p2t.experiments.balance.pipeline import (  # noqa: E402
     collect_training_data, evaluate_student, fit_student, load_training_data, starts_and_seeds, teacher_gain)
-from train.robustness import RobustnessConfig  # noqa: E402
+from p2t.experiments.robustness.run import RobustnessConfig  # noqa: E402
 # isort: on
 
 SECTION = "## Which occluded rollouts fail (`benchmarks/occlusion_overlap.py`)"

@@ -31,18 +31,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from benchmarks.occlusion_overlap import episode_patches, plain_paper_student  # noqa: E402
-from envs.closed_loop import run_closed_loop, run_closed_loops  # noqa: E402
-from envs.image_ops import Occlusion  # noqa: E402
-from envs.pixel_cartpole import PixelCartPole  # noqa: E402
-from envs.rendering import to_float  # noqa: E402
-from envs.teachers import lqg_teacher  # noqa: E402
-from train.pipeline import evaluate_student, fit_student, starts_and_seeds  # noqa: E402
+from p2t.envs.closed_loop import run_closed_loop, run_closed_loops  # noqa: E402
+from p2t.envs.image_ops import Occlusion  # noqa: E402
+from p2t.envs.pixel_cartpole import PixelCartPole  # noqa: E402
+from p2t.envs.rendering import to_float  # noqa: E402
+from p2t.envs.teachers import lqg_teacher  # noqa: E402
+from p2t.experiments.balance.pipeline import evaluate_student, fit_student, starts_and_seeds  # noqa: E402
 # isort: on
 
 SECTION = "## Refitting without the occluded pixels (`benchmarks/occlusion_refit.py`)"

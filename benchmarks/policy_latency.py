@@ -65,7 +65,7 @@ def koopman_tracker(dtype: torch.dtype) -> TrackingPolicy:
 
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from envs.teachers import lqg_teacher
+    from p2t.envs.teachers import lqg_teacher
 
     rows = []
     for batch in (1, 1000):

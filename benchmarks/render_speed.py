@@ -18,12 +18,10 @@ os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # and one core fo
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
-from dm_control import suite  # noqa: E402
-
 from benchmarks.markdown import publish  # noqa: E402
-from envs.rendering import CartPoleRenderer  # noqa: E402
+from p2t.envs.rendering import CartPoleRenderer  # noqa: E402
+from dm_control import suite  # noqa: E402
 # isort: on
 
 SECTION = "## Render speed (`benchmarks/render_speed.py`)"

@@ -20,15 +20,14 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
+from p2t.envs.augment import Augmentation  # noqa: E402
+from p2t.envs.image_ops import Occlusion  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.pipeline import collect_training_data, load_training_data  # noqa: E402
 
-import envs  # noqa: E402,F401 - before dm_control
 from benchmarks.markdown import publish  # noqa: E402
-from envs.augment import Augmentation  # noqa: E402
-from envs.image_ops import Occlusion  # noqa: E402
 from p2t_torch import LinearObserver  # noqa: E402
 from p2t_torch.robust import DropoutModel, NoiseModel, OcclusionModel  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.pipeline import collect_training_data, load_training_data  # noqa: E402
 
 SECTION = "## Robust (marginalised) fit against the plain fit (`benchmarks/robust_fit_speed.py`)"
 

@@ -16,9 +16,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
-from train.robustness import RobustnessConfig  # noqa: E402
+from p2t.experiments.robustness.run import RobustnessConfig  # noqa: E402
 # isort: on
 
 SECTION = "## Robust fitting under disturbances (`p2t robustness`, `benchmarks/robustness_table.py`)"

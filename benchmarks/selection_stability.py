@@ -24,14 +24,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from benchmarks.occlusion_overlap import plain_paper_student  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.pipeline import evaluate_student, fit_student  # noqa: E402
-from train.sweep import pick_candidate  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.pipeline import evaluate_student, fit_student  # noqa: E402
+from p2t.experiments.sweep.run import pick_candidate  # noqa: E402
 # isort: on
 
 SECTION = "## Stability of the L1 choice on validation (`benchmarks/selection_stability.py`)"

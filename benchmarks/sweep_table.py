@@ -15,11 +15,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.config import augmentation_note  # noqa: E402
-from train.sweep import load_metrics  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.config import augmentation_note  # noqa: E402
+from p2t.experiments.sweep.run import load_metrics  # noqa: E402
 # isort: on
 
 SECTION = "## Pixels-to-torques sweep (`p2t sweep`, `benchmarks/sweep_table.py`)"

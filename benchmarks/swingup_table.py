@@ -16,10 +16,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 from benchmarks.markdown import publish  # noqa: E402
-from train.swingup import SwingUpConfig  # noqa: E402
-from train.swingup_report import demos_cell  # noqa: E402
+from p2t.experiments.swingup.run import SwingUpConfig  # noqa: E402
+from p2t.experiments.swingup.report import demos_cell  # noqa: E402
 # isort: on
 
 SECTION = "## Pixel swing-up (`p2t swingup`, `benchmarks/swingup_table.py`)"

@@ -24,11 +24,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import torch  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.pipeline import collect_training_data, fit_student, load_training_data, teacher_gain  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.pipeline import collect_training_data, fit_student, load_training_data, teacher_gain  # noqa: E402
 # isort: on
 
 SECTION = "## What the symmetry copies cost a fit (`benchmarks/symmetry_fit_cost.py`)"

@@ -2,8 +2,8 @@
 
 The paper sweep's plain closed form (``l1 = 0``, ridge 1e-2) of the first ``--sizes`` demonstrations of its data
 (``runs/paper/data/train.npz``, collected if missing), fitted on the demonstrations alone, with their mirrors
-(:meth:`envs.demonstrations.Demonstrations.mirrored`: frames flipped left to right, states and forces negated),
-with copies moved along the rail (:meth:`~envs.demonstrations.Demonstrations.translated`: frames shifted by whole
+(:meth:`~p2t.envs.demonstrations.Demonstrations.mirrored`: frames flipped left to right, states and forces negated),
+with copies moved along the rail (:meth:`~p2t.envs.demonstrations.Demonstrations.translated`: frames shifted by whole
 pixels, ``x`` moved by the camera's metres per pixel), and with both; scored on the sweep's 20 validation and 100
 test starts. Beside it, how far a mirrored or shifted frame is from a true render of the mirrored or moved state
 (anti-aliasing is not exactly symmetric, and perspective shows the bodies' sides), over frames of the
@@ -23,14 +23,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
-from envs.demonstrations import Demonstrations  # noqa: E402
-from envs.pixel_cartpole import PixelCartPole  # noqa: E402
-from train.config import ExperimentConfig  # noqa: E402
-from train.pipeline import (  # noqa: E402
+from p2t.envs.demonstrations import Demonstrations  # noqa: E402
+from p2t.envs.pixel_cartpole import PixelCartPole  # noqa: E402
+from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
+from p2t.experiments.balance.pipeline import (  # noqa: E402
     collect_training_data, evaluate_student, fit_student, load_training_data, teacher_gain)
 # isort: on
 

@@ -4,7 +4,7 @@ For each scale of the paper's box (scaled to the 1 m pole), the teacher (LQG on 
 quantised encoders) runs 10 s rollouts on the true plant (+5% masses, force noise) from the box's 16
 corners and from random draws, scored as the paper (stop beyond |x| > 0.5 m or |θ| > 30°; success when
 the last 30 states average within l/2 and 2°). The largest scale passed everywhere is the default
-(:data:`envs.initial_states.BALANCE_SCALE`).
+(:data:`~p2t.envs.initial_states.BALANCE_SCALE`).
 
 Run: ``python benchmarks/teacher_box.py [--draws 200]``; writes its table into ``BENCHMARKS.md``.
 """
@@ -20,14 +20,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 # isort: off
-import envs  # noqa: E402,F401  (before dm_control: see envs/__init__.py)
 import numpy as np  # noqa: E402
 
 from benchmarks.markdown import publish  # noqa: E402
-from envs.closed_loop import run_closed_loop  # noqa: E402
-from envs.initial_states import BALANCE_SCALE, balance_box, box_corners, draw_initial_states  # noqa: E402
-from envs.pixel_cartpole import PixelCartPoleConfig  # noqa: E402
-from envs.teachers import lqg_teacher  # noqa: E402
+from p2t.envs.closed_loop import run_closed_loop  # noqa: E402
+from p2t.envs.initial_states import BALANCE_SCALE, balance_box, box_corners, draw_initial_states  # noqa: E402
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig  # noqa: E402
+from p2t.envs.teachers import lqg_teacher  # noqa: E402
 # isort: on
 
 SECTION = "## Teacher initial box (`benchmarks/teacher_box.py`)"

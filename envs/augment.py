@@ -12,8 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from p2t.envs.image_ops import ImageOp, Pipeline
 
-from envs.image_ops import ImageOp, Pipeline
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
 

@@ -2,7 +2,7 @@
 
 ``B`` cart-poles (one seed each, one shared renderer) step in lock-step; the policy sees a batch of
 observations per step and returns a batch of forces, so a batched policy runs once per step. Rollouts
-stop early outside the paper's limits (see :mod:`envs.scoring`) unless told not to.
+stop early outside the paper's limits (see :mod:`~p2t.envs.scoring`) unless told not to.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import Literal
 
 import numpy as np
 import torch
+from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t.envs.rendering import to_float
+from p2t.envs.scoring import Score, outside_limits, score
 from tqdm import tqdm
 
-from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
-from envs.rendering import to_float
-from envs.scoring import Score, outside_limits, score
 from p2t_torch.errors import OptionError
 from p2t_torch.policy import Policy
 from p2t_torch.validation import check_choice, check_int
@@ -32,7 +32,7 @@ StartEstimate = Literal["encoders", "zero"]
 class ClosedLoop:
     """Rollouts: ``states (B, T, 4)`` true states (frozen after a stop), ``forces (B, T-1)`` commanded,
     ``saturated (B, T-1)``, ``steps (B,)`` states recorded before any stop, ``images`` ``(B, T, H, W)`` uint8
-    if recorded, and the :class:`~envs.scoring.Score`."""
+    if recorded, and the :class:`~p2t.envs.scoring.Score`."""
 
     states: np.ndarray
     forces: np.ndarray
@@ -70,14 +70,14 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
     Args:
         policy: batched ``reset(x0 (B, n)) -> u (B, 1)`` and ``step(obs (B, ·)) -> u (B, 1)`` (an
             :class:`~p2t_torch.OutputFeedbackPolicy` on flattened float pixels, or an LQG teacher on encoders).
-        observe: ``"pixels"`` (frames through :func:`~envs.rendering.to_float`, flattened row-major) or
+        observe: ``"pixels"`` (frames through :func:`~p2t.envs.rendering.to_float`, flattened row-major) or
             ``"encoders"`` (quantised ``(x, θ)``).
         initial_estimate: the policy's ``x̂_0``: ``"encoders"`` (with zero rates), ``"zero"``, or given,
             ``(4,)`` or ``(B, 4)`` (a swing-up student starts from the reference's hanging state).
         stop_outside: stop a rollout once ``outside`` (then its last state is repeated). A rollout whose
             command is not finite (a diverged estimate) always stops there, and counts as not completed.
         outside: which states ``(..., 4)`` stop a rollout: the paper's balance limits by default,
-            :func:`~envs.scoring.off_rail` for swing-up.
+            :func:`~p2t.envs.scoring.off_rail` for swing-up.
         scorer: ``scorer(states, steps, horizon=...) -> Score`` (the balance score by default).
     """
     check_choice(observe, ("encoders", "pixels"), "observe")

@@ -1,4 +1,4 @@
-"""Roll a teacher out on the pixel cart-pole and collect :class:`~envs.demonstrations.Demonstrations`.
+"""Roll a teacher out on the pixel cart-pole and collect :class:`~p2t.envs.demonstrations.Demonstrations`.
 
 Each trajectory depends only on its own initial state and seed, so results do not depend on the
 number of workers. Finished trajectories are kept, one atomic file each, in ``<path>.parts/``, each
@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from p2t.envs.demonstrations import Demonstrations, package_versions
+from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t.envs.teachers import LQGRecipe, TeacherRecipe
 from tqdm import tqdm
 
-from envs.demonstrations import Demonstrations, package_versions
-from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
-from envs.teachers import LQGRecipe, TeacherRecipe
 from p2t_torch.errors import NonFiniteError, OptionError
 from p2t_torch.validation import check_path
 
@@ -79,8 +79,8 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
             teacher: TeacherRecipe | None = None, worker: Callable[[tuple], Path] = _work) -> Demonstrations:
     """Collect one teacher trajectory per initial state (``(B, 4)``) and seed into ``path``.
 
-    ``teacher``: the recipe that builds it in each worker (default :class:`~envs.teachers.LQGRecipe`, the
-    stabilisation LQG; :class:`~envs.teachers.SwingUpRecipe` for swing-up). Returns the whole collection
+    ``teacher``: the recipe that builds it in each worker (default :class:`~p2t.envs.teachers.LQGRecipe`, the
+    stabilisation LQG; :class:`~p2t.envs.teachers.SwingUpRecipe` for swing-up). Returns the whole collection
     (also written to ``path``). When ``path`` already holds the collection these settings make (starts,
     seeds, horizon, env, teacher, package versions), it is returned as it is, without collecting.
     """

@@ -18,8 +18,8 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+from p2t.envs.rendering import to_float
 
-from envs.rendering import to_float
 from p2t_torch.errors import DatasetError, OptionError, ShapeError
 from p2t_torch.validation import check_path
 
@@ -123,7 +123,7 @@ class Demonstrations:
         new arrays, ``self`` is untouched.
 
         The plant does not depend on ``x``, and a camera square-on to the rail sees the move as a shift
-        (:meth:`envs.pixel_cartpole.PixelCartPole.metres_per_pixel`), so a translated demonstration is the
+        (:meth:`~p2t.envs.pixel_cartpole.PixelCartPole.metres_per_pixel`), so a translated demonstration is the
         teacher's estimates and forces from a start ``pixels * metres_per_pixel`` along the rail, up to
         perspective on the bodies' sides (measured in ``benchmarks/symmetry_small_data.py``).
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from dm_control import suite
+from p2t.envs.cartpole_model import wrap_angle
+from p2t.envs.image_ops import ImageOp, Pipeline
+from p2t.envs.rendering import LOOKS, CartPoleRenderer, Look
 
-from envs.cartpole_model import wrap_angle
-from envs.image_ops import ImageOp, Pipeline
-from envs.rendering import LOOKS, CartPoleRenderer, Look
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_choice, check_int, check_number
 
@@ -33,8 +33,8 @@ class PixelCartPoleConfig:
         mass_scale: cart and pole masses (and inertia) times this over the nominal model (paper: 1.05).
         force_noise: the applied force gets ``force_noise / sqrt(dt) * N(0, 1)`` on top (N; paper: 0.05).
         encoder_counts: quantisation of the teacher's encoders, counts per pole length and per 2π.
-        height, width, camera, look: the camera (see :class:`~envs.rendering.CartPoleRenderer`).
-        image_ops: :mod:`envs.image_ops` operations applied to every rendered frame, in order
+        height, width, camera, look: the camera (see :class:`~p2t.envs.rendering.CartPoleRenderer`).
+        image_ops: :mod:`~p2t.envs.image_ops` operations applied to every rendered frame, in order
             (preprocessing and disturbances); ``image_seed`` seeds their random draws.
     """
 
@@ -234,7 +234,7 @@ def _rail_metres_per_pixel(task: str, camera: str, height: int, width: int) -> f
 
 
 def wrap_angle_np(theta: float) -> float:
-    """``θ`` wrapped to ``[-π, π)`` (numpy twin of :func:`envs.cartpole_model.wrap_angle`)."""
+    """``θ`` wrapped to ``[-π, π)`` (numpy twin of :func:`~p2t.envs.cartpole_model.wrap_angle`)."""
     return (theta + math.pi) % (2 * math.pi) - math.pi
 
 

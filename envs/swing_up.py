@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from torch.func import jacrev, vmap
 
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t_torch.control import dlqr, linearize
 from p2t_torch.control.trajectory import ILQRResult, ilqr, tvlqr
 from p2t_torch.errors import DatasetError, OptionError

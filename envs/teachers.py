@@ -9,11 +9,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+from p2t.envs.swing_up import SwingUpReference
 from torch import nn
 
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
-from envs.pixel_cartpole import PixelCartPoleConfig
-from envs.swing_up import SwingUpReference
 from p2t_torch.control import ExtendedKalmanFilter, KalmanFilter, LQGPolicy, TrajectoryTracker, dlqr, linearize
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_number
@@ -36,7 +36,7 @@ def lqg_teacher(nominal: CartPoleParameters | None = None, *, dt: float = 1.0 / 
 
 
 class SwingUpTeacher(TrajectoryTracker):
-    """The swing-up teacher: TVLQR along a :class:`~envs.swing_up.SwingUpReference` with an EKF on the encoders,
+    """The swing-up teacher: TVLQR along a :class:`~p2t.envs.swing_up.SwingUpReference` with an EKF on the encoders,
     then the LQR at upright.
 
     The encoders read ``θ`` wrapped to ``[-π, π)`` while the reference runs from ``π`` down to ``0``, so each

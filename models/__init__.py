@@ -1,8 +1,8 @@
 """Neural and fixed image encoders, and observers composed with them (imports p2t_torch and torch/torchvision;
 never envs or train)."""
 
-from models.encoded import EncodedObserver
-from models.encoders import (
+from p2t.models.encoded import EncodedObserver
+from p2t.models.encoders import (
     FlattenEncoder,
     ImageEncoder,
     PreprocessEncoder,

@@ -13,7 +13,7 @@
   :class:`LatentLQRPolicy` applies LQR designed in the learned latent model (``dlqr`` on ``A, B`` with
   ``Q_z = D^T Q D``).
 
-Encoders are those of :mod:`models.encoders` (random initialisation; nothing downloaded).
+Encoders are those of :mod:`~p2t.models.encoders` (random initialisation; nothing downloaded).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import math
 from typing import Any
 
 import torch
+from p2t.models.encoders import ImageEncoder, encoder_from_spec
 from torch import nn
 
-from models.encoders import ImageEncoder, encoder_from_spec
 from p2t_torch.control import dlqr
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer, register_observer
@@ -132,7 +132,8 @@ class VirtualSensor(Observer):
 
     def fit(self, states, inputs, observations, *, ridge: float = 0.0, **options) -> VirtualSensor:
         """Ridge least squares of ``x̂_{k+1}`` on ``[E(y_{k+1}), 1]`` with the encoder frozen."""
-        from models.encoded import encoder_features
+        from p2t.models.encoded import encoder_features
+
         from p2t_torch.observers.fit_report import FitReport
 
         if options:
@@ -165,7 +166,7 @@ class DeepKoopman(nn.Module):
     """``z = E(stack)``, ``z' = A z + B u (+ Σ_i u_i C_i z)``, ``x = D z``; ``A = radius W / max(||W||_2, radius)``.
 
     Args:
-        encoder: an :class:`~models.encoders.ImageEncoder` (its ``output_dim`` is the latent size ``r``).
+        encoder: an :class:`~p2t.models.encoders.ImageEncoder` (its ``output_dim`` is the latent size ``r``).
         state_dim, input_dim: ``n``, ``m``; bilinear: learn the ``u_i C_i z`` terms.
         radius: the bound on ``||A||_2`` (``< 1``: the latent dynamics are stable whatever the weights).
     """
@@ -259,7 +260,7 @@ class DeepKoopmanObserver(Observer):
         return self.model.decoder(latent.to(self.model.decoder.weight.dtype))
 
     def fit(self, states, inputs, observations, **options):
-        raise OptionError("fit: a deep Koopman model has no closed form; train it with train.baselines")
+        raise OptionError("fit: a deep Koopman model has no closed form; train it with p2t.train.baselines")
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
         return self.model.decoder.weight.new_zeros(self.state_dim, self.state_dim).detach()

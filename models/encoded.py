@@ -14,8 +14,8 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from p2t.models.encoders import ImageEncoder, encoder_from_spec
 
-from models.encoders import ImageEncoder, encoder_from_spec
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer, register_observer
 from p2t_torch.validation import check_int, check_shape
@@ -41,7 +41,7 @@ class EncodedObserver(Observer):
     """``encoder`` (images → ``p'`` features) followed by ``observer`` (whose ``obs_dim`` must be ``p'``).
 
     Args:
-        encoder: an :class:`~models.encoders.ImageEncoder`.
+        encoder: an :class:`~p2t.models.encoders.ImageEncoder`.
         observer: any observer of :mod:`p2t_torch` (linear, Koopman, ...).
 
     Raises:

@@ -6,7 +6,7 @@ reading its features can be built before any data is seen. ``C`` is the number o
 
 - :class:`FlattenEncoder`: the identity, the raw-pixel case (``p' = C H W``).
 - :class:`PreprocessEncoder`: fixed, in torch: Gaussian blur, integer downsampling, optional Otsu
-  threshold, each rounded to 8 bits as :mod:`envs.image_ops` (OpenCV) does, so the two agree on the same
+  threshold, each rounded to 8 bits as :mod:`~p2t.envs.image_ops` (OpenCV) does, so the two agree on the same
   frame to within one grey level (blur, downsampling) and on the threshold's side of almost every pixel.
 - :class:`SmallCNN`: three strided convolutions and a linear layer.
 - :class:`ResNet18Encoder`: torchvision's ResNet-18 with a ``C``-channel first convolution and ``p'``

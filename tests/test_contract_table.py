@@ -16,19 +16,18 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from p2t.envs.closed_loop import run_closed_loop
+from p2t.envs.collect import collect
+from p2t.envs.demonstrations import Demonstrations
+from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, PixelNoise
+from p2t.envs.initial_states import draw_initial_states
+from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t.experiments.balance.config import ExperimentConfig
 
-import envs  # noqa: F401 - before dm_control
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
-from envs.closed_loop import run_closed_loop
-from envs.collect import collect
-from envs.demonstrations import Demonstrations
-from envs.image_ops import CameraShift, GaussianBlur, Occlusion, PixelNoise
-from envs.initial_states import draw_initial_states
-from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
 from p2t_torch.control import KalmanFilter, LQGPolicy, dlqe, dlqr, ilqr, linearize, rk4, solve_dare, tvlqr
 from p2t_torch.errors import P2TError
-from train.config import ExperimentConfig
 
 f64 = dict(dtype=torch.float64)
 NAN = float("nan")

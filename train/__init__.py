@@ -1,1 +1,3 @@
-"""The experiment layer: the ``p2t`` CLI, the pipeline (collect, fit, evaluate), sweeps, plots and reports."""
+"""Lightning training of observers and baselines: modules, the data module, callbacks, preconditioners.
+
+Knows no cart-pole: gains, plants and starts come in from the caller."""

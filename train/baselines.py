@@ -1,11 +1,11 @@
 """Lightning training of the deep baselines on the same windows of demonstrations as the observers.
 
 - :class:`DeepKoopmanTraining`: ``w_r reconstruction + w_p prediction + w_l linearity`` of
-  :meth:`models.baselines.DeepKoopman.losses` on windows of ``k + 1`` steps (frames stacked by the data module).
+  :meth:`~p2t.models.baselines.DeepKoopman.losses` on windows of ``k + 1`` steps (frames stacked by the data module).
 - :class:`CloningTraining`: ``||π(stack_t) - u_t||^2`` over the window's ``k`` steps (the teacher's command
   at ``t`` from the frames up to ``y_t``).
 
-The :class:`~train.training.ObserverTraining` module trains :class:`~models.baselines.VirtualSensor` as any
+The :class:`~p2t.train.training.ObserverTraining` module trains :class:`~p2t.models.baselines.VirtualSensor` as any
 observer (its one-step loss is the sensor's regression, since it ignores ``x̂_k`` and ``u_k``).
 """
 
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import pytorch_lightning as pl
 import torch
+from p2t.models.baselines import ClonedPolicy, DeepKoopman
 
-from models.baselines import ClonedPolicy, DeepKoopman
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_nonnegative, check_number
 

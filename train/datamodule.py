@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytorch_lightning as pl
 import torch
+from p2t.envs.demonstrations import Demonstrations
 from torch.utils.data import DataLoader, Dataset
 
-from envs.demonstrations import Demonstrations
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int, check_number
 
@@ -133,7 +133,7 @@ def split_trajectories(count: int, validation: float | int, seed: int) -> tuple[
 
 
 class DemonstrationsDataModule(pl.LightningDataModule):
-    """Saved :class:`~envs.demonstrations.Demonstrations` for training observers.
+    """Saved :class:`~p2t.envs.demonstrations.Demonstrations` for training observers.
 
     Args:
         path: the ``.npz`` written by ``collect`` (or give ``demonstrations``).

@@ -15,7 +15,7 @@ Lyapunov-weighted, the observer's ``project_``), so every checkpoint satisfies t
 
 ``optimizer="gauss-newton"`` preconditions the linear head's gradient with a rank-``r`` sketch of the
 Gauss-Newton matrix, built from five passes over the training data at the start of training
-(:mod:`train.preconditioning`): ``lr = 1`` is the Newton step on what the sketch holds.
+(:mod:`p2t.train.preconditioning`): ``lr = 1`` is the Newton step on what the sketch holds.
 """
 
 from __future__ import annotations
@@ -24,18 +24,18 @@ import time
 
 import pytorch_lightning as pl
 import torch
+from p2t.train.preconditioning import (
+    PreconditionedGradientDescent,
+    SketchedPreconditioner,
+    head_blocks,
+    sketched_preconditioner,
+)
 from torch import nn
 
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
 from p2t_torch.pixels import as_intensities
 from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
-from train.preconditioning import (
-    PreconditionedGradientDescent,
-    SketchedPreconditioner,
-    head_blocks,
-    sketched_preconditioner,
-)
 
 OPTIMIZERS = ("sgd", "adam", "lbfgs", "gauss-newton")
 
@@ -146,14 +146,15 @@ class ObserverTraining(pl.LightningModule):
             raise OptionError(f"frames: the data module serves {datamodule.frames}-frame stacks, the observer "
                               f"reads {frames}")
         if isinstance(self.constraint[0], str):
-            from envs.pixel_cartpole import PixelCartPoleConfig
-            from train.pipeline import teacher_gain
-
-            stored = demos.config.get("env")
-            env = PixelCartPoleConfig.from_dict(stored) if stored else PixelCartPoleConfig()
-            self.constraint = (teacher_gain(env), self.constraint[1])
+            self.constraint = (self.teacher_gain(demos), self.constraint[1])
             if self.projected is not None:
                 self.projected.project_(self.max_norm, *self.constraint)
+
+    def teacher_gain(self, demonstrations) -> torch.Tensor:
+        """``K (m, n)`` of the teacher that recorded ``demonstrations``, for ``gain="teacher"``: a task's subclass
+        knows it (``p2t.experiments.gradient.CartPoleTraining``); this class knows no task and refuses."""
+        raise OptionError(f"gain: 'teacher' needs a task that knows its teacher; {type(self).__name__} knows none: "
+                          "pass the gain K, or train with a task's subclass")
 
     # -- loss -----------------------------------------------------------------------------------
 
@@ -272,7 +273,7 @@ class ObserverTraining(pl.LightningModule):
 
     def gauss_newton_sketch(self) -> SketchedPreconditioner:
         """The rank-``r`` preconditioner of ``H`` (:meth:`gauss_newton_product`): five passes over the data
-        (:func:`~train.preconditioning.sketched_preconditioner`)."""
+        (:func:`~p2t.train.preconditioning.sketched_preconditioner`)."""
         columns = sum(1 if block.ndim == 1 else block.shape[1] for block in head_blocks(self.observer))
         return sketched_preconditioner(self.gauss_newton_product, columns, self.rank, damping=self.damping,
                                        device=self.observer.parameter_like().device)

@@ -110,7 +110,7 @@ class Observer(nn.Module):
     def linear_head(self) -> list[nn.Parameter] | None:
         """``[θ_1, ..., θ_j]`` when the update is linear in them, ``advance = regressors(x, u, y) @ θᵀ`` with
         ``θ = [θ_1 ... θ_j]`` (each ``(n, m_i)``, concatenated by columns); ``None`` otherwise (the default).
-        What a Gauss-Newton preconditioner of the squared loss needs (``train.preconditioning``)."""
+        What a Gauss-Newton preconditioner of the squared loss needs (``p2t.train.preconditioning``)."""
         return None
 
     def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:

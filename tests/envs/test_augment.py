@@ -4,9 +4,9 @@ the marginalised (closed-form) fit as the copies grow."""
 import numpy as np
 import pytest
 import torch
+from p2t.envs.augment import Augmentation
+from p2t.envs.image_ops import Occlusion, PixelNoise
 
-from envs.augment import Augmentation
-from envs.image_ops import Occlusion, PixelNoise
 from p2t_torch import LinearObserver
 from p2t_torch.errors import OptionError
 from p2t_torch.robust import OcclusionModel

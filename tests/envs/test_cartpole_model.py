@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 from dm_control import suite
+from p2t.envs.cartpole_model import CartPoleParameters, cartpole_dynamics, discrete_cartpole, wrap_angle
 
-from envs.cartpole_model import CartPoleParameters, cartpole_dynamics, discrete_cartpole, wrap_angle
 from p2t_torch.control import linearize
 
 
@@ -72,7 +72,7 @@ def test_mass_scaling_and_force_limit():
 def test_dm_control_swing_up_within_the_force_limit_in_3_s():
     # The shortest horizon at which this planner reached upright (on a 0.1 s grid): 3.0 s = 90 steps at
     # 30 Hz. From 2.5 to 2.9 s it stalled short of upright: an upper bound on what ±10 N allows.
-    from envs.swing_up import plan_swing_up
+    from p2t.envs.swing_up import plan_swing_up
 
     params = CartPoleParameters.dm_control()
     plan = plan_swing_up(params, seconds=3.0)

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from p2t.envs.closed_loop import run_closed_loop
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+from p2t.envs.teachers import lqg_teacher
 
-from envs.closed_loop import run_closed_loop
-from envs.pixel_cartpole import PixelCartPoleConfig
-from envs.teachers import lqg_teacher
 from p2t_torch.errors import OptionError
 
 CONFIG = PixelCartPoleConfig(height=12, width=16)
@@ -35,7 +35,7 @@ def test_bad_arguments():
 
 
 def test_two_workers_give_the_same_rollouts():
-    from envs.closed_loop import run_closed_loops
+    from p2t.envs.closed_loop import run_closed_loops
 
     starts = np.array([[0.1, 0.05, 0.0, 0.0], [-0.1, -0.05, 0.02, 0.0], [0.05, 0.02, 0.0, 0.01]])
     one = run_closed_loops(lqg_teacher(), starts, [4, 5, 6], config=CONFIG, horizon=61, observe="encoders")

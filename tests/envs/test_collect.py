@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from p2t.envs import collect as collect_module
+from p2t.envs.collect import collect
+from p2t.envs.demonstrations import Demonstrations
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
-from envs import collect as collect_module
-from envs.collect import collect
-from envs.demonstrations import Demonstrations
-from envs.pixel_cartpole import PixelCartPoleConfig
 from p2t_torch import LinearObserver
 
 CONFIG = PixelCartPoleConfig(height=16, width=20)

@@ -4,8 +4,8 @@ import os
 
 import numpy as np
 import pytest
+from p2t.envs.demonstrations import Demonstrations
 
-from envs.demonstrations import Demonstrations
 from p2t_torch.errors import DatasetError, OptionError, ShapeError
 
 

@@ -1,8 +1,7 @@
 import cv2
 import numpy as np
 import pytest
-
-from envs.image_ops import (
+from p2t.envs.image_ops import (
     Brightness,
     CameraShift,
     Crop,
@@ -14,6 +13,7 @@ from envs.image_ops import (
     Resize,
     hardware_preprocessing,
 )
+
 from p2t_torch.errors import OptionError
 
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
-from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t_torch.errors import OptionError
 
 
@@ -66,7 +66,7 @@ def test_bad_input():
 
 
 def test_image_ops_apply_to_every_frame_and_replay_per_episode():
-    from envs.image_ops import Crop, GaussianBlur, Occlusion, OtsuThreshold
+    from p2t.envs.image_ops import Crop, GaussianBlur, Occlusion, OtsuThreshold
 
     ops = (GaussianBlur(3), OtsuThreshold(), Occlusion(0.1), Crop(0, 0, 16, 20))
     config = PixelCartPoleConfig(height=20, width=24, image_ops=ops, image_seed=4)
@@ -81,7 +81,7 @@ def test_image_ops_apply_to_every_frame_and_replay_per_episode():
 def test_config_round_trips_through_plain_data():
     import json
 
-    from envs.image_ops import CameraShift, PixelNoise
+    from p2t.envs.image_ops import CameraShift, PixelNoise
 
     config = PixelCartPoleConfig(height=20, width=24, camera="close", image_ops=(PixelNoise(2.0), CameraShift(1, 2)))
     data = json.loads(json.dumps(config.to_dict()))
@@ -91,7 +91,7 @@ def test_config_round_trips_through_plain_data():
 
 
 def test_close_frees_the_renderer_it_made_and_is_safe_twice():
-    from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+    from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 
     config = PixelCartPoleConfig(height=12, width=16)
     with PixelCartPole(config, seed=0) as env:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from dm_control import suite
+from p2t.envs.rendering import CartPoleRenderer, to_float
 
-from envs.rendering import CartPoleRenderer, to_float
 from p2t_torch.errors import OptionError
 
 

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from p2t.envs.initial_states import PAPER_BOX, balance_box, box_corners, draw_initial_states
+from p2t.envs.scoring import outside_limits, score
 
-from envs.initial_states import PAPER_BOX, balance_box, box_corners, draw_initial_states
-from envs.scoring import outside_limits, score
 from p2t_torch.errors import OptionError, ShapeError
 
 

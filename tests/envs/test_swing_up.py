@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 import torch
+from p2t.envs.closed_loop import run_closed_loop
+from p2t.envs.scoring import RAIL_LIMIT, off_rail, score_swing_up, wrapped
+from p2t.envs.swing_up import SwingUpReference
+from p2t.envs.teachers import SwingUpRecipe, _unwrap, swing_up_teacher
 
-from envs.closed_loop import run_closed_loop
-from envs.scoring import RAIL_LIMIT, off_rail, score_swing_up, wrapped
-from envs.swing_up import SwingUpReference
-from envs.teachers import SwingUpRecipe, _unwrap, swing_up_teacher
 from p2t_torch.errors import DatasetError, OptionError, ShapeError
 
 f64 = dict(dtype=torch.float64)
@@ -96,14 +96,14 @@ def test_reference_file_round_trip_and_corrupt_file(tmp_path):
 
 
 def test_recipe_refuses_another_rate():
-    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     with pytest.raises(OptionError, match="control_rate"):
         SwingUpRecipe(small_reference()).build(PixelCartPoleConfig(task="swingup", control_rate=60.0))
 
 
 def test_closed_loop_with_a_given_estimate_a_stop_rule_and_a_scorer():
-    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     class Push:  # a policy that pushes the cart to the rail's end
         def reset(self, x0):
@@ -127,7 +127,7 @@ def test_closed_loop_with_a_given_estimate_a_stop_rule_and_a_scorer():
 
 
 def test_a_diverged_policy_ends_its_rollout_as_a_failure():
-    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     class Diverging:  # finite for one rollout, NaN for the other after two steps
         def reset(self, x0):
@@ -167,9 +167,9 @@ def test_excitation_only_after_the_reference_seeded_and_clipped():
 
 
 def test_filter_along_the_teachers_own_rollout_gives_its_demonstration():
-    from envs.collect import rollout
-    from envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig, encoder_readings
-    from envs.teachers import filter_along
+    from p2t.envs.collect import rollout
+    from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig, encoder_readings
+    from p2t.envs.teachers import filter_along
 
     reference = small_reference(steps=6)
     config = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=12, width=16)

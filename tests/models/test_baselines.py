@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 import pytorch_lightning as pl
 import torch
-
-from models import FlattenEncoder, SmallCNN
-from models.baselines import (
+from p2t.models import FlattenEncoder, SmallCNN
+from p2t.models.baselines import (
     ClonedPolicy,
     DeepKoopman,
     DeepKoopmanObserver,
@@ -17,11 +16,12 @@ from models.baselines import (
     VirtualSensor,
     cloning_pairs,
 )
+from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
+from p2t.train.datamodule import TrajectoryWindows
+
 from p2t_torch import OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
-from train.baselines import CloningTraining, DeepKoopmanTraining
-from train.datamodule import TrajectoryWindows
 
 
 def _windows(batch=6, horizon=9, height=8, width=10, frames=2, seed=0):
@@ -156,9 +156,8 @@ def test_bad_baseline_settings_are_named():
 
 
 def test_the_pixel_policies_script_and_close_the_loop_in_the_harness():
-    import envs  # noqa: F401
-    from envs.closed_loop import run_closed_loop
-    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.envs.closed_loop import run_closed_loop
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     cloned = ClonedPolicy(SmallCNN(height=12, width=16, frames=2, features=4), limit=10.0).double()
     model = DeepKoopman(SmallCNN(height=12, width=16, frames=2, features=4)).double()

@@ -2,8 +2,8 @@
 
 import pytest
 import torch
+from p2t.models import EncodedObserver, FlattenEncoder, PreprocessEncoder, SmallCNN
 
-from models import EncodedObserver, FlattenEncoder, PreprocessEncoder, SmallCNN
 from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
@@ -102,10 +102,8 @@ def test_a_frame_stack_observer_runs_in_the_policy_as_a_hand_loop_and_exports(tm
 
 def test_a_frame_stack_observer_closes_the_loop_in_the_harness():
     import numpy as np
-
-    import envs  # noqa: F401
-    from envs.closed_loop import run_closed_loop
-    from envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.envs.closed_loop import run_closed_loop
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     encoded = EncodedObserver(SmallCNN(height=12, width=16, frames=2, features=4),
                               LinearObserver(state_dim=4, obs_dim=4, input_dim=1)).double()

@@ -3,11 +3,10 @@
 import numpy as np
 import pytest
 import torch
+from p2t.envs.image_ops import GaussianBlur, OtsuThreshold, Pipeline, Resize
+from p2t.models import FlattenEncoder, PreprocessEncoder, ResNet18Encoder, SmallCNN, encoder_from_spec
+from p2t.models.encoders import gaussian_kernel, otsu_threshold
 
-import envs  # noqa: F401 - before dm_control
-from envs.image_ops import GaussianBlur, OtsuThreshold, Pipeline, Resize
-from models import FlattenEncoder, PreprocessEncoder, ResNet18Encoder, SmallCNN, encoder_from_spec
-from models.encoders import gaussian_kernel, otsu_threshold
 from p2t_torch.errors import OptionError, ShapeError
 
 

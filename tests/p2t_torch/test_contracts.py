@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from p2t.models import EncodedObserver, FlattenEncoder, PreprocessEncoder
 
-from models import EncodedObserver, FlattenEncoder, PreprocessEncoder
 from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, certify
 from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
@@ -111,10 +111,9 @@ def test_exported_policy_gives_the_same_torques_without_the_package(name, tmp_pa
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
 def test_certify_saving_and_closed_loops_take_any_observer(name, tmp_path):
     import numpy as np
-
-    from envs.closed_loop import run_closed_loop
-    from envs.pixel_cartpole import PixelCartPoleConfig
-    from train.pipeline import FittedStudent
+    from p2t.envs.closed_loop import run_closed_loop
+    from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+    from p2t.experiments.balance.pipeline import FittedStudent
 
     observer = _fitted(name)
     gain = torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 import torch
+from p2t.envs.rendering import to_float
 
-from envs.rendering import to_float
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.pixels import as_intensities, check_pixels, pixel_gram
 

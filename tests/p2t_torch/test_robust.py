@@ -5,8 +5,8 @@ solve of its normal equations, and bad input named."""
 import numpy as np
 import pytest
 import torch
+from p2t.envs.image_ops import Occlusion
 
-from envs.image_ops import Occlusion
 from p2t_torch import LinearObserver
 from p2t_torch.errors import OptionError
 from p2t_torch.robust import (

@@ -3,10 +3,10 @@
 import pytest
 import pytorch_lightning as pl
 import torch
+from p2t.train.callbacks import BestEpochOnValidation
 from torch import nn
 
 from p2t_torch.errors import OptionError
-from train.callbacks import BestEpochOnValidation
 
 
 class Regression(pl.LightningModule):

@@ -6,16 +6,16 @@ import warnings
 import pytest
 import pytorch_lightning as pl
 import torch
+from p2t.models import EncodedObserver, FlattenEncoder, SmallCNN
+from p2t.train.datamodule import EpochBatches, TrajectoryWindows
+from p2t.train.preconditioning import PreconditionedGradientDescent, SketchedPreconditioner, sketched_preconditioner
+from p2t.train.training import ObserverTraining, full_objective
 from torch.utils.data import DataLoader
 
-from models import EncodedObserver, FlattenEncoder, SmallCNN
 from p2t_torch import KoopmanObserver, LinearObserver
 from p2t_torch.errors import OptionError
 from p2t_torch.lifting import StateLifting
 from p2t_torch.linalg import spectral_norm
-from train.datamodule import EpochBatches, TrajectoryWindows
-from train.preconditioning import PreconditionedGradientDescent, SketchedPreconditioner, sketched_preconditioner
-from train.training import ObserverTraining, full_objective
 
 from .test_training import PIXELS, B, T, _full_batch, _problem, _trainer, assert_ddp_equals_one_process
 

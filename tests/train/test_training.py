@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import pytorch_lightning as pl
 import torch
+from p2t.envs.demonstrations import Demonstrations
+from p2t.train.datamodule import DemonstrationsDataModule, EpochBatches, TrajectoryWindows, split_trajectories
+from p2t.train.training import ObserverTraining, full_objective
 from torch.utils.data import DataLoader
 
-from envs.demonstrations import Demonstrations
 from p2t_torch import LinearObserver
 from p2t_torch.errors import DatasetError, OptionError
 from p2t_torch.linalg import spectral_norm
-from train.datamodule import DemonstrationsDataModule, EpochBatches, TrajectoryWindows, split_trajectories
-from train.training import ObserverTraining, full_objective
 
 B, T, N_STATE, PIXELS = 6, 25, 4, 30
 
@@ -141,7 +141,7 @@ def test_the_split_is_by_trajectory_and_windows_never_cross_them(tmp_path):
 
 
 def test_strided_windows_start_every_stride_steps():
-    from train.datamodule import TrajectoryWindows
+    from p2t.train.datamodule import TrajectoryWindows
 
     demos = _demonstrations()
     states, images = torch.from_numpy(demos.estimates), torch.from_numpy(demos.observation_codes())

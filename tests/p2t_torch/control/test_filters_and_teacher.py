@@ -2,8 +2,8 @@ import math
 
 import pytest
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t_torch.control import ExtendedKalmanFilter, KalmanFilter, LQGPolicy, dlqe, dlqr, linearize
 
 f64 = dict(dtype=torch.float64)

@@ -2,8 +2,8 @@ import math
 
 import pytest
 import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 
-from envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t_torch.control import ExtendedKalmanFilter, TrajectoryTracker, dlqr, ilqr, linearize, tvlqr
 from p2t_torch.errors import OptionError
 

@@ -1,0 +1,246 @@
+"""The pixels-to-torques experiment, step by step: collect, fit, evaluate, analyse.
+
+Teacher LQG on the nominal model → demonstrations on the true plant → :class:`~p2t_torch.LinearObserver`
+fitted on pixels → the student :class:`~p2t_torch.OutputFeedbackPolicy` closes the loop on pixels alone.
+Every step reads and writes plain files in a run folder, so the CLI can run them one at a time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
+from p2t.envs.closed_loop import ClosedLoop, run_closed_loops
+from p2t.envs.collect import collect
+from p2t.envs.demonstrations import Demonstrations
+from p2t.envs.initial_states import draw_initial_states
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
+from p2t.envs.teachers import lqg_teacher
+from p2t.experiments.balance.config import ExperimentConfig
+
+from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch.control import linearize
+from p2t_torch.errors import DatasetError, OptionError
+from p2t_torch.linalg import spectral_radius
+from p2t_torch.observers import Observer
+from p2t_torch.stability import closed_loop_matrix, refit_until_certified
+
+FORCE_LIMIT = CartPoleParameters.dm_control().force_limit  # N: dm-control's motor, as the teacher knows it
+# Seeds: training, validation and test starts never share a seed.
+TRAIN_SEED, VALIDATION_SEED, TEST_SEED = 1, 2, 3
+
+
+def starts_and_seeds(config: ExperimentConfig, purpose: str, count: int) -> tuple[np.ndarray, list[int]]:
+    """Initial states ``(count, 4)`` and per-rollout seeds for ``purpose`` (train / validation / test)."""
+    offset = {"train": TRAIN_SEED, "validation": VALIDATION_SEED, "test": TEST_SEED}[purpose]
+    task = config.env_config().task
+    starts = draw_initial_states(count, seed=1000 * config.seed + offset, task=task, scale=config.box_scale)
+    return starts, [100_000 * offset + 1000 * config.seed + i for i in range(count)]
+
+
+def teacher_gain(env: PixelCartPoleConfig) -> torch.Tensor:
+    return lqg_teacher(dt=env.dt, substeps=env.substeps).K.detach().clone()
+
+
+# -- collect --------------------------------------------------------------------------------------
+
+
+def collect_training_data(config: ExperimentConfig, path: Path, progress: bool = True) -> Demonstrations:
+    """``max(sizes)`` teacher demonstrations (resumes an interrupted collection at ``path``)."""
+    count = max(config.sizes)
+    starts, seeds = starts_and_seeds(config, "train", count)
+    return collect(path, starts, seeds, horizon=config.horizon, config=config.env_config(), workers=config.workers,
+                   progress=progress)
+
+
+def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
+    demos = Demonstrations.load(path)
+    env = config.env_config()
+    if demos.images.shape[2:] != env.observation_shape:
+        raise DatasetError(f"data: {path} holds {demos.images.shape[2]}x{demos.images.shape[3]} images; this run's "
+                           f"camera gives {env.observation_shape[0]}x{env.observation_shape[1]}")
+    return demos
+
+
+# -- fit ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class FittedStudent:
+    """A fitted observer with what is needed to run and judge it."""
+
+    observer: Observer
+    gain: torch.Tensor
+    image_shape: tuple[int, int]
+    info: dict
+
+    def policy(self) -> OutputFeedbackPolicy:
+        limit = FORCE_LIMIT if not self.observer.folded else None
+        return OutputFeedbackPolicy(self.observer, self.gain, limit=limit)
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"spec": self.observer.spec(), "state_dict": self.observer.state_dict(), "gain": self.gain,
+                    "image_shape": list(self.image_shape), "input_dim": self.observer.input_dim, "info": self.info},
+                   path)
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> FittedStudent:
+        path = Path(path)
+        if not path.is_file():
+            raise OptionError(f"observer: no such file {str(path)!r}")
+        try:
+            saved = torch.load(path, weights_only=True)
+            height, width = saved["image_shape"]
+            state = saved["state_dict"]
+            # Files from before observers saved their own description hold a 4-state linear observer.
+            spec = saved.get("spec") or {"kind": "linear", "state_dim": 4, "obs_dim": height * width,
+                                         "input_dim": saved["input_dim"]}
+            observer = Observer.from_spec(spec).to(next(v.dtype for v in state.values() if v.is_floating_point()))
+            observer.load_state_dict(state)
+        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
+                pickle.UnpicklingError) as error:
+            raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
+        return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"])
+
+
+def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
+                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0) -> FittedStudent:
+    """Fit the observer on the first ``size`` demonstrations.
+
+    ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
+    fit when its ``ρ(A - B K) < 1`` (certified by its own Lyapunov ``P``), else refits with
+    ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= 1``, ``P`` from the current fit's dynamics scaled to ``ρ = 0.99``
+    (up to three times). ``disturbances``: marginalised image disturbances (:mod:`p2t_torch.robust`), the
+    robust fit of the expected loss (a mask model needs ``l1 = 0`` and the variant ``"none"``). ``mirror``:
+    fit on the demonstrations and their mirrors (:meth:`~p2t.envs.demonstrations.Demonstrations.mirrored`), the
+    cart-pole's reflection symmetry; the balance task only. ``translate``: also fit on them moved along the
+    rail by every whole number of pixels in ``[-translate, translate]``
+    (:meth:`~p2t.envs.demonstrations.Demonstrations.translated`, the plant's invariance to ``x``; after the
+    mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
+    background), with the camera the demonstrations were taken with.
+    """
+    if size > len(demos):
+        raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
+    data = demos.select(range(size))
+    if not isinstance(mirror, bool):
+        raise OptionError(f"mirror: expected True or False, found {mirror!r}")
+    if mirror:
+        data = Demonstrations.concatenate([data, data.mirrored()])
+    if isinstance(translate, bool) or not isinstance(translate, int) or translate < 0:
+        raise OptionError(f"translate: expected a whole number of pixels >= 0, found {translate!r}")
+    if translate:
+        data = translations(data, translate)
+    states = torch.from_numpy(data.estimates)
+    images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
+    folded = form == "folded"
+    inputs = None if folded else torch.from_numpy(data.commanded)
+    observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double()
+    constraint_gain = None if folded else gain
+    started = time.perf_counter()
+    options = dict(l1=l1, ridge=ridge, **({"disturbances": disturbances} if disturbances else {}))
+    tolerance = dict(tol=1e-2)  # iterative solves only (the closed form takes no tolerance)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a stopped iteration is reported in fit_report
+        if variant == "spectral":
+            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance)
+        else:
+            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}))
+        if variant == "lyapunov":
+            refit_until_certified(observer, states, inputs, images, gain=constraint_gain, max_refits=3,
+                                  **options, **tolerance)
+    report = observer.fit_report
+    certificate = certify(observer, None if folded else gain)
+    info = {"size": size, "variant": variant, "form": form, "l1": l1, "ridge": ridge,
+            "seconds": time.perf_counter() - started, "solver": report.solver, "converged": report.converged,
+            "spectral_norm": certificate.spectral_norm, "spectral_radius": certificate.spectral_radius,
+            "lyapunov_norm": certificate.lyapunov_norm, "nonzero_L": int((observer.L != 0).sum()),
+            "kept_pixels": report.kept_pixels, "mirror": mirror, "translate": translate,
+            "disturbances": [{"kind": type(model).__name__, **dataclasses.asdict(model)}
+                             for model in disturbances or ()]}
+    return FittedStudent(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info)
+
+
+def translations(data: Demonstrations, translate: int) -> Demonstrations:
+    """``data`` moved along the rail by each of ``-translate, ..., translate`` pixels, in one set; the pitch
+    from the camera recorded with the data (:func:`~p2t.envs.pixel_cartpole.rail_metres_per_pixel`)."""
+    if "env" not in data.config:
+        raise OptionError("translate: the demonstrations do not record the camera they were taken with")
+    env = PixelCartPoleConfig.from_dict(data.config["env"])
+    if env.look != "clean":
+        raise OptionError(f"translate: needs the clean look's black background; these frames have the "
+                          f"{env.look!r} look, whose floor and rails stay put when the cart moves")
+    return data.translations(range(-translate, translate + 1), rail_metres_per_pixel(env))
+
+
+# -- evaluate -------------------------------------------------------------------------------------
+
+
+def evaluate_student(student: FittedStudent, config: ExperimentConfig, *, purpose: str = "test",
+                     count: int | None = None, env: PixelCartPoleConfig | None = None,
+                     record_images: bool = False) -> ClosedLoop:
+    """Closed loops of ``student`` on pixels alone from the ``purpose`` starts (scored as the paper)."""
+    env = env or config.env_config()
+    if tuple(env.observation_shape) != tuple(student.image_shape):
+        raise OptionError(f"observer: fitted on {student.image_shape[0]}x{student.image_shape[1]} images, but this "
+                          f"camera gives {env.observation_shape[0]}x{env.observation_shape[1]}")
+    count = count or (config.test if purpose == "test" else config.validation)
+    starts, seeds = starts_and_seeds(config, purpose, count)
+    return run_closed_loops(student.policy(), starts, seeds, config=env, horizon=config.test_horizon,
+                            observe="pixels", workers=config.workers, record_images=record_images)
+
+
+def evaluate_teacher(config: ExperimentConfig, *, purpose: str = "test") -> ClosedLoop:
+    """The teacher's own closed loops (LQG on the encoders) from the same ``purpose`` starts and seeds as the
+    students': what a student's success is read against."""
+    env = config.env_config()
+    count = config.test if purpose == "test" else config.validation
+    starts, seeds = starts_and_seeds(config, purpose, count)
+    return run_closed_loops(lqg_teacher(dt=env.dt, substeps=env.substeps), starts, seeds, config=env,
+                            horizon=config.test_horizon, observe="encoders", workers=config.workers)
+
+
+# -- closed-loop analysis -------------------------------------------------------------------------
+
+
+def linear_analysis(student: FittedStudent, demos: Demonstrations, env: PixelCartPoleConfig) -> dict:
+    """Eigenvalues predicted by a linear pixel model ``y ≈ C x + c`` fitted on the training images.
+
+    Returns the spectral radii of the nominal plant with the student in the loop,
+    ``[[A, -B K], [L C A, A_s - L C B K]]`` (``A_s = A - B K`` of the observer), and of the
+    estimation error ``(I - L C) A``.
+    """
+    data = demos.select(range(student.info["size"]))
+    images = data.observations()[:, 1:].reshape(-1, data.observations().shape[-1]).astype(np.float64)
+    states = data.true_states[:, 1:].reshape(-1, 4)
+    design = np.concatenate([states, np.ones((len(states), 1))], axis=1)
+    coefficients, *_ = np.linalg.lstsq(design, images, rcond=None)
+    pixel_map = torch.from_numpy(coefficients[:4].T)  # C (p, 4)
+    a, b = linearize(discrete_cartpole(CartPoleParameters.dm_control(), env.dt, env.substeps),
+                     torch.zeros(4, dtype=torch.float64), torch.zeros(1, dtype=torch.float64))
+    gain_l = student.observer.L.detach()
+    k = student.gain
+    internal = student.observer.internal_dynamics(None if student.observer.folded else k)
+    closed = closed_loop_matrix(a, b, k, internal, gain_l, pixel_map)
+    error = (torch.eye(a.shape[0], dtype=a.dtype) - gain_l @ pixel_map) @ a
+    eigenvalues = torch.linalg.eigvals(closed)
+    return {"closed_loop_radius": float(eigenvalues.abs().max()),
+            "closed_loop_eigenvalues": [[float(v.real), float(v.imag)] for v in eigenvalues],
+            "error_radius": float(spectral_radius(error)),
+            "pixel_model_r2": float(1 - ((images - design @ coefficients) ** 2).sum() /
+                                    max(((images - images.mean(0)) ** 2).sum(), 1e-300))}
+
+
+def write_json(path: Path, data) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2, default=float))
+    return path

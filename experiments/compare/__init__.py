@@ -1,0 +1,1 @@
+"""``p2t compare``: the closed-form observer against deep baselines at equal data."""

@@ -1,0 +1,471 @@
+"""``p2t compare``: the closed-form linear observer against deep baselines, at equal data, on the sweep's starts.
+
+Every student learns from the first ``size`` of the same stabilisation demonstrations (the sweep's data),
+chooses its learning rate on the sweep's validation starts, and is scored on the sweep's test starts by
+the sweep's scoring. Rows: success, error median, training wall-clock, parameters, the policy's latency
+(one image, a batch of 1,000), the frames of data used, and (at the largest size) success under the
+sweep's image disturbances.
+
+Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``pooled-linear`` (a frozen
+preprocessing encoder, ``pooling x pooling`` area averaging, and the closed form on its features);
+``cnn-linear`` (a small CNN encoder + linear observer, end to end); ``virtual-sensor`` (the last frames →
+the state, the teacher's gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning);
+``deep-koopman`` (CNN encoder to a latent with stable linear dynamics and a linear decoder) with the
+teacher's gain on its decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model);
+the same two with bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``,
+``-bilinear-lqr``: the LQR of its linearisation at ``z = 0, u = 0``, which is ``(A, B)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+import torch
+import yaml
+from p2t.envs.closed_loop import run_closed_loops
+from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
+from p2t.experiments.balance.config import ConfigFile, ExperimentConfig
+from p2t.experiments.balance.pipeline import (
+    FORCE_LIMIT,
+    collect_training_data,
+    load_training_data,
+    starts_and_seeds,
+    teacher_gain,
+)
+from p2t.models import EncodedObserver, PreprocessEncoder, SmallCNN
+from p2t.models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
+from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
+from p2t.train.callbacks import EPOCH_TIES, BestEpochOnValidation
+from p2t.train.datamodule import DemonstrationsDataModule
+from p2t.train.training import ObserverTraining
+from tqdm import tqdm
+
+from p2t_torch import LinearObserver, OutputFeedbackPolicy
+from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_int
+
+STUDENTS = ("linear", "pooled-linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman",
+            "deep-koopman-lqr", "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
+COMPARE_PRESETS = ("paper", "main", "search", "tiny")
+CLOSED_FORMS = ("linear", "pooled-linear")  # fitted by one solve: no learning rate to choose
+DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
+                "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
+DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
+                ("camera shift 2 px", (CameraShift(0, 2),)))
+# The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
+# of dm-control cart-pole interaction to balance (Yarats et al. 2021).
+PIXEL_RL_FRAMES = 100_000
+LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
+
+
+@dataclass
+class CompareConfig(ConfigFile):
+    """Settings of a comparison (defaults: the ``paper`` preset).
+
+    Attributes:
+        experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
+        sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
+        epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
+        pooling: the ``pooled-linear`` encoder's area-averaging factor (it must divide the frame's height and width).
+        frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
+            of the deep Koopman losses; stride: steps between those windows' starts (``None``: ``window``, so
+            consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
+        test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
+        robustness: success under :data:`DISTURBANCES` at the largest size.
+        checkpoint_every: 0 keeps each learned student's last epoch; ``k > 0`` closes its loop on the validation
+            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights
+            (:class:`~p2t.train.callbacks.BestEpochOnValidation`); that check's success is also what chooses the rate.
+        epoch_ties: which of two equally scored checks is kept, ``"later"`` (the longer-trained model) or
+            ``"earlier"`` (what the committed ``search`` run used).
+    """
+
+    env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
+    experiment: str = "paper"
+    sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
+    students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    epochs: int = 15
+    lrs: list[float] = field(default_factory=lambda: [1e-3, 3e-3])
+    pooling: int = 5
+    frames: int = 2
+    features: int = 32
+    window: int = 8
+    stride: int | None = None
+    test: int = 100
+    validation: int = 20
+    ridge: float = 1e-2
+    robustness: bool = True
+    checkpoint_every: int = 5
+    epoch_ties: str = "later"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in self.students:
+            if name not in STUDENTS:
+                raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+        if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
+            raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
+        if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
+            raise OptionError(f"lrs: expected positive learning rates, found {self.lrs!r}")
+        for name, low in (("epochs", 1), ("pooling", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
+                          ("validation", 1)):
+            check_int(getattr(self, name), name, low=low)
+        if self.stride is not None:
+            check_int(self.stride, "stride", low=1)
+        check_int(self.checkpoint_every, "checkpoint_every", low=0)
+        if self.epoch_ties not in EPOCH_TIES:
+            raise OptionError(f"epoch_ties: expected one of {list(EPOCH_TIES)}, found {self.epoch_ties!r}")
+        height, width = self.experiment_config().env_config().observation_shape
+        if height % self.pooling or width % self.pooling:
+            raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
+                              f"{height}x{width} frames")
+
+    def experiment_config(self) -> ExperimentConfig:
+        """The sweep's settings (camera, data, starts) with this comparison's sizes and counts."""
+        base = ExperimentConfig.preset(self.experiment)
+        base.sizes = sorted(set(base.sizes) | set(self.sizes))
+        base.test, base.validation, base.seed = self.test, self.validation, self.seed
+        return base
+
+    @classmethod
+    def preset(cls, name: str) -> CompareConfig:
+        if name == "paper":
+            # 5 sizes, 15 epochs checked every 5; the rates are the search's that held a validation start or tied
+            # (3e-4 held none for any student there): about 4 h on 2 cores, run in pieces with --resume
+            return cls()
+        if name == "main":
+            # 40 demonstrations only, 5 epochs and 4-step windows: what fits ~15 minutes on 2 cores (measured:
+            # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
+            return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10,
+                       checkpoint_every=0)
+        if name == "search":
+            # main's data and starts, a fairer budget: three learning rates and the epoch (checked every 3)
+            # chosen on the validation starts, 3x main's epochs (about an hour on 2 cores)
+            return cls(experiment="main", sizes=[40], epochs=15, lrs=[3e-4, 1e-3, 3e-3], window=4, test=30,
+                       validation=10, checkpoint_every=3, epoch_ties="earlier")
+        if name == "tiny":
+            return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
+                       window=4, pooling=4, robustness=False, checkpoint_every=0)
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of {list(COMPARE_PRESETS)}")
+
+
+@dataclass
+class Trained:
+    """A trained student: its closed-loop policy, training seconds and parameter count; with epoch checks, the
+    kept epoch, its validation success and every check's ``{epoch: success}``."""
+
+    policy: torch.nn.Module
+    seconds: float
+    parameters: int
+    lr: float | None = None
+    epoch: int | None = None
+    validation: float | None = None
+    validation_by_epoch: dict = field(default_factory=dict)
+
+
+def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int,
+         check: BestEpochOnValidation | None = None) -> float:
+    """Train; the seconds of training, without the epoch checks' closed loops."""
+    trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                         enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
+                         callbacks=[check] if check is not None else [])
+    started = time.perf_counter()
+    trainer.fit(module, data)
+    return time.perf_counter() - started - (check.seconds if check is not None else 0.0)
+
+
+def _trained(name: str, model: torch.nn.Module, build, seconds: float, parameters: int, lr: float,
+             check: BestEpochOnValidation | None) -> Trained:
+    """The student ``name`` from ``build(model)``, at its best checked epoch when there is a ``check``."""
+    if check is None:
+        return Trained(build(model), seconds, parameters, lr)
+    epoch, validation = check.best_epoch(name)
+    return Trained(build(check.best_model(name)), seconds, parameters, lr, epoch, validation,
+                   {str(e): v for e, v in check.history[name]})
+
+
+def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float,
+                  cache: dict | None = None, score=None) -> Trained:
+    """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``.
+
+    ``cache`` keeps trained deep Koopman models by ``(size, lr, bilinear)``: each model's two controllers share it.
+    ``score(policy) -> float`` (validation success) checks the epochs when ``config.checkpoint_every > 0``."""
+    data = demos.select(range(size))
+    gain = teacher_gain(env)
+    height, width = env.observation_shape
+    torch.manual_seed(config.seed)
+    cnn = lambda features=config.features: SmallCNN(height=height, width=width, frames=config.frames,  # noqa: E731
+                                                    features=features)
+    windows = lambda window=1, frames=config.frames, stride=1: DemonstrationsDataModule(  # noqa: E731
+        demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed,
+        stride=stride)
+    if name in CLOSED_FORMS:  # one solve, on the pixels or on a frozen encoder's features
+        states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
+        if name == "linear":
+            observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
+        else:
+            encoder = PreprocessEncoder(height=height, width=width, downsample=config.pooling)
+            observer = EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
+                                                               input_dim=1)).double()
+        started = time.perf_counter()
+        observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=config.ridge)
+        return Trained(OutputFeedbackPolicy(observer, gain, limit=FORCE_LIMIT), time.perf_counter() - started,
+                       _count(observer))
+    checking = config.checkpoint_every > 0 and score is not None
+    check_for = lambda model, controllers: (  # noqa: E731
+        BestEpochOnValidation(model, controllers, score, config.checkpoint_every, config.epoch_ties)
+        if checking else None)
+    on_state = lambda observer: OutputFeedbackPolicy(  # noqa: E731  (the teacher's gain on the estimate)
+        observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT)
+    if name in ("cnn-linear", "virtual-sensor"):
+        if name == "cnn-linear":  # the observer recursion on one frame's CNN features
+            frames = 1
+            observer = EncodedObserver(SmallCNN(height=height, width=width, features=config.features),
+                                       LinearObserver(state_dim=4, obs_dim=config.features, input_dim=1))
+        else:  # the last frames straight to the state
+            frames = config.frames
+            observer = VirtualSensor(cnn())
+        ridge = config.ridge if name == "cnn-linear" else 0.0  # the sensor has no pixel gain L
+        check = check_for(observer, {name: on_state})
+        seconds = _fit(ObserverTraining(observer, ridge=ridge, lr=lr), windows(frames=frames), config.epochs, check)
+        return _trained(name, observer, on_state, seconds, _count(observer), lr, check)
+    if name == "cloned-cnn":
+        policy = ClonedPolicy(cnn(), limit=FORCE_LIMIT)
+        check = check_for(policy, {name: lambda model: model})
+        seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs, check)
+        return _trained(name, policy, lambda model: model, seconds, _count(policy), lr, check)
+    if name in DEEP_KOOPMAN:
+        bilinear, _ = DEEP_KOOPMAN[name]
+        cache = {} if cache is None else cache
+        if (size, lr, bilinear) not in cache:
+            model = DeepKoopman(cnn(), bilinear=bilinear)
+            stride = config.window if config.stride is None else config.stride
+            check = check_for(model, {other: _koopman_controller(other, on_state)
+                                      for other, (shared, _) in DEEP_KOOPMAN.items()
+                                      if shared == bilinear and (other in config.students or other == name)})
+            cache[size, lr, bilinear] = model, check, _fit(
+                DeepKoopmanTraining(model, lr=lr), windows(window=config.window, stride=stride), config.epochs, check)
+        model, check, seconds = cache[size, lr, bilinear]
+        return _trained(name, model, _koopman_controller(name, on_state), seconds, _count(model), lr, check)
+    raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+
+
+def _koopman_controller(name: str, on_state):
+    """``model -> policy`` for a deep Koopman student: the teacher's gain on the decoded state, or the latent LQR."""
+    if not DEEP_KOOPMAN[name][1]:
+        return lambda model: on_state(DeepKoopmanObserver(model))
+
+    def latent_lqr(model: DeepKoopman) -> LatentLQRPolicy:
+        q, r = LQR_WEIGHTS
+        return LatentLQRPolicy(model, model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]])),
+                               limit=FORCE_LIMIT)
+    return latent_lqr
+
+
+def _count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def closed_loops(policy, experiment: ExperimentConfig, purpose: str, env=None) -> dict:
+    env = env or experiment.env_config()
+    count = experiment.test if purpose == "test" else experiment.validation
+    starts, seeds = starts_and_seeds(experiment, purpose, count)
+    with torch.no_grad():
+        loops = run_closed_loops(policy, starts, seeds, config=env, horizon=experiment.test_horizon,
+                                 observe="pixels", workers=experiment.workers)
+    return loops.score.summary()
+
+
+def latency(policy, pixels: int, batch: int, repeats: int) -> float:
+    """Median seconds of one ``step`` on ``batch`` images (after a reset and a warm-up step)."""
+    like = next(iter([*policy.parameters(), *policy.buffers()]))
+    images = torch.rand(batch, pixels, dtype=like.dtype)
+    policy.reset(torch.zeros(batch, 4, dtype=like.dtype))
+    times = []
+    with torch.no_grad():
+        policy.step(images)
+        for _ in range(repeats):
+            started = time.perf_counter()
+            policy.step(images)
+            times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
+def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dict]:
+    """The rows an earlier run of the same ``config`` left in ``out/metrics.json``, by ``(size, student)``.
+
+    Raises:
+        OptionError: when ``out`` holds a comparison with other settings (the differing ones are named).
+    """
+    metrics, saved = out / "metrics.json", out / "compare.yaml"
+    if not metrics.is_file():
+        return {}
+    if not saved.is_file():
+        raise OptionError(f"resume: {out} has metrics.json but no compare.yaml to check its settings against")
+    mine = dataclasses.asdict(config)
+    theirs = yaml.safe_load(saved.read_text()) or {}
+    differing = sorted(name for name in set(mine) | set(theirs) if mine.get(name) != theirs.get(name))
+    if differing:
+        raise OptionError(f"resume: {out} holds a comparison with other settings ({', '.join(differing)}); "
+                          "give another --out, or leave out --resume to start it again")
+    return {(row["size"], row["student"]): row for row in json.loads(metrics.read_text())["rows"]}
+
+
+def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
+    """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``, after every row).
+
+    With ``resume``, the rows an interrupted run of the same settings left in ``out`` are kept and only the
+    others are trained (:func:`finished_rows`). A deep Koopman model whose other controller's row was kept is
+    trained again, from the same seed.
+    """
+    warnings.filterwarnings("ignore", module="pytorch_lightning")
+    logging.getLogger("pytorch_lightning").setLevel(logging.WARNING)
+    out.mkdir(parents=True, exist_ok=True)
+    kept = finished_rows(config, out) if resume else {}
+    config.save(out / "compare.yaml")
+    experiment = config.experiment_config()
+    env = experiment.env_config()
+    path = Path("runs") / config.experiment / "data" / "train.npz"
+    if path.is_file():
+        demos = load_training_data(path, experiment)
+        if len(demos) < max(config.sizes):
+            demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    else:
+        demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    pixels = env.observation_shape[0] * env.observation_shape[1]
+    score = lambda policy: closed_loops(policy, experiment, "validation")["success_rate"]  # noqa: E731
+    rows, cache = [], {}
+    jobs = [(size, name) for size in config.sizes for name in config.students]
+    for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
+        if size > len(demos):
+            raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
+        if (size, name) in kept:
+            rows.append(kept[size, name])
+            metrics = _write(out, rows, len(jobs), config)
+            continue
+        candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
+        best, best_validation, by_lr = None, -1.0, {}
+        for lr in candidates:
+            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache, score)
+            validation = trained.validation
+            if validation is None:
+                validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
+                              if len(candidates) > 1 else 0.0)
+            if len(candidates) > 1 or trained.validation is not None:
+                by_lr[str(lr)] = validation
+            if validation > best_validation:  # ties keep the first rate
+                best, best_validation = trained, validation
+        test = closed_loops(best.policy, experiment, "test")
+        row = {"student": name, "size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
+               "lr": best.lr, "validation_by_lr": by_lr, "epoch": best.epoch,
+               "validation_by_epoch": best.validation_by_epoch, "train_seconds": best.seconds,
+               "parameters": best.parameters,
+               "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
+               "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3), "test": test}
+        if config.robustness and size == max(config.sizes):
+            row["robustness"] = {label: closed_loops(best.policy, experiment, "test",
+                                                     env.replace(image_ops=ops + tuple(env.image_ops)))
+                                 for label, ops in DISTURBANCES}
+        rows.append(row)
+        metrics = _write(out, rows, len(jobs), config)
+    return metrics
+
+
+def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dict:
+    """``out/metrics.json`` and the report, after every row: a stopped run keeps them (and resumes from them)."""
+    metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
+               "experiment": config.experiment, "finished": len(rows) == jobs}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_compare_report(out, metrics, config)
+    return metrics
+
+
+def size_axis(axis, sizes: list[int]) -> None:
+    """Ticks at the demonstration ``sizes``; a log scale when they span 4× or more (10..150: doublings evenly)."""
+    sizes = sorted(set(sizes))
+    if sizes and sizes[-1] >= 4 * sizes[0]:
+        axis.set_xscale("log")
+        axis.minorticks_off()
+    axis.set_xticks(sizes, [str(size) for size in sizes])
+
+
+def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Path:
+    """``out/report.md``: the tables and the plots (success against demonstrations, latency against success, and
+    bars of success under each disturbance when the rows were scored under them)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = metrics["rows"]
+    robust = [row for row in rows if "robustness" in row]
+    labels = [label for label, _ in DISTURBANCES]
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    figure, axes = plt.subplots(1, 3 if robust else 2, figsize=(17 if robust else 11, 4))
+    for name in dict.fromkeys(row["student"] for row in rows):
+        mine = [row for row in rows if row["student"] == name]
+        axes[0].plot([r["size"] for r in mine], [100 * r["test"]["success_rate"] for r in mine], "o-", label=name)
+        axes[1].scatter([r["latency_one_ms"] for r in mine], [100 * r["test"]["success_rate"] for r in mine],
+                        label=name)
+    axes[0].set(xlabel="demonstrations", ylabel="test success (%)", title="success against data")
+    size_axis(axes[0], [row["size"] for row in rows])
+    axes[1].set(xlabel="policy latency, one image (ms)", ylabel="test success (%)", xscale="log",
+                title="latency against success")
+    axes[0].legend(fontsize=7)
+    if robust:  # grouped bars: one group per student, one bar per condition
+        width = 0.8 / (1 + len(labels))
+        for k, condition in enumerate(["clean", *labels]):
+            heights = [100 * (row["test"] if condition == "clean" else row["robustness"][condition])["success_rate"]
+                       for row in robust]
+            axes[2].bar(np.arange(len(robust)) + k * width, heights, width, label=condition)
+        axes[2].set_xticks(np.arange(len(robust)) + 0.4 - width / 2, [row["student"] for row in robust],
+                           rotation=35, ha="right", fontsize=7)
+        axes[2].set(ylabel="test success (%)", ylim=(0, 105),
+                    title=f"robustness at {robust[0]['size']} demonstrations")
+        axes[2].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(out / "plots" / "compare.png", dpi=120)
+    plt.close(figure)
+    test = metrics["test_starts"]
+    lines = [f"# Closed-form linear observer against deep baselines ({config.experiment} data)", "",
+             f"Every student learns from the same demonstrations; learning rates chosen on {config.validation} "
+             "validation starts" + (f" (and the epoch, checked every {config.checkpoint_every}; ties keep the "
+                                    f"{config.epoch_ties} epoch)"
+                                    if config.checkpoint_every else "") +
+             f"; success over the same {test} test starts, scored as the sweep. "
+             f"Pixel RL for reference (literature, not run): DrQ-v2 needs ~{metrics['pixel_rl_frames']:,} frames "
+             "of interaction to balance dm-control's cart-pole.", "",
+             "| student | demos | frames of data | success | error median | train (s) | parameters | "
+             "latency 1 image (ms) | latency 1,000 (ms) | lr | epoch |", "|---|---|---|---|---|---|---|---|---|---|"
+             "---|"]
+    for row in rows:
+        t = row["test"]
+        lines.append(f"| {row['student']} | {row['size']} | {row['frames_of_data']:,} | "
+                     f"{t['successes']}/{t['rollouts']} | {t['error_median']:.3f} | {row['train_seconds']:.1f} | "
+                     f"{row['parameters']:,} | "
+                     f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} | "
+                     f"{row.get('epoch') or '–'} |")
+    if robust:
+        lines += ["", f"Success under image disturbances at {robust[0]['size']} demonstrations:", "",
+                  "| student | clean | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+        for row in robust:
+            cells = [f"{row['robustness'][label]['successes']}/{row['robustness'][label]['rollouts']}"
+                     for label in labels]
+            lines.append(f"| {row['student']} | {row['test']['successes']}/{row['test']['rollouts']} | "
+                         + " | ".join(cells) + " |")
+    lines += ["", "![success against data, latency against success" + (", robustness" if robust else "") +
+              "](plots/compare.png)", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "finished_rows", "run_compare", "size_axis", "train_student",
+           "write_compare_report"]

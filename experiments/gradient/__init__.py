@@ -1,0 +1,1 @@
+"""``p2t train``: gradient training of observers in Lightning, on the stabilisation demonstrations."""

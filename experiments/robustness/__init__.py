@@ -1,0 +1,1 @@
+"""``p2t robustness``: plain against robust (marginalised) observers under image disturbances."""

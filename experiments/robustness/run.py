@@ -1,0 +1,254 @@
+"""The robust-fitting experiment: the plain observer against the marginalised robust one under disturbances.
+
+``p2t robustness --preset main|paper|tiny``: on the sweep's demonstrations and starts, fit the plain
+closed form (ridge, ``l1 = 0``) and robust closed forms of the expected loss under an occlusion model
+and pixel noise (:mod:`p2t_torch.robust`) over a grid of strengths; choose the strength on the validation
+starts (mean success over the clean, occluded and noisy validation loops, then the lower strength); score
+both on the test starts, clean and along disturbance curves (occlusion fraction, noise σ, camera shift).
+
+Run folder::
+
+    config.yaml          the settings
+    data/train.npz       teacher demonstrations (the sweep's, resumable)
+    metrics.json         fits, validation candidates, curves, timings (written after every phase)
+    plots/robustness.png success against each disturbance, plain and robust
+    report.md            the table and the plot
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
+from p2t.experiments.balance.config import ConfigFile, ExperimentConfig, augmentation_note
+from p2t.experiments.balance.pipeline import (
+    collect_training_data,
+    evaluate_student,
+    fit_student,
+    load_training_data,
+    teacher_gain,
+)
+from tqdm import tqdm
+
+from p2t_torch.errors import OptionError
+from p2t_torch.robust import NoiseModel, OcclusionModel
+
+
+@dataclass
+class RobustnessConfig(ConfigFile):
+    """Settings of the robust-fitting experiment (defaults: the ``paper`` preset).
+
+    Attributes:
+        experiment: the sweep preset whose camera, demonstrations, starts and scoring are used.
+        size: demonstrations fitted on (``None``: the experiment's largest size).
+        areas, probabilities, stds: the robust fit's candidate occlusion areas, fractions of frames occluded
+            and noise levels (grey levels); every combination is fitted and one is chosen on the validation
+            starts.
+        occlusions, noises, shifts: the test curves: occluded fraction, noise σ, camera shift (px).
+        validation_conditions: the disturbances the validation score averages over, beside the clean loops.
+        test, validation: closed-loop starts; ridge: on ``L``.
+        mirror, translate: both fits, plain and robust, also on the demonstrations' mirrors and moved copies
+            (:attr:`ExperimentConfig.mirror`, :attr:`ExperimentConfig.translate`); off by default.
+    """
+
+    env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
+    experiment: str = "paper"
+    size: int | None = None
+    areas: list[float] = field(default_factory=lambda: [0.1, 0.2])
+    probabilities: list[float] = field(default_factory=lambda: [1e-4, 1e-3, 1e-2, 1.0])
+    stds: list[float] = field(default_factory=lambda: [0.0, 1.0, 10.0])
+    occlusions: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3])
+    noises: list[float] = field(default_factory=lambda: [5.0, 10.0, 20.0])
+    shifts: list[int] = field(default_factory=lambda: [1, 2, 4])
+    validation_area: float = 0.1
+    validation_std: float = 10.0
+    test: int = 100
+    validation: int = 20
+    ridge: float = 1e-2
+    seed: int = 0
+    mirror: bool = False
+    translate: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("areas", "occlusions"):
+            values = getattr(self, name)
+            if any(not isinstance(v, int | float) or not 0 <= v < 1 for v in values):
+                raise OptionError(f"{name}: expected occluded fractions in [0, 1), found {values!r}")
+        for name in ("stds", "noises"):
+            values = getattr(self, name)
+            if any(not isinstance(v, int | float) or v < 0 for v in values):
+                raise OptionError(f"{name}: expected noise levels >= 0 (grey levels), found {values!r}")
+        if any(not isinstance(v, int | float) or not 0 < v <= 1 for v in self.probabilities):
+            raise OptionError(f"probabilities: expected fractions of frames in (0, 1], found {self.probabilities!r}")
+        if any(not isinstance(v, int) for v in self.shifts):
+            raise OptionError(f"shifts: expected whole pixels, found {self.shifts!r}")
+        if not self.areas or not self.stds or not self.probabilities:
+            raise OptionError("areas, probabilities, stds: the robust fit needs at least one candidate of each")
+        self.experiment_config()
+
+    def experiment_config(self) -> ExperimentConfig:
+        base = ExperimentConfig.preset(self.experiment)
+        if self.size is not None:
+            base.sizes = sorted(set(base.sizes) | {self.size})
+        base.test, base.validation, base.seed, base.ridge = self.test, self.validation, self.seed, self.ridge
+        # replace() checks the copies against the camera (translate needs the clean look) and their types
+        return dataclasses.replace(base, mirror=self.mirror, translate=self.translate)
+
+    @property
+    def fitted_size(self) -> int:
+        return self.size if self.size is not None else max(self.experiment_config().sizes)
+
+    @classmethod
+    def preset(cls, name: str) -> RobustnessConfig:
+        if name == "paper":
+            return cls()
+        if name == "main":
+            return cls(experiment="main", size=40, areas=[0.1], probabilities=[1e-4, 1e-3, 1e-2, 1.0],
+                       stds=[0.0, 1.0, 10.0], occlusions=[0.1, 0.2], noises=[10.0], shifts=[2], test=30, validation=10)
+        if name == "tiny":
+            return cls(experiment="tiny", size=3, areas=[0.1], probabilities=[1.0], stds=[10.0], occlusions=[0.1],
+                       noises=[10.0], shifts=[1], test=2, validation=2)
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+
+
+def disturbance_models(area: float, std: float, shape: tuple[int, int], probability: float = 1.0) -> list:
+    """The robust fit's models: ``area`` occluded in a ``probability`` fraction of the ``shape`` frames, and
+    noise ``std`` (zeros dropped)."""
+    models = [OcclusionModel(area, *shape, probability=probability)] if area > 0 else []
+    return models + ([NoiseModel(std)] if std > 0 else [])
+
+
+def conditions(config: RobustnessConfig) -> list[tuple[str, str, float, tuple]]:
+    """``(curve, label, strength, image ops)`` of every test condition, the clean one first."""
+    rows = [("clean", "clean", 0.0, ())]
+    rows += [("occlusion", f"occlusion {a:.0%}", a, (Occlusion(a),)) for a in config.occlusions]
+    rows += [("noise", f"noise σ={s:g}", s, (PixelNoise(s),)) for s in config.noises]
+    rows += [("shift", f"shift {d} px", d, (CameraShift(0, d),)) for d in config.shifts]
+    return rows
+
+
+def _write(out: Path, metrics: dict) -> None:
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+
+
+def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True) -> dict:
+    """Fit, choose and score the plain and the robust observer; writes ``metrics.json`` after every phase."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plots").mkdir(exist_ok=True)
+    config.save(out / "config.yaml")
+    experiment = config.experiment_config()
+    seconds: dict[str, float] = {}
+    started = time.perf_counter()
+    collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    demos = load_training_data(out / "data" / "train.npz", experiment)
+    seconds["collection"] = time.perf_counter() - started
+    env = experiment.env_config()
+    gain, size, shape = teacher_gain(env), config.fitted_size, tuple(env.observation_shape)
+    fit = dict(size=size, variant="none", l1=0.0, ridge=config.ridge, form=experiment.form, gain=gain,
+               mirror=experiment.mirror, translate=experiment.translate)
+    validation_envs = [("clean", env), (f"occlusion {config.validation_area:.0%}",
+                                        env.replace(image_ops=(Occlusion(config.validation_area), *env.image_ops))),
+                       (f"noise σ={config.validation_std:g}",
+                        env.replace(image_ops=(PixelNoise(config.validation_std), *env.image_ops)))]
+
+    def validate(student) -> dict:
+        scores = {label: evaluate_student(student, experiment, purpose="validation", env=disturbed).score.summary()
+                  for label, disturbed in validation_envs}
+        return {"mean_success": sum(s["success_rate"] for s in scores.values()) / len(scores),
+                **{label: s["success_rate"] for label, s in scores.items()}}
+
+    started = time.perf_counter()
+    plain = fit_student(demos, **fit)
+    seconds["plain fit"] = plain.info["seconds"]
+    plain_validation = validate(plain)
+    candidates = []
+    grid = [(area, probability, std) for area in config.areas for probability in config.probabilities
+            for std in config.stds]
+    for area, probability, std in tqdm(grid, desc="robust candidates", unit="fit", disable=not progress):
+        student = fit_student(demos, **fit, disturbances=disturbance_models(area, std, shape, probability))
+        candidates.append({"area": area, "probability": probability, "std": std,
+                           "fit_seconds": student.info["seconds"], "validation": validate(student),
+                           "student": student})
+    seconds["candidates"] = time.perf_counter() - started
+    # the best mean validation success; ties go to the weakest disturbance model
+    chosen = max(candidates, key=lambda c: (c["validation"]["mean_success"], -c["area"] * c["probability"],
+                                            -c["std"]))
+    metrics = {"size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
+               "plain": {"fit_seconds": plain.info["seconds"], "validation": plain_validation},
+               "candidates": [{k: v for k, v in c.items() if k != "student"} for c in candidates],
+               "chosen": {key: chosen[key] for key in ("area", "probability", "std")}, "curves": [],
+               "seconds": seconds,
+               "finished": False}
+    _write(out, metrics)
+    started = time.perf_counter()
+    for curve, label, strength, ops in tqdm(conditions(config), desc="test conditions", unit="condition",
+                                            disable=not progress):
+        disturbed = env.replace(image_ops=(*ops, *env.image_ops))
+        row = {"curve": curve, "condition": label, "strength": strength}
+        for name, student in (("plain", plain), ("robust", chosen["student"])):
+            row[name] = evaluate_student(student, experiment, purpose="test", env=disturbed).score.summary()
+        metrics["curves"].append(row)
+        _write(out, metrics)
+    seconds["test"] = time.perf_counter() - started
+    metrics["finished"] = True
+    _write(out, metrics)
+    write_robustness_report(out, metrics, config)
+    return metrics
+
+
+def write_robustness_report(out: Path, metrics: dict, config: RobustnessConfig) -> Path:
+    """``out/report.md`` with the table and ``plots/robustness.png``."""
+    from p2t.experiments.balance.plots import robustness_curves
+
+    rows = metrics["curves"]
+    chosen = metrics["chosen"]
+    robustness_curves(rows, out / "plots" / "robustness.png")
+    ratio = [c["fit_seconds"] / metrics["plain"]["fit_seconds"] for c in metrics["candidates"]]
+    lines = [f"# Robust fitting ({config.experiment} experiment, {metrics['size']} demonstrations)", "",
+             f"Plain: the ridge closed form (ridge {config.ridge:g}, l1 0). Robust: the closed form of the expected "
+             f"loss under one uniformly placed occlusion rectangle and pixel noise (`p2t_torch.robust`), the "
+             f"strength chosen on {config.validation} validation starts (mean success clean, occluded "
+             f"{config.validation_area:.0%} and noisy σ={config.validation_std:g}): **occlusion area "
+             f"{chosen['area']:g} in a {chosen['probability']:g} fraction of frames, noise σ={chosen['std']:g}**. "
+             f"Test: {config.test} starts, scored as the sweep"
+             + augmentation_note(config.experiment_config(), fits="both fits") + ".", "",
+             "| condition | plain | robust | plain error median | robust error median |", "|---|---|---|---|---|"]
+    for row in rows:
+        plain, robust = row["plain"], row["robust"]
+        lines.append(f"| {row['condition']} | {plain['successes']}/{plain['rollouts']} | "
+                     f"{robust['successes']}/{robust['rollouts']} | {plain['error_median']:.3f} | "
+                     f"{robust['error_median']:.3f} |")
+    lines += ["", "Validation candidates (mean success over clean, occluded and noisy validation loops):", "",
+              "| area | fraction of frames | σ | fit (s) | mean | " + " | ".join(
+                  k for k in metrics["plain"]["validation"] if k != "mean_success") + " |",
+              "|---|---|---|---|---|" + "---|" * (len(metrics["plain"]["validation"]) - 1)]
+    for entry in [{"area": 0.0, "probability": 0.0, "std": 0.0, "fit_seconds": metrics["plain"]["fit_seconds"],
+                   "validation": metrics["plain"]["validation"]}, *metrics["candidates"]]:
+        validation = entry["validation"]
+        lines.append(f"| {entry['area']:g} | {entry['probability']:g} | {entry['std']:g} | "
+                     f"{entry['fit_seconds']:.2f} | "
+                     f"{validation['mean_success']:.2f} | "
+                     + " | ".join(f"{v:.2f}" for k, v in validation.items() if k != "mean_success") + " |")
+    lines += ["", f"Robust fit time against the plain fit's: {min(ratio):.1f}–{max(ratio):.1f}×.", "",
+              "![robustness](plots/robustness.png)", "",
+              "Wall-clock: " + ", ".join(f"{k} {v:.0f} s" for k, v in metrics["seconds"].items()) + "."]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def robustness_headline(metrics: dict) -> list[str]:
+    lines = []
+    for row in metrics["curves"]:
+        plain, robust = row["plain"], row["robust"]
+        lines.append(f"{row['condition']}: plain {plain['successes']}/{plain['rollouts']}, robust "
+                     f"{robust['successes']}/{robust['rollouts']}")
+    return lines
+
+
+__all__ = ["RobustnessConfig", "conditions", "disturbance_models", "robustness_headline", "run_robustness",
+           "write_robustness_report"]

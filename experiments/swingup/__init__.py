@@ -1,0 +1,1 @@
+"""``p2t swingup``: the pixel swing-up with Koopman observers, DAgger and its report."""

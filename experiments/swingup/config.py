@@ -1,0 +1,150 @@
+"""The swing-up's settings (:class:`SwingUpConfig`), its students and its seeds."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from p2t.envs.image_ops import GaussianBlur
+from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+from p2t.experiments.balance.config import ConfigFile
+
+from p2t_torch import KoopmanObserver, LinearObserver
+from p2t_torch.errors import OptionError
+from p2t_torch.lifting import authors_lifting, paper_lifting
+from p2t_torch.observers import Observer
+from p2t_torch.validation import check_int, check_number
+
+# Our angle is 0 upright and π hanging, and the swing runs from π over 4.66 rad down to 0; the authors'
+# θ ∈ [0, 2π] measures from hanging. The lifting's domain is theirs moved onto our swing: θ in
+# [-π/2, 3π/2] (period 2π) and the cart in [-2, 2] m (the rail ends at ±1.8 m; [-1, 1] would alias
+# x = 1.1 with x = -0.9 in the Fourier features).
+SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), (-20.0, 20.0)]
+
+STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear", "koopman-authors+balance",
+            "koopman-authors+dagger")
+WITH_BALANCE = "+balance"  # a student also fitted on the balance demonstrations (see SwingUpConfig)
+WITH_DAGGER = "+dagger"  # a student refitted on its own rollouts labelled by the teacher (see dagger.py)
+# The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
+# rollouts seeded from 13; the test rollouts are seeded from 17 and were not used to choose anything.
+TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
+
+
+def make_observer(name: str, obs_dim: int) -> Observer:
+    """A fresh student observer: the Koopman observer on the authors' 48-dim or the paper's 56-dim lifting
+    (bilinear, or without the ``u C_i z`` terms), or the linear observer (what the lifting buys); a
+    ``"+balance"`` or ``"+dagger"`` name is the same observer (it differs in its data)."""
+    name = name.removesuffix(WITH_BALANCE).removesuffix(WITH_DAGGER) if name in STUDENTS else name
+    if name == "koopman-authors":
+        return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
+    if name == "koopman-paper":
+        return KoopmanObserver(lifting=paper_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
+    if name == "koopman-linear-input":
+        return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1, bilinear=False)
+    if name == "linear":
+        return LinearObserver(state_dim=4, obs_dim=obs_dim, input_dim=1)
+    raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+
+
+@dataclass
+class SwingUpConfig(ConfigFile):
+    """Every choice of a swing-up run (defaults: the ``paper`` preset).
+
+    Attributes:
+        env: the pixel cart-pole at 30 Hz (dm-control's swing-up model, the stabilisation camera and blur).
+        seconds: the reference's length (3.0 s: the shortest the dm-control pole swings up in within the
+            force bound); planning_limit: its force bound (N); plan_iterations: iLQR's limit; terminal: the
+            TVLQR's final weight (see :func:`~p2t.envs.swing_up.swing_up_reference`).
+        demo_hold: samples recorded after the reference in each demonstration (near upright);
+            hold_excitation: the teacher's white command noise (N) in that hold (see
+            :class:`~p2t.envs.teachers.SwingUpTeacher`).
+        test_hold: test steps after the reference (150: 5 s held upright).
+        sizes: demonstrations of the success-against-data sweep (the main student only);
+            size: demonstrations of every student's row (the paper's 20).
+        students: which of :data:`STUDENTS` to fit and score.
+        balance_demos, balance_scale: for the ``"+balance"`` students, this many demonstrations of the
+            stabilisation teacher (LQG at the swing-up rate) from the balance box ×``balance_scale``, added
+            to the swing-up ones: swing-ups alone show the camera little of the pole near upright, and
+            the students that fail reach upright and lose the pole there. Demonstrations in which that
+            teacher leaves 30° of upright are dropped (the report says how many).
+        dagger_rounds, dagger_rollouts, dagger_region: for the ``"+dagger"`` students, rounds of this many
+            student rollouts from the training distribution of starts, each labelled by the teacher's EKF
+            and added before the refit; a rollout's rows end where the pole first leaves ``dagger_region``
+            (rad) of upright after the reference (see :mod:`p2t.experiments.swingup.dagger`).
+        test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
+            1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
+        ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
+        workers: processes for collection and evaluation; seed: base of every seed.
+    """
+
+    env: dict = field(default_factory=lambda: PixelCartPoleConfig(
+        task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, image_ops=(GaussianBlur(9, 2.0),)).to_dict())
+    seconds: float = 3.0
+    planning_limit: float = 8.0
+    plan_iterations: int = 300
+    terminal: str = "lqr"
+    demo_hold: int = 90
+    hold_excitation: float = 0.0
+    test_hold: int = 150
+    sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
+    size: int = 20
+    students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    balance_demos: int = 40
+    balance_scale: float = 1.0
+    dagger_rounds: int = 6
+    dagger_rollouts: int = 30
+    dagger_region: float = 0.6
+    test: int = 100
+    start_noise: float = 0.0
+    ridge: float = 1e-2
+    ridge_dynamics: float = 0.0
+    workers: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in self.students:
+            if name not in STUDENTS:
+                raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+        if not self.students:
+            raise OptionError("students: expected at least one student")
+        if not self.sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.sizes):
+            raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
+        for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
+                          ("dagger_rounds", 0),
+                          ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
+            check_int(getattr(self, name), name, low=low)
+        if check_int(self.dagger_rollouts, "dagger_rollouts", low=1) > 1000:  # seeds are numbered within 1000
+            raise OptionError(f"dagger_rollouts: expected at most 1000 a round, found {self.dagger_rollouts}")
+        for name in ("seconds", "planning_limit", "balance_scale", "dagger_region"):
+            check_number(getattr(self, name), name, low=0.0, strict=True)
+        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation"):
+            check_number(getattr(self, name), name, low=0.0)
+        if self.terminal not in ("lqr", "1000Q"):
+            raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")
+        if not isinstance(self.env, dict):
+            raise OptionError(f"env: expected a mapping of camera and plant settings, found {self.env!r}")
+        task = self.env_config().task
+        if task != "swingup":
+            raise OptionError(f"env: task must be 'swingup' (the model and its start), found {task!r}")
+
+    def env_config(self) -> PixelCartPoleConfig:
+        return PixelCartPoleConfig.from_dict(self.env)
+
+    @property
+    def demonstrations(self) -> int:
+        return max([self.size, *self.sizes])
+
+    @classmethod
+    def preset(cls, name: str) -> SwingUpConfig:
+        if name == "paper":
+            return cls()
+        if name == "main":  # the README's main job: a few minutes on 2 cores
+            return cls(sizes=[5, 20], test=20)
+        if name == "tiny":  # CI: small frames, a short plan, a handful of rollouts
+            env = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=24,
+                                      width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
+            return cls(env=env, plan_iterations=3, demo_hold=5, test_hold=30, sizes=[2, 3], size=3, test=2,
+                       students=["koopman-authors", "linear", "koopman-authors+balance", "koopman-authors+dagger"],
+                       balance_demos=2, dagger_rounds=1, dagger_rollouts=2, workers=1)
+        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
+

@@ -1,0 +1,92 @@
+"""The swing-up experiment runs tiny end to end through the CLI, and refuses bad settings."""
+
+import json
+
+import numpy as np
+import pytest
+from p2t.envs.collect import collect
+from p2t.experiments.cli import main
+from p2t.experiments.swingup.report import demos_cell
+from p2t.experiments.swingup.run import SWING_UP_RANGES, SwingUpConfig, fit_observer, hanging_starts, make_observer
+
+from p2t_torch.errors import OptionError
+
+
+def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    config = SwingUpConfig.preset("tiny")
+    students = [(row["student"], row["size"]) for row in metrics["students"]]
+    assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3),
+                        ("koopman-authors+dagger", 3), ("koopman-authors", 2)]
+    dagger = metrics["students"][3]["dagger"]
+    assert dagger["rounds"] == config.dagger_rounds and dagger["rollouts"] == config.dagger_rollouts
+    assert len(dagger["round_success"]) == config.dagger_rounds and dagger["transitions"] > 3 * 4
+    balance_row = metrics["students"][2]
+    assert balance_row["demonstrations"] == 3 + metrics["balance"]["kept"]
+    assert metrics["balance"]["kept"] + metrics["balance"]["dropped"] == config.balance_demos
+    for row in metrics["students"]:
+        assert row["test"]["rollouts"] == config.test and row["fit_seconds"] > 0
+    assert metrics["teacher"]["test"]["rollouts"] == config.test
+    report = (out / "report.md").read_text()
+    assert "| koopman-authors | 3 |" in report and "| teacher (EKF on encoders) |" in report
+    assert f"| koopman-authors+balance | {demos_cell(balance_row)} |" in report
+    assert "| koopman-authors+dagger | 3 + 2 own rollouts (1 rounds) |" in report
+    for name in ("fig5", "filmstrip", "success"):
+        assert (out / "plots" / f"{name}.png").stat().st_size > 1000
+    assert "teacher (EKF on encoders): success" in capsys.readouterr().out
+    # a second run reuses the planned reference and the collected demonstrations
+    stamp = (out / "reference.npz").stat().st_mtime_ns
+    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+    assert (out / "reference.npz").stat().st_mtime_ns == stamp
+
+
+def test_hanging_starts_exact_or_perturbed_and_seeds_apart():
+    exact, train_seeds = hanging_starts(SwingUpConfig(start_noise=0.0), "train", 3)
+    np.testing.assert_array_equal(exact, np.tile([0.0, np.pi, 0.0, 0.0], (3, 1)))
+    perturbed, test_seeds = hanging_starts(SwingUpConfig(start_noise=1.0), "test", 3)
+    assert np.abs(perturbed[:, 1] - np.pi).max() > 0 and not set(train_seeds) & set(test_seeds)
+
+
+def test_students_use_the_swing_up_domain():
+    observer = make_observer("koopman-authors", obs_dim=10)
+    assert observer.lifted_dim == 48 and make_observer("koopman-paper", obs_dim=10).lifted_dim == 56
+    assert not make_observer("koopman-linear-input", obs_dim=10).bilinear
+    assert SWING_UP_RANGES[1][1] - SWING_UP_RANGES[1][0] == pytest.approx(2 * np.pi)
+
+
+@pytest.mark.parametrize(("changes", "match"), [
+    ({"students": ["deep"]}, "students"), ({"students": []}, "students"), ({"sizes": [0]}, "sizes"),
+    ({"test": 0}, "test"), ({"ridge": -1.0}, "ridge"), ({"planning_limit": 0.0}, "planning_limit"),
+    ({"env": {"task": "balance"}}, "task"), ({"test_hold": 3}, "test_hold"),
+])
+def test_bad_settings_name_the_field(changes, match):
+    with pytest.raises(OptionError, match=match):
+        SwingUpConfig(**changes)
+
+
+def test_unknown_student_and_bad_teacher():
+    with pytest.raises(OptionError, match="students"):
+        make_observer("resnet", obs_dim=4)
+    with pytest.raises(OptionError, match="teacher"):
+        collect("unused.npz", np.zeros((1, 4)), [0], teacher=object())
+
+
+def test_bad_reference_options_and_a_balance_student_without_its_data():
+    from p2t.envs.cartpole_model import CartPoleParameters
+    from p2t.envs.swing_up import swing_up_reference
+
+    from p2t_torch.lifting import authors_lifting
+    from tests.train.test_pipeline import fake_demos
+
+    with pytest.raises(OptionError, match="terminal"):
+        swing_up_reference(terminal="100Q")
+    with pytest.raises(OptionError, match="planning_limit"):
+        swing_up_reference(CartPoleParameters.dm_control(), planning_limit=12.0)
+    with pytest.raises(OptionError, match="ranges"):
+        authors_lifting([(-1.0, 1.0)])
+    with pytest.raises(OptionError, match="balance"):
+        fit_observer("koopman-authors+balance", fake_demos(), 2, SwingUpConfig())
+    with pytest.raises(OptionError, match="reference"):
+        fit_observer("koopman-authors+dagger", fake_demos(), 2, SwingUpConfig())
