@@ -1,4 +1,4 @@
-"""Koopman-observer fit time on swing-up-sized data (issue 15's target: under 10 s with L1 on 2 cores).
+"""Koopman-observer fit time on swing-up-sized data (the aim: under 10 s with L1 on 2 cores).
 
 Synthetic swing-ups: the pole of a sketched cart-pole (125x160, 8-bit) swept from hanging to upright over
 90 samples, the cart moving, 20 trajectories with different noise; the estimates lift by the authors'

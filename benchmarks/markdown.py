@@ -17,11 +17,13 @@ def publish(title: str, lines: Sequence[str], output: Path = BENCHMARKS) -> str:
 
 
 def write_section(title: str, table: str, output: Path = BENCHMARKS) -> None:
-    """Replace the section headed ``title`` (up to the next ``## `` heading) with ``table``, or append it."""
+    """Replace the section headed ``title`` (up to the next ``## `` or topic ``# `` heading) with ``table``, or
+    append it (a new section goes at the end: move it under its topic and into the contents by hand)."""
     text = output.read_text() if output.exists() else "# Benchmarks\n"
     if title in text:
         start = text.index(title)
-        end = text.find("\n## ", start + len(title))
+        ends = [text.find(mark, start + len(title)) for mark in ("\n## ", "\n# ")]
+        end = min((e for e in ends if e != -1), default=-1)
         text = text[:start] + table + ("\n" + text[end + 1:] if end != -1 else "")
     else:
         text = text.rstrip() + "\n\n" + table

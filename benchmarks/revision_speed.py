@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.markdown import publish  # noqa: E402
 
 SECTION = "## Fit speed against an earlier revision (`benchmarks/revision_speed.py`)"
-BASE = "e4d121f"  # the last commit before the observer-family refactor (issue 14)
+BASE = "e4d121f"  # the last commit before the observer-family refactor
 
 # One case: sizes, frames and fit options; the fit runs `repeats` times in the same process.
 CASES = [

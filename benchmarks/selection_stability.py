@@ -3,7 +3,7 @@
 For each ``--sizes`` entry, every L1 weight of the paper sweep's grid is fitted on that many demonstrations (the
 robustness experiment's ``paper`` data, the sweep's plain closed form) and run from ``--validation`` validation
 starts and the paper preset's 100 test starts. The same fits with the ridge moved by one part in a million
-(``L`` moves by about as much as the 8-bit rounding of session 5 moved it) are run from the first 20 validation
+(``L`` moves by about as much as 8-bit rounding of the frames moves it) are run from the first 20 validation
 starts. From the per-rollout scores each selection rule is replayed:
 
 - on the sweep's 20 validation starts, the fit as it is and the perturbed fit: does the choice flip?

@@ -6,13 +6,12 @@ Presets: ``"paper"`` reproduces the paper's sweep (10-150 training trajectories,
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import ClassVar
 
-import yaml
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+from p2t.experiments.settings import Settings
 
 from p2t_torch.errors import OptionError
 from p2t_torch.robust import NoiseModel
@@ -23,41 +22,8 @@ FORMS = ("unfolded", "folded")
 SELECTIONS = ("best", "sparsest")
 
 
-class ConfigFile:
-    """YAML reading and writing for the experiments' setting dataclasses (each with an ``env`` mapping)."""
-
-    def save(self, path: Path) -> Path:
-        path.write_text(yaml.safe_dump(dataclasses.asdict(self), sort_keys=False))
-        return path
-
-    @classmethod
-    def load(cls, path: str | Path, base=None):
-        """Read YAML; fields it leaves out keep ``base``'s values (default: the class's defaults)."""
-        path = Path(path)
-        if not path.is_file():
-            raise OptionError(f"config: no such file {str(path)!r}")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as error:
-            raise OptionError(f"config: {path} is not valid YAML ({str(error).splitlines()[0]})") from None
-        if not isinstance(data, dict):
-            raise OptionError(f"config: {path} must hold a mapping of settings")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise OptionError(f"config: unknown setting(s) {unknown} in {path}; expected some of {sorted(known)}")
-        merged = dataclasses.asdict(base or cls())
-        if "env" in data:
-            env = data.pop("env") or {}
-            if not isinstance(env, dict):
-                raise OptionError(f"env: expected a mapping of camera and plant settings, found {env!r}")
-            merged["env"] = {**merged["env"], **env}
-        merged.update(data)
-        return cls(**merged)
-
-
 @dataclass
-class ExperimentConfig(ConfigFile):
+class ExperimentConfig(Settings):
     """Every choice of a run (defaults: the paper's setting on dm-control's cart-pole).
 
     Attributes:
@@ -94,6 +60,8 @@ class ExperimentConfig(ConfigFile):
             the plant does not depend on ``x``), ``2 translate + 1`` times the samples; 0, the default, is off.
             The clean look only.
     """
+
+    PRESETS: ClassVar[str] = "sweep"
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
@@ -156,19 +124,6 @@ class ExperimentConfig(ConfigFile):
         """The robust fit's disturbance models (``None``: the plain fit)."""
         return [NoiseModel(self.noise_std)] if self.noise_std > 0 else None
 
-    @classmethod
-    def preset(cls, name: str) -> ExperimentConfig:
-        if name == "paper":
-            return cls()
-        if name == "main":
-            return cls(sizes=[20, 40], validation=10, test=30, l1_grid=[0.0, 1e-4])
-        if name == "full-box":  # the paper's whole initial box (the others use ×0.6 of it), unconstrained fits
-            return cls(sizes=[20, 40, 80], variants=["none"], box_scale=1.0, robustness=False)
-        if name == "tiny":  # CI: tiny frames, a handful of rollouts
-            env = PixelCartPoleConfig(height=24, width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
-            return cls(env=env, sizes=[3, 5], validation=2, test=3, l1_grid=[0.0, 1e-3], test_horizon=61,
-                       horizon=31, workers=1, robustness=True)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['full-box', 'main', 'paper', 'tiny']")
 
 
 def augmentation_note(config: ExperimentConfig, fits: str = "every fit") -> str:

@@ -32,7 +32,7 @@ import torch
 import yaml
 from p2t.envs.closed_loop import run_closed_loops
 from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
-from p2t.experiments.balance.config import ConfigFile, ExperimentConfig
+from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.balance.pipeline import (
     FORCE_LIMIT,
     collect_training_data,
@@ -40,21 +40,18 @@ from p2t.experiments.balance.pipeline import (
     starts_and_seeds,
     teacher_gain,
 )
+from p2t.experiments.compare.config import STUDENTS, CompareConfig
 from p2t.models import EncodedObserver, PreprocessEncoder, SmallCNN
 from p2t.models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
 from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
-from p2t.train.callbacks import EPOCH_TIES, BestEpochOnValidation
+from p2t.train.callbacks import BestEpochOnValidation
 from p2t.train.datamodule import DemonstrationsDataModule
 from p2t.train.training import ObserverTraining
 from tqdm import tqdm
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
-from p2t_torch.validation import check_int
 
-STUDENTS = ("linear", "pooled-linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman",
-            "deep-koopman-lqr", "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
-COMPARE_PRESETS = ("paper", "main", "search", "tiny")
 CLOSED_FORMS = ("linear", "pooled-linear")  # fitted by one solve: no learning rate to choose
 DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
                 "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
@@ -64,96 +61,6 @@ DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (Pi
 # of dm-control cart-pole interaction to balance (Yarats et al. 2021).
 PIXEL_RL_FRAMES = 100_000
 LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
-
-
-@dataclass
-class CompareConfig(ConfigFile):
-    """Settings of a comparison (defaults: the ``paper`` preset).
-
-    Attributes:
-        experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
-        sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
-        epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
-        pooling: the ``pooled-linear`` encoder's area-averaging factor (it must divide the frame's height and width).
-        frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
-            of the deep Koopman losses; stride: steps between those windows' starts (``None``: ``window``, so
-            consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
-        test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
-        robustness: success under :data:`DISTURBANCES` at the largest size.
-        checkpoint_every: 0 keeps each learned student's last epoch; ``k > 0`` closes its loop on the validation
-            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights
-            (:class:`~p2t.train.callbacks.BestEpochOnValidation`); that check's success is also what chooses the rate.
-        epoch_ties: which of two equally scored checks is kept, ``"later"`` (the longer-trained model) or
-            ``"earlier"`` (what the committed ``search`` run used).
-    """
-
-    env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
-    experiment: str = "paper"
-    sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
-    students: list[str] = field(default_factory=lambda: list(STUDENTS))
-    epochs: int = 15
-    lrs: list[float] = field(default_factory=lambda: [1e-3, 3e-3])
-    pooling: int = 5
-    frames: int = 2
-    features: int = 32
-    window: int = 8
-    stride: int | None = None
-    test: int = 100
-    validation: int = 20
-    ridge: float = 1e-2
-    robustness: bool = True
-    checkpoint_every: int = 5
-    epoch_ties: str = "later"
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in self.students:
-            if name not in STUDENTS:
-                raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
-        if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
-            raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
-        if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
-            raise OptionError(f"lrs: expected positive learning rates, found {self.lrs!r}")
-        for name, low in (("epochs", 1), ("pooling", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
-                          ("validation", 1)):
-            check_int(getattr(self, name), name, low=low)
-        if self.stride is not None:
-            check_int(self.stride, "stride", low=1)
-        check_int(self.checkpoint_every, "checkpoint_every", low=0)
-        if self.epoch_ties not in EPOCH_TIES:
-            raise OptionError(f"epoch_ties: expected one of {list(EPOCH_TIES)}, found {self.epoch_ties!r}")
-        height, width = self.experiment_config().env_config().observation_shape
-        if height % self.pooling or width % self.pooling:
-            raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
-                              f"{height}x{width} frames")
-
-    def experiment_config(self) -> ExperimentConfig:
-        """The sweep's settings (camera, data, starts) with this comparison's sizes and counts."""
-        base = ExperimentConfig.preset(self.experiment)
-        base.sizes = sorted(set(base.sizes) | set(self.sizes))
-        base.test, base.validation, base.seed = self.test, self.validation, self.seed
-        return base
-
-    @classmethod
-    def preset(cls, name: str) -> CompareConfig:
-        if name == "paper":
-            # 5 sizes, 15 epochs checked every 5; the rates are the search's that held a validation start or tied
-            # (3e-4 held none for any student there): about 4 h on 2 cores, run in pieces with --resume
-            return cls()
-        if name == "main":
-            # 40 demonstrations only, 5 epochs and 4-step windows: what fits ~15 minutes on 2 cores (measured:
-            # sizes [20, 40], 8 epochs and 8-step windows ran past 45 minutes, mostly the deep Koopman model)
-            return cls(experiment="main", sizes=[40], epochs=5, lrs=[1e-3], window=4, test=30, validation=10,
-                       checkpoint_every=0)
-        if name == "search":
-            # main's data and starts, a fairer budget: three learning rates and the epoch (checked every 3)
-            # chosen on the validation starts, 3x main's epochs (about an hour on 2 cores)
-            return cls(experiment="main", sizes=[40], epochs=15, lrs=[3e-4, 1e-3, 3e-3], window=4, test=30,
-                       validation=10, checkpoint_every=3, epoch_ties="earlier")
-        if name == "tiny":
-            return cls(experiment="tiny", sizes=[3], epochs=1, lrs=[1e-3], test=2, validation=2, features=8,
-                       window=4, pooling=4, robustness=False, checkpoint_every=0)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of {list(COMPARE_PRESETS)}")
 
 
 @dataclass

@@ -21,44 +21,72 @@ import sys
 import warnings
 from pathlib import Path
 
-from p2t.train.datamodule import DemonstrationsDataModule
+import pytorch_lightning as pl
+from jsonargparse import ActionYesNo
 from p2t.experiments.gradient.training import CartPoleTraining
+from p2t.train.datamodule import DemonstrationsDataModule
 from pytorch_lightning.callbacks import EarlyStopping, ModelCheckpoint
 from pytorch_lightning.cli import LightningArgumentParser, LightningCLI
 from pytorch_lightning.loggers import CSVLogger, TensorBoardLogger
 
-from p2t_torch.errors import P2TError
+from p2t_torch.errors import OptionError, P2TError
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 
 
 class ObserverCLI(LightningCLI):
-    """The LightningCLI of observer training, with the run folder's loggers and checkpoints."""
+    """The LightningCLI of observer training, with the run folder's loggers and checkpoints, and the options
+    every ``p2t`` command shares: ``--out`` (the run folder, over ``trainer.default_root_dir``), ``--quiet``,
+    ``--resume``."""
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        parser.add_argument("--resume", type=bool, default=False,
-                            help="continue from <default_root_dir>/checkpoints/last.ckpt when it exists")
+        parser.add_argument("--out", type=Path | None, default=None,
+                            help="run folder (default: trainer.default_root_dir, else runs/train)")
+        parser.add_argument("--quiet", action=ActionYesNo, default=False, help="no progress bar")
+        parser.add_argument("--resume", action=ActionYesNo, default=False,
+                            help="continue from <out>/checkpoints/last.ckpt when it exists")
         parser.add_argument("--patience", type=int, default=20, help="early-stopping patience in validation epochs")
 
-    def _instantiate_trainer(self, config: dict, callbacks: list) -> object:
-        root = Path(config.get("default_root_dir") or "runs/train")
-        config["default_root_dir"] = str(root)
-        if config.get("logger") in (None, True):
-            config["logger"] = [CSVLogger(str(root), name="logs")]
-            if importlib.util.find_spec("tensorboard") is not None:
-                config["logger"].append(TensorBoardLogger(str(root), name="tensorboard"))
-        callbacks = [*callbacks,
+    def instantiate_trainer(self, **kwargs) -> pl.Trainer:
+        trainer = self.config_init.get("trainer", {})
+        root = Path(self.config_init.get("out") or trainer.get("default_root_dir") or "runs/train")
+        callbacks = [*(trainer.get("callbacks") or []),
                      ModelCheckpoint(dirpath=root / "checkpoints", filename="best", monitor="val_loss"),
                      # unmonitored: saves every epoch, so last.ckpt is always the newest (a monitored one
                      # writes last.ckpt only when the monitored value improves)
                      ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch-{epoch}", save_last=True),
-                     EarlyStopping(monitor="val_loss", patience=self.config.patience)]
-        return super()._instantiate_trainer(config, callbacks)
+                     EarlyStopping(monitor="val_loss", patience=self.config_init.get("patience"))]
+        extra = {"default_root_dir": str(root), "callbacks": callbacks}
+        if trainer.get("logger") in (None, True):
+            extra["logger"] = [CSVLogger(str(root), name="logs")]
+            if importlib.util.find_spec("tensorboard") is not None:
+                extra["logger"].append(TensorBoardLogger(str(root), name="tensorboard"))
+        if self.config_init.get("quiet"):
+            extra["enable_progress_bar"] = False
+        return super().instantiate_trainer(**extra, **kwargs)
+
+
+def expand_preset(argv: list[str]) -> list[str]:
+    """``--preset NAME`` as ``--config experiments/gradient/configs/NAME.yaml``, as in every ``p2t`` command."""
+    expanded, k = [], 0
+    presets = sorted(path.stem for path in CONFIGS.glob("*.yaml"))
+    while k < len(argv):
+        if argv[k] == "--preset" or argv[k].startswith("--preset="):
+            name = argv[k + 1] if argv[k] == "--preset" and k + 1 < len(argv) else argv[k].partition("=")[2]
+            if name not in presets:
+                raise OptionError(f"preset: unknown preset {name!r}; expected one of {presets}")
+            expanded += ["--config", str(CONFIGS / f"{name}.yaml")]
+            k += 2 if argv[k] == "--preset" else 1
+            continue
+        expanded.append(argv[k])
+        k += 1
+    return expanded
 
 
 def train_main(argv: list[str]) -> int:
     """Parse, train, print where the run is; returns the exit status."""
     try:
+        argv = expand_preset(argv)
         with warnings.catch_warnings():  # argv is given on purpose: p2t's own "train" is in sys.argv
             warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")
             cli = ObserverCLI(CartPoleTraining, DemonstrationsDataModule, run=False, args=argv,
@@ -67,7 +95,7 @@ def train_main(argv: list[str]) -> int:
                               trainer_defaults={"enable_model_summary": False}, seed_everything_default=0)
         root = Path(cli.trainer.default_root_dir)
         last = root / "checkpoints" / "last.ckpt"
-        resume = str(last) if cli.config.resume and last.is_file() else None
+        resume = str(last) if cli.config.resume and last.is_file() else None  # --resume: keep the checkpoints
         cli.trainer.fit(cli.model, datamodule=cli.datamodule, ckpt_path=resume)
     except (P2TError, OSError) as error:
         return _one_line(error)

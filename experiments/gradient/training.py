@@ -4,7 +4,6 @@ teacher, so that ``gain: teacher`` in a config means the LQG teacher of the demo
 from __future__ import annotations
 
 import torch
-
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.balance.pipeline import teacher_gain
 from p2t.train.training import ObserverTraining

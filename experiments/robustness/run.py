@@ -17,14 +17,12 @@ Run folder::
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
-from p2t.experiments.balance.config import ConfigFile, ExperimentConfig, augmentation_note
+from p2t.experiments.balance.config import augmentation_note
 from p2t.experiments.balance.pipeline import (
     collect_training_data,
     evaluate_student,
@@ -32,87 +30,10 @@ from p2t.experiments.balance.pipeline import (
     load_training_data,
     teacher_gain,
 )
+from p2t.experiments.robustness.config import RobustnessConfig
 from tqdm import tqdm
 
-from p2t_torch.errors import OptionError
 from p2t_torch.robust import NoiseModel, OcclusionModel
-
-
-@dataclass
-class RobustnessConfig(ConfigFile):
-    """Settings of the robust-fitting experiment (defaults: the ``paper`` preset).
-
-    Attributes:
-        experiment: the sweep preset whose camera, demonstrations, starts and scoring are used.
-        size: demonstrations fitted on (``None``: the experiment's largest size).
-        areas, probabilities, stds: the robust fit's candidate occlusion areas, fractions of frames occluded
-            and noise levels (grey levels); every combination is fitted and one is chosen on the validation
-            starts.
-        occlusions, noises, shifts: the test curves: occluded fraction, noise σ, camera shift (px).
-        validation_conditions: the disturbances the validation score averages over, beside the clean loops.
-        test, validation: closed-loop starts; ridge: on ``L``.
-        mirror, translate: both fits, plain and robust, also on the demonstrations' mirrors and moved copies
-            (:attr:`ExperimentConfig.mirror`, :attr:`ExperimentConfig.translate`); off by default.
-    """
-
-    env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
-    experiment: str = "paper"
-    size: int | None = None
-    areas: list[float] = field(default_factory=lambda: [0.1, 0.2])
-    probabilities: list[float] = field(default_factory=lambda: [1e-4, 1e-3, 1e-2, 1.0])
-    stds: list[float] = field(default_factory=lambda: [0.0, 1.0, 10.0])
-    occlusions: list[float] = field(default_factory=lambda: [0.05, 0.1, 0.2, 0.3])
-    noises: list[float] = field(default_factory=lambda: [5.0, 10.0, 20.0])
-    shifts: list[int] = field(default_factory=lambda: [1, 2, 4])
-    validation_area: float = 0.1
-    validation_std: float = 10.0
-    test: int = 100
-    validation: int = 20
-    ridge: float = 1e-2
-    seed: int = 0
-    mirror: bool = False
-    translate: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("areas", "occlusions"):
-            values = getattr(self, name)
-            if any(not isinstance(v, int | float) or not 0 <= v < 1 for v in values):
-                raise OptionError(f"{name}: expected occluded fractions in [0, 1), found {values!r}")
-        for name in ("stds", "noises"):
-            values = getattr(self, name)
-            if any(not isinstance(v, int | float) or v < 0 for v in values):
-                raise OptionError(f"{name}: expected noise levels >= 0 (grey levels), found {values!r}")
-        if any(not isinstance(v, int | float) or not 0 < v <= 1 for v in self.probabilities):
-            raise OptionError(f"probabilities: expected fractions of frames in (0, 1], found {self.probabilities!r}")
-        if any(not isinstance(v, int) for v in self.shifts):
-            raise OptionError(f"shifts: expected whole pixels, found {self.shifts!r}")
-        if not self.areas or not self.stds or not self.probabilities:
-            raise OptionError("areas, probabilities, stds: the robust fit needs at least one candidate of each")
-        self.experiment_config()
-
-    def experiment_config(self) -> ExperimentConfig:
-        base = ExperimentConfig.preset(self.experiment)
-        if self.size is not None:
-            base.sizes = sorted(set(base.sizes) | {self.size})
-        base.test, base.validation, base.seed, base.ridge = self.test, self.validation, self.seed, self.ridge
-        # replace() checks the copies against the camera (translate needs the clean look) and their types
-        return dataclasses.replace(base, mirror=self.mirror, translate=self.translate)
-
-    @property
-    def fitted_size(self) -> int:
-        return self.size if self.size is not None else max(self.experiment_config().sizes)
-
-    @classmethod
-    def preset(cls, name: str) -> RobustnessConfig:
-        if name == "paper":
-            return cls()
-        if name == "main":
-            return cls(experiment="main", size=40, areas=[0.1], probabilities=[1e-4, 1e-3, 1e-2, 1.0],
-                       stds=[0.0, 1.0, 10.0], occlusions=[0.1, 0.2], noises=[10.0], shifts=[2], test=30, validation=10)
-        if name == "tiny":
-            return cls(experiment="tiny", size=3, areas=[0.1], probabilities=[1.0], stds=[10.0], occlusions=[0.1],
-                       noises=[10.0], shifts=[1], test=2, validation=2)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 
 
 def disturbance_models(area: float, std: float, shape: tuple[int, int], probability: float = 1.0) -> list:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
-from p2t.experiments.balance.config import ConfigFile
+from p2t.experiments.settings import Settings
 
 from p2t_torch import KoopmanObserver, LinearObserver
 from p2t_torch.errors import OptionError
@@ -47,7 +48,7 @@ def make_observer(name: str, obs_dim: int) -> Observer:
 
 
 @dataclass
-class SwingUpConfig(ConfigFile):
+class SwingUpConfig(Settings):
     """Every choice of a swing-up run (defaults: the ``paper`` preset).
 
     Attributes:
@@ -76,6 +77,8 @@ class SwingUpConfig(ConfigFile):
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
         workers: processes for collection and evaluation; seed: base of every seed.
     """
+
+    PRESETS: ClassVar[str] = "swingup"
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(
         task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, image_ops=(GaussianBlur(9, 2.0),)).to_dict())
@@ -134,17 +137,4 @@ class SwingUpConfig(ConfigFile):
     def demonstrations(self) -> int:
         return max([self.size, *self.sizes])
 
-    @classmethod
-    def preset(cls, name: str) -> SwingUpConfig:
-        if name == "paper":
-            return cls()
-        if name == "main":  # the README's main job: a few minutes on 2 cores
-            return cls(sizes=[5, 20], test=20)
-        if name == "tiny":  # CI: small frames, a short plan, a handful of rollouts
-            env = PixelCartPoleConfig(task="swingup", control_rate=30.0, physics_step=1.0 / 90.0, height=24,
-                                      width=32, image_ops=(GaussianBlur(3, 0.5),)).to_dict()
-            return cls(env=env, plan_iterations=3, demo_hold=5, test_hold=30, sizes=[2, 3], size=3, test=2,
-                       students=["koopman-authors", "linear", "koopman-authors+balance", "koopman-authors+dagger"],
-                       balance_demos=2, dagger_rounds=1, dagger_rollouts=2, workers=1)
-        raise OptionError(f"preset: unknown preset {name!r}; expected one of ['main', 'paper', 'tiny']")
 

@@ -4,8 +4,8 @@ import json
 
 import pytest
 import yaml
-from p2t.experiments.cli import build_parser, main
-from p2t.experiments.compare.run import COMPARE_PRESETS, STUDENTS, CompareConfig
+from p2t.experiments.cli import parse, main
+from p2t.experiments.compare.run import STUDENTS, CompareConfig
 
 
 def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, capsys):
@@ -61,8 +61,9 @@ def test_presets_and_their_experiment():
     assert search.epoch_ties == "earlier"  # as its committed run
     with pytest.raises(Exception, match="preset: unknown preset 'huge'"):
         CompareConfig.preset("huge")
-    for name in COMPARE_PRESETS:  # the CLI offers every preset
-        assert build_parser().parse_args(["compare", "--preset", name]).preset == name
+    for name in CompareConfig.presets():  # the CLI offers every preset, and its file is the preset
+        command, run, settings = parse(["compare", "--preset", name])
+        assert settings == CompareConfig.preset(name) and run.out.name == f"compare-{name}"
 
 
 def test_epoch_checks_keep_each_students_best_epoch_and_choose_the_rate_by_it(tmp_path):

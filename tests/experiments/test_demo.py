@@ -1,7 +1,7 @@
 """The main job's demo runs end to end and writes its artefacts."""
 
 import torch
-from p2t.train import demo
+from p2t.experiments import demo
 
 
 def test_demo_runs_and_writes_heatmaps_and_policy(tmp_path, capsys):

@@ -1,0 +1,2 @@
+# The paper's swing-up (every default).
+out: runs/swingup-paper
