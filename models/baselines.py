@@ -151,11 +151,11 @@ class VirtualSensor(Observer):
             self.readout.weight.copy_(solution[:-1].mT.to(self.readout.weight))
             self.readout.bias.copy_(solution[-1].to(self.readout.bias))
         residual = regressors @ solution - targets
-        self._fit_report = FitReport(solver="lstsq", objective=float(residual.square().sum()), iterations=0,
-                                     seconds=0.0, spectral_norm=0.0, spectral_radius=0.0, weighted_norm=None,
-                                     max_norm=None, gap=0.0, converged=True, num_samples=targets.shape[0],
-                                     kept_pixels=self.encoder.output_dim, gram_path="none",
-                                     gram_path_reason="the read-out's features are floats")
+        self.record_fit_report(FitReport(
+            solver="lstsq", objective=float(residual.square().sum()), iterations=0, seconds=0.0, spectral_norm=0.0,
+            spectral_radius=0.0, weighted_norm=None, max_norm=None, gap=0.0, converged=True,
+            num_samples=targets.shape[0], kept_pixels=self.encoder.output_dim, gram_path="none",
+            gram_path_reason="the read-out's features are floats", path="lstsq"))
         return self
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:

@@ -95,7 +95,7 @@ class EncodedObserver(Observer):
         observations = check_shape(observations, (None, None, self.obs_dim), "observations")
         self._check_observations(observations, "observations")
         self.observer.fit(states, inputs, self.features(observations), **options)
-        self._fit_report = self.observer.fit_report
+        self.record_fit_report(self.observer.fit_report)
         return self
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:

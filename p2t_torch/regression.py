@@ -246,6 +246,7 @@ class RegressionSolution:
     iterations: int = 0
     gap: float | None = None
     converged: bool = True
+    path: str = ""  # the route the solver took (p2t_torch.solvers.paths), set by solve()
 
     def constrained_matrix(self, problem: RegressionProblem) -> torch.Tensor:
         """``M = C_c - sum_b C_b K_b`` of ``problem``'s constraint."""

@@ -50,9 +50,17 @@ def refit_until_certified(observer: Observer, states, inputs, observations, *, g
     with ``M = observer.internal_dynamics(gain)``, at most ``max_refits`` times.
 
     Args:
+        observer: an observer whose fit takes the stability constraint
+            (:attr:`~p2t_torch.observers.Observer.takes_stability_constraint`, e.g. ``LinearObserver``).
         gain: the teacher's ``K`` for an unfolded observer (``M = A - B K``); ``None`` when folded.
         fit_options: the fit's other options (``l1``, ``ridge``, ``tol``, ...).
+
+    Raises:
+        OptionError: for an observer whose fit takes no stability constraint.
     """
+    if not observer.takes_stability_constraint:
+        raise OptionError(f"observer: {type(observer).__name__}'s fit takes no stability constraint (max_norm, "
+                          "weight); refit_until_certified needs one that does, e.g. LinearObserver")
     check_int(max_refits, "max_refits", low=0)
     check_number(target_radius, "target_radius", low=0.0, strict=True)
     if target_radius >= 1.0:

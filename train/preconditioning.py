@@ -141,7 +141,7 @@ class PreconditionedGradientDescent(torch.optim.Optimizer):
 
 def head_blocks(observer: nn.Module) -> list[nn.Parameter]:
     """The observer's linear head (``linear_head()``), refused with a clear error when it has none."""
-    head = observer.linear_head() if hasattr(observer, "linear_head") else None
+    head = observer.linear_head()
     if not head:
         raise OptionError(f"optimizer: 'gauss-newton' needs an observer linear in its parameters (LinearObserver, "
                           f"or an encoded one); {type(observer).__name__} is not")

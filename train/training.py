@@ -40,19 +40,6 @@ from p2t_torch.validation import check_choice, check_int, check_nonnegative, che
 OPTIMIZERS = ("sgd", "adam", "lbfgs", "gauss-newton")
 
 
-def pixel_gains(observer: Observer) -> list[nn.Parameter]:
-    """Every observer's (and sub-observer's) pixel gain ``L``: what the L1 and ridge terms weigh."""
-    return [module.L for module in observer.modules()
-            if isinstance(module, Observer) and isinstance(getattr(module, "L", None), nn.Parameter)]
-
-
-def projectable(observer: Observer) -> Observer | None:
-    """The observer (or sub-observer) with a ``project_`` onto the spectral-norm ball, if any."""
-    candidates = (module for module in observer.modules()
-                  if isinstance(module, Observer) and hasattr(module, "project_"))
-    return next(candidates, None)
-
-
 class ObserverTraining(pl.LightningModule):
     """Trains ``observer`` by (projected, proximal) gradient descent on windows of demonstrations.
 
@@ -84,7 +71,7 @@ class ObserverTraining(pl.LightningModule):
         self.observer = observer
         self.l1 = check_nonnegative(l1, "l1")
         self.ridge = check_nonnegative(ridge, "ridge")
-        self.gains = pixel_gains(observer)
+        self.gains = observer.pixel_gains()
         if (self.l1 > 0 or self.ridge > 0) and not self.gains:
             raise OptionError(f"l1: {type(observer).__name__} has no pixel gain L to penalise")
         self.max_norm = None if max_norm is None else check_number(max_norm, "max_norm", low=0.0, strict=True)
@@ -95,7 +82,7 @@ class ObserverTraining(pl.LightningModule):
         weight = torch.as_tensor(weight, dtype=torch.float64) if isinstance(weight, list) else weight
         self.constraint = (gain, weight)
         if self.max_norm is not None:
-            self.projected = projectable(observer)
+            self.projected = observer.projection()
             if self.projected is None:
                 raise OptionError(f"max_norm: {type(observer).__name__} has no projection onto the spectral-norm ball")
             if not isinstance(gain, str):
@@ -315,4 +302,4 @@ def full_objective(module: ObserverTraining, states: torch.Tensor, inputs: torch
         return float(total) + module.ridge * float(module.ridge_term()) + module.l1 * module.l1_term()
 
 
-__all__ = ["OPTIMIZERS", "ObserverTraining", "full_objective", "pixel_gains", "projectable"]
+__all__ = ["OPTIMIZERS", "ObserverTraining", "full_objective"]

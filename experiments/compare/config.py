@@ -1,4 +1,4 @@
-"""The comparison's settings (:class:`CompareConfig`) and the students it may run."""
+"""The comparison's settings (:class:`CompareConfig`)."""
 
 from __future__ import annotations
 
@@ -6,14 +6,12 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from p2t.experiments.balance.config import ExperimentConfig
+from p2t.experiments.compare.students import COMPARE_STUDENTS
 from p2t.experiments.settings import Settings
 from p2t.train.callbacks import EPOCH_TIES
 
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
-
-STUDENTS = ("linear", "pooled-linear", "cnn-linear", "virtual-sensor", "cloned-cnn", "deep-koopman",
-            "deep-koopman-lqr", "deep-koopman-bilinear", "deep-koopman-bilinear-lqr")
 
 
 @dataclass
@@ -22,7 +20,8 @@ class CompareConfig(Settings):
 
     Attributes:
         experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
-        sizes: numbers of demonstrations; students: which of :data:`STUDENTS`.
+        sizes: numbers of demonstrations; students: which of the registered students
+            (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`; default: every one).
         epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
         pooling: the ``pooled-linear`` encoder's area-averaging factor (it must divide the frame's height and width).
         frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
@@ -42,7 +41,7 @@ class CompareConfig(Settings):
     env: dict = field(default_factory=dict)  # unused: the camera is the experiment preset's
     experiment: str = "paper"
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
-    students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    students: list[str] = field(default_factory=COMPARE_STUDENTS.names)
     epochs: int = 15
     lrs: list[float] = field(default_factory=lambda: [1e-3, 3e-3])
     pooling: int = 5
@@ -59,9 +58,7 @@ class CompareConfig(Settings):
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in self.students:
-            if name not in STUDENTS:
-                raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+        COMPARE_STUDENTS.check(self.students)
         if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
@@ -87,4 +84,4 @@ class CompareConfig(Settings):
         return base
 
 
-__all__ = ["STUDENTS", "CompareConfig"]
+__all__ = ["CompareConfig"]

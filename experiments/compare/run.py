@@ -6,14 +6,7 @@ the sweep's scoring. Rows: success, error median, training wall-clock, parameter
 (one image, a batch of 1,000), the frames of data used, and (at the largest size) success under the
 sweep's image disturbances.
 
-Students (:data:`STUDENTS`): the paper's ``linear`` observer (closed form); ``pooled-linear`` (a frozen
-preprocessing encoder, ``pooling x pooling`` area averaging, and the closed form on its features);
-``cnn-linear`` (a small CNN encoder + linear observer, end to end); ``virtual-sensor`` (the last frames →
-the state, the teacher's gain on it); ``cloned-cnn`` (the last frames → the torque, behaviour cloning);
-``deep-koopman`` (CNN encoder to a latent with stable linear dynamics and a linear decoder) with the
-teacher's gain on its decoded state, and ``deep-koopman-lqr`` (LQR designed in its learned latent model);
-the same two with bilinear latent dynamics ``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``,
-``-bilinear-lqr``: the LQR of its linearisation at ``z = 0, u = 0``, which is ``(A, B)``).
+Students: :data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`, one registration each.
 """
 
 from __future__ import annotations
@@ -23,161 +16,45 @@ import json
 import logging
 import time
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pytorch_lightning as pl
 import torch
 import yaml
 from p2t.envs.closed_loop import run_closed_loops
 from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.balance.pipeline import (
-    FORCE_LIMIT,
     collect_training_data,
     load_training_data,
     starts_and_seeds,
     teacher_gain,
 )
-from p2t.experiments.compare.config import STUDENTS, CompareConfig
-from p2t.models import EncodedObserver, PreprocessEncoder, SmallCNN
-from p2t.models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
-from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
-from p2t.train.callbacks import BestEpochOnValidation
-from p2t.train.datamodule import DemonstrationsDataModule
-from p2t.train.training import ObserverTraining
+from p2t.experiments.compare.config import CompareConfig
+from p2t.experiments.compare.students import COMPARE_STUDENTS, StudentContext, Trained
 from tqdm import tqdm
 
-from p2t_torch import LinearObserver, OutputFeedbackPolicy
 from p2t_torch.errors import OptionError
 
-CLOSED_FORMS = ("linear", "pooled-linear")  # fitted by one solve: no learning rate to choose
-DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
-                "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
 DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
                 ("camera shift 2 px", (CameraShift(0, 2),)))
 # The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
 # of dm-control cart-pole interaction to balance (Yarats et al. 2021).
 PIXEL_RL_FRAMES = 100_000
-LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
-
-
-@dataclass
-class Trained:
-    """A trained student: its closed-loop policy, training seconds and parameter count; with epoch checks, the
-    kept epoch, its validation success and every check's ``{epoch: success}``."""
-
-    policy: torch.nn.Module
-    seconds: float
-    parameters: int
-    lr: float | None = None
-    epoch: int | None = None
-    validation: float | None = None
-    validation_by_epoch: dict = field(default_factory=dict)
-
-
-def _fit(module: pl.LightningModule, data: DemonstrationsDataModule, epochs: int,
-         check: BestEpochOnValidation | None = None) -> float:
-    """Train; the seconds of training, without the epoch checks' closed loops."""
-    trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0,
-                         callbacks=[check] if check is not None else [])
-    started = time.perf_counter()
-    trainer.fit(module, data)
-    return time.perf_counter() - started - (check.seconds if check is not None else 0.0)
-
-
-def _trained(name: str, model: torch.nn.Module, build, seconds: float, parameters: int, lr: float,
-             check: BestEpochOnValidation | None) -> Trained:
-    """The student ``name`` from ``build(model)``, at its best checked epoch when there is a ``check``."""
-    if check is None:
-        return Trained(build(model), seconds, parameters, lr)
-    epoch, validation = check.best_epoch(name)
-    return Trained(build(check.best_model(name)), seconds, parameters, lr, epoch, validation,
-                   {str(e): v for e, v in check.history[name]})
 
 
 def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float,
                   cache: dict | None = None, score=None) -> Trained:
-    """Train student ``name`` on the first ``size`` demonstrations at learning rate ``lr``.
+    """Train student ``name`` (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`) on the first ``size``
+    demonstrations at learning rate ``lr``.
 
-    ``cache`` keeps trained deep Koopman models by ``(size, lr, bilinear)``: each model's two controllers share it.
+    ``cache`` is shared by the recipes of one run (each deep Koopman model's two controllers share a model).
     ``score(policy) -> float`` (validation success) checks the epochs when ``config.checkpoint_every > 0``."""
-    data = demos.select(range(size))
-    gain = teacher_gain(env)
-    height, width = env.observation_shape
+    student = COMPARE_STUDENTS[name]
     torch.manual_seed(config.seed)
-    cnn = lambda features=config.features: SmallCNN(height=height, width=width, frames=config.frames,  # noqa: E731
-                                                    features=features)
-    windows = lambda window=1, frames=config.frames, stride=1: DemonstrationsDataModule(  # noqa: E731
-        demonstrations=data, validation=0, window=window, frames=frames, batch_size=128, seed=config.seed,
-        stride=stride)
-    if name in CLOSED_FORMS:  # one solve, on the pixels or on a frozen encoder's features
-        states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
-        if name == "linear":
-            observer = LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double()
-        else:
-            encoder = PreprocessEncoder(height=height, width=width, downsample=config.pooling)
-            observer = EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
-                                                               input_dim=1)).double()
-        started = time.perf_counter()
-        observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=config.ridge)
-        return Trained(OutputFeedbackPolicy(observer, gain, limit=FORCE_LIMIT), time.perf_counter() - started,
-                       _count(observer))
-    checking = config.checkpoint_every > 0 and score is not None
-    check_for = lambda model, controllers: (  # noqa: E731
-        BestEpochOnValidation(model, controllers, score, config.checkpoint_every, config.epoch_ties)
-        if checking else None)
-    on_state = lambda observer: OutputFeedbackPolicy(  # noqa: E731  (the teacher's gain on the estimate)
-        observer, gain.to(observer.parameter_like()), limit=FORCE_LIMIT)
-    if name in ("cnn-linear", "virtual-sensor"):
-        if name == "cnn-linear":  # the observer recursion on one frame's CNN features
-            frames = 1
-            observer = EncodedObserver(SmallCNN(height=height, width=width, features=config.features),
-                                       LinearObserver(state_dim=4, obs_dim=config.features, input_dim=1))
-        else:  # the last frames straight to the state
-            frames = config.frames
-            observer = VirtualSensor(cnn())
-        ridge = config.ridge if name == "cnn-linear" else 0.0  # the sensor has no pixel gain L
-        check = check_for(observer, {name: on_state})
-        seconds = _fit(ObserverTraining(observer, ridge=ridge, lr=lr), windows(frames=frames), config.epochs, check)
-        return _trained(name, observer, on_state, seconds, _count(observer), lr, check)
-    if name == "cloned-cnn":
-        policy = ClonedPolicy(cnn(), limit=FORCE_LIMIT)
-        check = check_for(policy, {name: lambda model: model})
-        seconds = _fit(CloningTraining(policy, lr=lr), windows(), config.epochs, check)
-        return _trained(name, policy, lambda model: model, seconds, _count(policy), lr, check)
-    if name in DEEP_KOOPMAN:
-        bilinear, _ = DEEP_KOOPMAN[name]
-        cache = {} if cache is None else cache
-        if (size, lr, bilinear) not in cache:
-            model = DeepKoopman(cnn(), bilinear=bilinear)
-            stride = config.window if config.stride is None else config.stride
-            check = check_for(model, {other: _koopman_controller(other, on_state)
-                                      for other, (shared, _) in DEEP_KOOPMAN.items()
-                                      if shared == bilinear and (other in config.students or other == name)})
-            cache[size, lr, bilinear] = model, check, _fit(
-                DeepKoopmanTraining(model, lr=lr), windows(window=config.window, stride=stride), config.epochs, check)
-        model, check, seconds = cache[size, lr, bilinear]
-        return _trained(name, model, _koopman_controller(name, on_state), seconds, _count(model), lr, check)
-    raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
-
-
-def _koopman_controller(name: str, on_state):
-    """``model -> policy`` for a deep Koopman student: the teacher's gain on the decoded state, or the latent LQR."""
-    if not DEEP_KOOPMAN[name][1]:
-        return lambda model: on_state(DeepKoopmanObserver(model))
-
-    def latent_lqr(model: DeepKoopman) -> LatentLQRPolicy:
-        q, r = LQR_WEIGHTS
-        return LatentLQRPolicy(model, model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]])),
-                               limit=FORCE_LIMIT)
-    return latent_lqr
-
-
-def _count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
+    context = StudentContext(name=name, size=size, data=demos.select(range(size)), config=config, env=env,
+                             gain=teacher_gain(env), score=score, cache={} if cache is None else cache)
+    return student.recipe(context, lr)
 
 
 def closed_loops(policy, experiment: ExperimentConfig, purpose: str, env=None) -> dict:
@@ -257,7 +134,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
             rows.append(kept[size, name])
             metrics = _write(out, rows, len(jobs), config)
             continue
-        candidates = [None] if name in CLOSED_FORMS else list(config.lrs)
+        candidates = [None] if COMPARE_STUDENTS[name].closed_form else list(config.lrs)
         best, best_validation, by_lr = None, -1.0, {}
         for lr in candidates:
             trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache, score)
@@ -374,5 +251,5 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     return path
 
 
-__all__ = ["CompareConfig", "DISTURBANCES", "STUDENTS", "finished_rows", "run_compare", "size_axis", "train_student",
-           "write_compare_report"]
+__all__ = ["COMPARE_STUDENTS", "CompareConfig", "DISTURBANCES", "finished_rows", "run_compare", "size_axis",
+           "train_student", "write_compare_report"]

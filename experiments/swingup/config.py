@@ -9,6 +9,7 @@ from typing import ClassVar
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.settings import Settings
+from p2t.experiments.students import StudentRegistry
 
 from p2t_torch import KoopmanObserver, LinearObserver
 from p2t_torch.errors import OptionError
@@ -22,8 +23,6 @@ from p2t_torch.validation import check_int, check_number
 # x = 1.1 with x = -0.9 in the Fourier features).
 SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), (-20.0, 20.0)]
 
-STUDENTS = ("koopman-authors", "koopman-paper", "koopman-linear-input", "linear", "koopman-authors+balance",
-            "koopman-authors+dagger")
 WITH_BALANCE = "+balance"  # a student also fitted on the balance demonstrations (see SwingUpConfig)
 WITH_DAGGER = "+dagger"  # a student refitted on its own rollouts labelled by the teacher (see dagger.py)
 # The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
@@ -31,20 +30,53 @@ WITH_DAGGER = "+dagger"  # a student refitted on its own rollouts labelled by th
 TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
 
 
-def make_observer(name: str, obs_dim: int) -> Observer:
-    """A fresh student observer: the Koopman observer on the authors' 48-dim or the paper's 56-dim lifting
-    (bilinear, or without the ``u C_i z`` terms), or the linear observer (what the lifting buys); a
-    ``"+balance"`` or ``"+dagger"`` name is the same observer (it differs in its data)."""
-    name = name.removesuffix(WITH_BALANCE).removesuffix(WITH_DAGGER) if name in STUDENTS else name
-    if name == "koopman-authors":
-        return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
-    if name == "koopman-paper":
-        return KoopmanObserver(lifting=paper_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1)
-    if name == "koopman-linear-input":
-        return KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1, bilinear=False)
-    if name == "linear":
-        return LinearObserver(state_dim=4, obs_dim=obs_dim, input_dim=1)
-    raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")
+SWINGUP_STUDENTS = StudentRegistry("swingup")  # name -> recipe(obs_dim) -> (observer, its fit options)
+
+
+@SWINGUP_STUDENTS.register("koopman-authors")
+def koopman_authors(obs_dim: int, config) -> tuple[Observer, dict]:
+    """The bilinear Koopman observer on the authors' 48-dim lifting."""
+    return (KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1),
+            {"ridge_dynamics": config.ridge_dynamics})
+
+
+@SWINGUP_STUDENTS.register("koopman-paper")
+def koopman_paper(obs_dim: int, config) -> tuple[Observer, dict]:
+    """The bilinear Koopman observer on the paper's 56-dim lifting."""
+    return (KoopmanObserver(lifting=paper_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1),
+            {"ridge_dynamics": config.ridge_dynamics})
+
+
+@SWINGUP_STUDENTS.register("koopman-linear-input")
+def koopman_linear_input(obs_dim: int, config) -> tuple[Observer, dict]:
+    """The Koopman observer without the ``u C_i z`` terms."""
+    return (KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1, bilinear=False),
+            {"ridge_dynamics": config.ridge_dynamics})
+
+
+@SWINGUP_STUDENTS.register("linear")
+def linear(obs_dim: int, config) -> tuple[Observer, dict]:
+    """The linear observer: what the lifting buys."""
+    return LinearObserver(state_dim=4, obs_dim=obs_dim, input_dim=1), {}
+
+
+# A "+balance" or "+dagger" student is a registered one fitted on other data.
+STUDENTS = (*SWINGUP_STUDENTS.names(), "koopman-authors" + WITH_BALANCE, "koopman-authors" + WITH_DAGGER)
+
+
+def student_recipe(name: str):
+    """The registry entry of student ``name`` (a ``+balance`` or ``+dagger`` name: its registered observer)."""
+    return SWINGUP_STUDENTS[name.removesuffix(WITH_BALANCE).removesuffix(WITH_DAGGER) if name in STUDENTS else name]
+
+
+def make_observer(name: str, obs_dim: int, config=None) -> Observer:
+    """A fresh student observer of ``name`` (:data:`SWINGUP_STUDENTS`)."""
+    return student_recipe(name).recipe(obs_dim, config or SwingUpConfig())[0]
+
+
+def fit_options(name: str, config) -> dict:
+    """The fit options student ``name`` takes from ``config`` beside the ridge on ``L``."""
+    return student_recipe(name).recipe(1, config)[1]
 
 
 @dataclass

@@ -36,6 +36,7 @@ from p2t.experiments.swingup.config import (
     WITH_BALANCE,
     WITH_DAGGER,
     SwingUpConfig,
+    fit_options,
     make_observer,
 )
 from p2t.experiments.swingup.dagger import fit_with_dagger
@@ -43,7 +44,6 @@ from p2t.experiments.swingup.evaluation import evaluate, hanging_starts, trackin
 from p2t.experiments.swingup.report import swingup_plots
 from tqdm import tqdm
 
-from p2t_torch import LinearObserver
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
 
@@ -119,8 +119,7 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     inputs = torch.from_numpy(data.commanded)
     observer = make_observer(name, images.shape[-1]).double()
     started = time.perf_counter()
-    extra = {} if isinstance(observer, LinearObserver) else {"ridge_dynamics": config.ridge_dynamics}
-    observer.fit(states, inputs, images, ridge=config.ridge, **extra)
+    observer.fit(states, inputs, images, ridge=config.ridge, **fit_options(name, config))
     info = {"student": name, "size": size, "demonstrations": len(data), "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples}

@@ -1,4 +1,4 @@
-"""The observer contract: what the policy, the certificate, saving and the closed loops rely on.
+"""The observer contract: what the policy, the certificate, saving, training and the closed loops rely on.
 
 Every observer is an ``nn.Module`` mapping an estimate, a control and the next image to the next estimate,
 
@@ -6,25 +6,37 @@ Every observer is an ``nn.Module`` mapping an estimate, a control and the next i
 
 and is fitted on a teacher's demonstrations. A new observer subclasses :class:`Observer`, implements
 the abstract methods below, and registers its kind with :func:`register_observer`; nothing else in the
-library needs to know about it (the policy, ``certify``, saving by :meth:`Observer.spec` and
-``envs.closed_loop`` all go through this contract).
+library needs to know about it (the policy, ``certify``, saving by :meth:`Observer.spec`, gradient training
+and ``p2t.envs.closed_loop`` all go through this contract).
+
+An observer fitted by one regression uses the template :meth:`Observer.fit_regression`: the base checks the
+data, builds the pixel block, solves, scatters ``L`` over the kept pixels, loads the solution and writes the
+:class:`FitReport`; the subclass declares its regression blocks (:meth:`Observer.regression`) and how it loads a
+solution (:meth:`Observer.load_solution`). Optional abilities are declared here, with defaults, so that generic
+code calls them: :meth:`Observer.pixel_gains`, :meth:`Observer.projection` (and ``project_``),
+:meth:`Observer.linear_head`, :attr:`Observer.takes_stability_constraint`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import torch
 from torch import nn
 
 from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.gram_path import GramPath
+from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import as_intensities, check_pixel_values, varying_pixels
-from p2t_torch.regression import PixelBlock
+from p2t_torch.pixels import as_intensities, check_pixel_values, gram_path_of, varying_pixels
+from p2t_torch.regression import PixelBlock, RegressionProblem, objective
 from p2t_torch.robust import OcclusionModel, check_disturbances, mask_moments, noise_ridge, pixel_positions
-from p2t_torch.validation import check_finite, check_floating, check_int, check_shape
+from p2t_torch.solvers import SOLVERS, solve
+from p2t_torch.validation import check_choice, check_finite, check_floating, check_int, check_shape
 
 _REGISTRY: dict[str, type[Observer]] = {}
 ObserverType = TypeVar("ObserverType", bound="type[Observer]")
@@ -48,6 +60,16 @@ def registered_observers() -> dict[str, type[Observer]]:
     return dict(_REGISTRY)
 
 
+@dataclass
+class Regression:
+    """What :meth:`Observer.regression` declares: the problem, the mask ``(p,)`` of the pixels it keeps, and
+    whatever :meth:`Observer.load_solution` needs besides the coefficients (e.g. the teacher's gain)."""
+
+    problem: RegressionProblem
+    kept: torch.Tensor
+    context: dict[str, Any] = field(default_factory=dict)
+
+
 class Observer(nn.Module):
     """Base class of the observers: dimensions, checked ``forward``, ``rollout``, the fit report, specs.
 
@@ -65,6 +87,7 @@ class Observer(nn.Module):
     """
 
     kind: ClassVar[str] = ""
+    takes_stability_constraint: ClassVar[bool] = False  # fit(..., max_norm=, gain=, weight=): p2t_torch.stability
     # Python-side facts, not part of what TorchScript compiles for the exported policy. TorchScript skips
     # only the ignored properties found in a class's own ``vars``, so __init_subclass__ puts them there.
     __jit_ignored_attributes__: ClassVar[list[str]] = ["_fit_report", "fit_report", "folded"]
@@ -112,6 +135,30 @@ class Observer(nn.Module):
         ``θ = [θ_1 ... θ_j]`` (each ``(n, m_i)``, concatenated by columns); ``None`` otherwise (the default).
         What a Gauss-Newton preconditioner of the squared loss needs (``p2t.train.preconditioning``)."""
         return None
+
+    def pixel_gains(self) -> list[nn.Parameter]:
+        """The pixel gains ``L`` that L1 and ridge terms weigh: by default those of the observers this one wraps
+        (its child modules), none for a plain observer without one."""
+        return [gain for child in self.children() if isinstance(child, Observer) for gain in child.pixel_gains()]
+
+    def projection(self) -> Observer | None:
+        """The observer (this one, or one it wraps) whose ``project_(max_norm, gain, weight)`` projects the
+        policy's internal dynamics onto the spectral-norm ball (projected gradient); ``None`` (the default)
+        when there is none. By default: the first projection among the observers this one wraps."""
+        return next((found for child in self.children() if isinstance(child, Observer)
+                     if (found := child.projection()) is not None), None)
+
+    def regression(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
+                   **options) -> Regression:
+        """The fit's regression on checked data (for :meth:`fit_regression`): the blocks, the pixel block
+        (:meth:`_pixel_block`) and the mask of kept pixels. Only observers fitted by one regression implement it."""
+        raise NotImplementedError(f"{type(self).__name__} is not fitted by one regression")
+
+    def load_solution(self, coefficients: dict[str, torch.Tensor], pixel_gain: torch.Tensor,
+                      context: dict[str, Any]) -> torch.Tensor:
+        """Copy a solution into the parameters: ``coefficients`` by block name, ``pixel_gain (rows, p)`` scattered
+        over every pixel (0 on the dropped ones); returns the dynamics matrix the :class:`FitReport` judges."""
+        raise NotImplementedError(f"{type(self).__name__} is not fitted by one regression")
 
     def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
         """``w (B, m_1 + ... + m_j)`` with ``advance(x, u, y_next) = w @ θᵀ`` on checked inputs (see
@@ -207,6 +254,40 @@ class Observer(nn.Module):
             u = inputs[:, k] if inputs is not None else None
             estimates.append(self(estimates[-1], u, observations[:, k + 1]))
         return torch.stack(estimates, dim=1)
+
+    # -- the template fit ----------------------------------------------------------------------------
+
+    def fit_regression(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
+                       solver: str = "auto", solver_options: dict | None = None, **options) -> Observer:
+        """Fit by one regression: :meth:`regression` (with ``options``) → solve with ``solver`` (and
+        ``solver_options``) → :meth:`load_solution` → :attr:`fit_report`. Returns ``self``."""
+        started = time.perf_counter()
+        check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
+        regression = self.regression(states, inputs, observations, **options)
+        problem, kept = regression.problem, regression.kept
+        solution, solver_name = solve(problem, solver, **(solver_options or {}))
+        gram_path = gram_path_of(problem.pixels.codes)
+        if solver_name.startswith("cvxpy"):
+            gram_path = GramPath("none", "cvxpy forms no pixel Gram")
+        pixel_gain = solution.pixels.new_zeros(solution.pixels.shape[0], self.obs_dim)
+        pixel_gain[:, kept] = solution.pixels
+        with torch.no_grad():
+            dynamics = self.load_solution(solution.coefficients, pixel_gain, regression.context)
+        constraint = problem.constraint
+        weight = constraint.weight if constraint is not None else None
+        self._fit_report = FitReport(
+            solver=solver_name, objective=objective(problem, solution), iterations=solution.iterations,
+            seconds=time.perf_counter() - started, spectral_norm=float(spectral_norm(dynamics)),
+            spectral_radius=float(spectral_radius(dynamics)),
+            weighted_norm=float(weighted_spectral_norm(dynamics, weight)) if weight is not None else None,
+            max_norm=regression.context.get("max_norm"), gap=solution.gap, converged=solution.converged,
+            num_samples=problem.num_samples, kept_pixels=int(kept.sum()), gram_path=gram_path.name,
+            gram_path_reason=gram_path.reason, path=solution.path)
+        return self
+
+    def record_fit_report(self, report: FitReport) -> None:
+        """Set :attr:`fit_report` (an observer that fits through another, e.g. a wrapper, passes its report on)."""
+        self._fit_report = report
 
     # -- shared by subclasses --------------------------------------------------------------------
 

@@ -25,6 +25,8 @@ class FitReport:
         gram_path: how the pixel Gram was formed: ``"int8"`` (int8 products of uint8 codes) or
             ``"float64"``; see :mod:`p2t_torch.gram_path`.
         gram_path_reason: why that path (forced, calibrated with both timings, or float frames).
+        path: the route the solver took (:mod:`p2t_torch.solvers.paths`): ``"lstsq"``, ``"admm/eigenbasis"``,
+            ``"admm/sample-space"``, ``"fista/ball-only"``, ...
     """
 
     solver: str
@@ -41,6 +43,7 @@ class FitReport:
     kept_pixels: int
     gram_path: str = "float64"
     gram_path_reason: str = ""
+    path: str = ""
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -9,21 +9,14 @@ re-lifting the estimate at every step, as the authors' code does. The fit regres
 
 from __future__ import annotations
 
-import time
-
 import torch
 from torch import nn
 
 from p2t_torch.errors import OptionError
-from p2t_torch.gram_path import GramPath
 from p2t_torch.lifting import Lifting, lifting_from_spec
-from p2t_torch.linalg import spectral_norm, spectral_radius
-from p2t_torch.observers.base import Observer, register_observer
-from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import gram_path_of
-from p2t_torch.regression import Penalised, RegressionProblem, Regressors, objective
-from p2t_torch.solvers import SOLVERS, solve
-from p2t_torch.validation import check_choice, check_nonnegative
+from p2t_torch.observers.base import Observer, Regression, register_observer
+from p2t_torch.regression import Penalised, RegressionProblem, Regressors
+from p2t_torch.validation import check_nonnegative
 
 
 @register_observer("koopman")
@@ -110,35 +103,28 @@ class KoopmanObserver(Observer):
                 form without any L1, else ADMM).
             **solver_options: ``tol``, ``max_iter``, ... of that solver.
         """
-        started = time.perf_counter()
-        check_choice(solver, SOLVERS, "solver")
-        problem, kept = self._build_problem(states, inputs, observations, l1=l1, l1_dynamics=l1_dynamics, ridge=ridge,
-                                            ridge_dynamics=ridge_dynamics)
-        solution, solver_name = solve(problem, solver, **solver_options)
-        gram_path = gram_path_of(problem.pixels.codes)
-        if solver_name.startswith("cvxpy"):
-            gram_path = GramPath("none", "cvxpy forms no pixel Gram")
+        return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
+                                   l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics)
+
+    def load_solution(self, coefficients: dict, pixel_gain: torch.Tensor, context: dict) -> torch.Tensor:
+        """``A, B, C, L, d`` from the blocks ``lifted``, ``inputs``, ``bilinear`` (``C_i`` = columns ``i z ..``),
+        ``offset`` and the pixel gain (absent blocks are zero); returns the lifted ``A``."""
         z = self.lifted_dim
         empty = {"inputs": (z, self.input_dim), "bilinear": (z, self.C.shape[0] * z)}
-        coefficients = {**{name: solution.pixels.new_zeros(shape) for name, shape in empty.items()},
-                        **solution.coefficients}
-        full_l = solution.pixels.new_zeros(z, self.obs_dim)
-        full_l[:, kept] = solution.pixels
-        bilinear = coefficients["bilinear"].reshape(z, self.C.shape[0], z).permute(1, 0, 2)  # C_i = columns i*z..
-        with torch.no_grad():
-            for parameter, value in ((self.A, coefficients["lifted"]), (self.B, coefficients["inputs"]),
-                                     (self.C, bilinear), (self.L, full_l), (self.d, coefficients["offset"][:, 0])):
-                parameter.copy_(value.to(parameter))
-        dynamics = coefficients["lifted"]
-        self._fit_report = FitReport(
-            solver=solver_name, objective=objective(problem, solution), iterations=solution.iterations,
-            seconds=time.perf_counter() - started, spectral_norm=float(spectral_norm(dynamics)),
-            spectral_radius=float(spectral_radius(dynamics)), weighted_norm=None, max_norm=None, gap=solution.gap,
-            converged=solution.converged, num_samples=problem.num_samples, kept_pixels=int(kept.sum()),
-            gram_path=gram_path.name, gram_path_reason=gram_path.reason)
-        return self
+        coefficients = {**{name: pixel_gain.new_zeros(shape) for name, shape in empty.items()}, **coefficients}
+        bilinear = coefficients["bilinear"].reshape(z, self.C.shape[0], z).permute(1, 0, 2)
+        for parameter, value in ((self.A, coefficients["lifted"]), (self.B, coefficients["inputs"]),
+                                 (self.C, bilinear), (self.L, pixel_gain), (self.d, coefficients["offset"][:, 0])):
+            parameter.copy_(value.to(parameter))
+        return coefficients["lifted"]
 
-    def _build_problem(self, states, inputs, observations, *, l1, l1_dynamics, ridge, ridge_dynamics=0.0):
+    def pixel_gains(self) -> list[nn.Parameter]:
+        return [self.L]
+
+    def regression(self, states, inputs, observations, *, l1=0.0, l1_dynamics=0.0, ridge=0.0,
+                   ridge_dynamics=0.0) -> Regression:
+        """Blocks ``lifted`` (``φ(x̂_k)``), ``inputs``, ``bilinear`` (``u ⊗ φ(x̂_k)``), ``offset`` and the pixels,
+        targets ``φ(x̂_{k+1})``; the dynamics blocks penalised by ``l1_dynamics`` / ``ridge_dynamics``."""
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
@@ -170,4 +156,4 @@ class KoopmanObserver(Observer):
             blocks, penalised = [Regressors(name, values) for name, values in dynamics], []
         problem = RegressionProblem(targets=lifted[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
                                     penalised=penalised)
-        return problem, kept
+        return Regression(problem, kept)

@@ -2,26 +2,17 @@
 
 from __future__ import annotations
 
-import time
-
 import torch
 from torch import nn
 
 from p2t_torch.errors import OptionError
-from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
-    spectral_norm,
-    spectral_radius,
-    weighted_spectral_norm,
 )
-from p2t_torch.observers.base import Observer, register_observer
-from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import gram_path_of
-from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors, objective
-from p2t_torch.solvers import SOLVERS, solve
-from p2t_torch.validation import check_choice, check_finite, check_nonnegative, check_shape
+from p2t_torch.observers.base import Observer, Regression, register_observer
+from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors
+from p2t_torch.validation import check_finite, check_nonnegative, check_shape
 
 
 @register_observer("linear")
@@ -40,6 +31,8 @@ class LinearObserver(Observer):
         obs_dim: ``p``, pixels per image (images flattened row-major).
         input_dim: ``m``; 0 for the folded form.
     """
+
+    takes_stability_constraint = True
 
     def __init__(self, *, state_dim: int, obs_dim: int, input_dim: int = 0):
         super().__init__(state_dim=state_dim, obs_dim=obs_dim, input_dim=input_dim)
@@ -104,40 +97,24 @@ class LinearObserver(Observer):
         Returns:
             ``self``, with :attr:`fit_report` set.
         """
-        started = time.perf_counter()
-        check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
-        problem, kept, gain = self._build_problem(states, inputs, observations, l1=l1, ridge=ridge,
-                                                  max_norm=max_norm, gain=gain, weight=weight,
-                                                  disturbances=disturbances)
-        solution, solver_name = solve(problem, solver, **solver_options)
-        gram_path = gram_path_of(problem.pixels.codes)
-        if solver_name.startswith("cvxpy"):
-            gram_path = GramPath("none", "cvxpy forms no pixel Gram")
-        a, b = solution.coefficients["states"], solution.coefficients["inputs"]
-        full_l = solution.pixels.new_zeros(self.state_dim, self.obs_dim)
-        full_l[:, kept] = solution.pixels
-        with torch.no_grad():
-            fitted = ((self.A, a), (self.B, b), (self.L, full_l), (self.d, solution.coefficients["offset"][:, 0]))
-            for parameter, value in fitted:
-                parameter.copy_(value.to(parameter))
-        dynamics = a - b @ (gain if gain is not None else a.new_zeros(self.input_dim, self.state_dim))
-        self._fit_report = FitReport(
-            solver=solver_name,
-            objective=objective(problem, solution),
-            iterations=solution.iterations,
-            seconds=time.perf_counter() - started,
-            spectral_norm=float(spectral_norm(dynamics)),
-            spectral_radius=float(spectral_radius(dynamics)),
-            weighted_norm=(float(weighted_spectral_norm(dynamics, problem.constraint.weight)) if weight is not None
-                           else None),
-            max_norm=max_norm,
-            gap=solution.gap,
-            converged=solution.converged,
-            num_samples=problem.num_samples,
-            kept_pixels=int(kept.sum()),
-            gram_path=gram_path.name,
-            gram_path_reason=gram_path.reason,
-        )
+        return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
+                                   l1=l1, ridge=ridge, max_norm=max_norm, gain=gain, weight=weight,
+                                   disturbances=disturbances)
+
+    def load_solution(self, coefficients: dict, pixel_gain: torch.Tensor, context: dict) -> torch.Tensor:
+        """``A, B, L, d`` from the blocks ``states``, ``inputs``, ``offset`` and the pixel gain; returns ``A - B K``
+        (``A`` when folded or without a gain)."""
+        a, b = coefficients["states"], coefficients["inputs"]
+        offset = coefficients["offset"][:, 0]
+        for parameter, value in ((self.A, a), (self.B, b), (self.L, pixel_gain), (self.d, offset)):
+            parameter.copy_(value.to(parameter))
+        gain = context["gain"]
+        return a - b @ (gain if gain is not None else a.new_zeros(self.input_dim, self.state_dim))
+
+    def pixel_gains(self) -> list[nn.Parameter]:
+        return [self.L]
+
+    def projection(self) -> LinearObserver:
         return self
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
@@ -193,7 +170,10 @@ class LinearObserver(Observer):
                 raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
         return gain, weight
 
-    def _build_problem(self, states, inputs, observations, *, l1, ridge, max_norm, gain, weight, disturbances=None):
+    def regression(self, states, inputs, observations, *, l1=0.0, ridge=0.0, max_norm=None, gain=None, weight=None,
+                   disturbances=None) -> Regression:
+        """Blocks ``states`` (``x̂_k``), ``inputs`` (``u_k``), ``offset`` (1) and the pixels, with the ball on
+        ``states`` less ``inputs`` K when ``max_norm`` is set."""
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         ridge = check_nonnegative(ridge, "ridge")
@@ -214,4 +194,4 @@ class LinearObserver(Observer):
                                         feedback={"inputs": gain.to(**work)} if gain is not None else {})
         problem = RegressionProblem(targets=states[:, 1:].reshape(-1, n).to(**work), blocks=blocks, pixels=pixels,
                                     constraint=constraint)
-        return problem, kept, (gain.to(**work) if gain is not None else None)
+        return Regression(problem, kept, {"gain": gain.to(**work) if gain is not None else None, "max_norm": max_norm})

@@ -6,10 +6,14 @@
   robust to the near-singular pixel Grams of rendered images.
 - ``"cvxpy"``: the SDP with the paper's LMI (Clarabel by default, or ``"cvxpy-scs"``).
 - ``"auto"``: ``"lstsq"`` when it applies, else ``"admm"`` (measured faster than FISTA on image data).
+
+Within a solver, the route it takes on a problem (closed form, ball only, eigenbasis, sample or pixel space)
+is decided in :mod:`p2t_torch.solvers.paths` and returned as ``RegressionSolution.path``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -20,6 +24,7 @@ from p2t_torch.solvers.admm import solve_admm
 from p2t_torch.solvers.closed_form import solve_closed_form
 from p2t_torch.solvers.conic import solve_cvxpy
 from p2t_torch.solvers.fista import solve_fista
+from p2t_torch.solvers.paths import exact_path
 from p2t_torch.validation import check_choice, check_int, check_number
 
 
@@ -67,7 +72,10 @@ def solve(problem: RegressionProblem, solver: str = "auto", **options) -> tuple[
     check_options(options)
     entry = REGISTRY[name]
     raise_unknown({key: value for key, value in options.items() if key not in entry.options}, name)
-    return entry.run(problem, **options), name
+    solution = entry.run(problem, **options)
+    if not solution.path:  # a one-path solver (lstsq, cvxpy): the path is its name
+        solution = dataclasses.replace(solution, path=exact_path(name, problem))
+    return solution, name
 
 
 def check_options(options: dict) -> None:

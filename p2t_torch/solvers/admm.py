@@ -30,8 +30,8 @@ import torch
 from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.ball_only import solve_ball_only
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
-from p2t_torch.solvers.eigen_admm import applies as eigen_basis_applies
 from p2t_torch.solvers.eigen_admm import solve_eigen_admm
+from p2t_torch.solvers.paths import exact_path, iterative_path
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
@@ -162,12 +162,14 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
     """
-    if not problem.has_l1 and problem.constraint is None:
-        return dataclasses.replace(solve_closed_form(problem), gap=0.0)
-    if not problem.has_l1:  # exact reduction to S alone: n^2 variables
-        return solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter,
-                               check_every=10 if check_every is None else check_every)
+    path = exact_path("admm", problem)
+    if path == "admm/closed-form":
+        return dataclasses.replace(solve_closed_form(problem), gap=0.0, path=path)
+    if path == "admm/ball-only":  # exact reduction to S alone: n^2 variables
+        return dataclasses.replace(solve_ball_only(problem, warm_start(problem), tol=tol, max_iter=max_iter,
+                                                   check_every=10 if check_every is None else check_every), path=path)
     reduced = ReducedProblem(problem)
+    path = iterative_path("admm", problem, reduced)
     pixels = problem.penalised_values()
     tiny = 1e-6 * reduced.pixels_sq_sum() / max(pixels.shape[1], 1) + 1e-12
     n, k_state = problem.target_dim, reduced.states.shape[1]
@@ -190,10 +192,11 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
             rho = wide * l1 / max(typical, 1e-12)
     elif per_block:
         rho = torch.full_like(problem.l1, float(rho))
-    if eigen_basis_applies(problem, reduced):  # wide and unconstrained: one pass a step (see eigen_admm)
+    if path == "admm/eigenbasis":  # wide and unconstrained: one pass a step (see eigen_admm)
         base = rho if isinstance(rho, torch.Tensor) else pixels.new_full((pixels.shape[1],), float(rho))
-        return solve_eigen_admm(problem, reduced, start[1], base, tol=tol, max_iter=max_iter,
-                                check_every=check_every, relaxation=relaxation, scale_rows=scale_rows)
+        return dataclasses.replace(solve_eigen_admm(problem, reduced, start[1], base, tol=tol, max_iter=max_iter,
+                                                    check_every=check_every, relaxation=relaxation,
+                                                    scale_rows=scale_rows), path=path)
     check_every = 10 if check_every is None else check_every
     theta_step = _ThetaStep(reduced, rho)
     psi = reduced.prox(*start, 1.0 / rho)  # ψ0 = prox(θ0), as if θ0 were a first θ-step with w = 0
@@ -237,7 +240,7 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
     if not converged:
         warnings.warn(f"admm: stopped after {iteration} iterations with relative duality gap "
                       f"{gap / max(primal, floor):.2e} > tol={tol:.1e}", RuntimeWarning, stacklevel=2)
-    return reduced.recover(*best, iterations=iteration, gap=gap, converged=converged)
+    return dataclasses.replace(reduced.recover(*best, iterations=iteration, gap=gap, converged=converged), path=path)
 
 
 def _block_rhos(problem: RegressionProblem, start_l: torch.Tensor, wide: float) -> torch.Tensor:

@@ -20,18 +20,22 @@ from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.ball_only import solve_ball_only
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.iteration import fista_loop
+from p2t_torch.solvers.paths import exact_path, iterative_path
 from p2t_torch.solvers.reduced import ReducedProblem
 
 
 def solve_fista(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000,
                 check_every: int = 10) -> RegressionSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from the closed form."""
-    if not problem.has_l1 and problem.constraint is None:
-        return dataclasses.replace(solve_closed_form(problem), gap=0.0)
+    path = exact_path("fista", problem)
+    if path == "fista/closed-form":
+        return dataclasses.replace(solve_closed_form(problem), gap=0.0, path=path)
     warm = warm_start(problem)
-    if not problem.has_l1:
-        return solve_ball_only(problem, warm, tol=tol, max_iter=max_iter, check_every=check_every)
+    if path == "fista/ball-only":
+        return dataclasses.replace(solve_ball_only(problem, warm, tol=tol, max_iter=max_iter,
+                                                   check_every=check_every), path=path)
     reduced = ReducedProblem(problem)
+    path = iterative_path("fista", problem, reduced)
     lipschitz = 1.05 * reduced.hessian_norm() + 1e-12
     blocks, iterations, gap, converged = fista_loop(
         gradient=lambda b: reduced.gradient(*b),
@@ -39,4 +43,4 @@ def solve_fista(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int 
         primal_and_gap=lambda b: reduced.primal_and_gap(*b),
         start=reduced.start(warm), lipschitz=lipschitz, tol=tol, max_iter=max_iter,
         check_every=check_every, floor=reduced.floor())
-    return reduced.recover(*blocks, iterations=iterations, gap=gap, converged=converged)
+    return dataclasses.replace(reduced.recover(*blocks, iterations=iterations, gap=gap, converged=converged), path=path)

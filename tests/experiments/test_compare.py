@@ -4,15 +4,18 @@ import json
 
 import pytest
 import yaml
-from p2t.experiments.cli import parse, main
-from p2t.experiments.compare.run import STUDENTS, CompareConfig
+from p2t.experiments.cli import main, parse
+from p2t.experiments.compare.run import COMPARE_STUDENTS, CompareConfig
+from p2t.experiments.compare.students import StudentContext, Trained, closed_form
+
+from p2t_torch import LinearObserver
 
 
 def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, capsys):
     out = tmp_path / "compare"
     assert main(["compare", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert [row["student"] for row in metrics["rows"]] == list(STUDENTS)
+    assert [row["student"] for row in metrics["rows"]] == COMPARE_STUDENTS.names()
     for row in metrics["rows"]:
         assert row["test"]["rollouts"] == 2 and row["parameters"] > 0 and row["latency_one_ms"] > 0
         assert row["validation_by_lr"] == {}  # one rate (or a closed form): nothing to choose on validation
@@ -146,3 +149,37 @@ def test_the_success_panel_puts_data_sizes_on_a_log_axis_when_they_span_4x():
     assert [tick.get_text() for tick in wide.get_xticklabels()] == ["10", "20", "40", "80", "150"]
     assert narrow.get_xscale() == "linear" and list(narrow.get_xticks()) == [3, 5]
     plt.close(figure)
+
+
+@pytest.fixture
+def heavy_ridge_student():
+    """A new student, added by one registration: the linear observer with 100 times the ridge."""
+
+    @COMPARE_STUDENTS.register("heavy-ridge-linear", closed_form=True)
+    def heavy_ridge_linear(context: StudentContext, lr: float) -> Trained:
+        height, width = context.image_shape
+        context.config = CompareConfig.from_mapping({"ridge": 100 * context.config.ridge}, base=context.config)
+        return closed_form(context, LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double())
+
+    yield "heavy-ridge-linear"
+    COMPARE_STUDENTS.unregister("heavy-ridge-linear")
+
+
+def test_a_new_student_is_one_registration(tmp_path, heavy_ridge_student):
+    out = tmp_path / "run"
+    assert main(["compare", "--preset", "tiny", "--students", f"[linear, {heavy_ridge_student}]", "--out", str(out),
+                 "--quiet"]) == 0
+    linear, heavy = json.loads((out / "metrics.json").read_text())["rows"]
+    assert heavy["student"] == heavy_ridge_student and heavy["lr"] is None  # a closed form: no rate searched
+    assert heavy["parameters"] == linear["parameters"] and heavy["test"]["rollouts"] == 2
+    assert f"| {heavy_ridge_student} | 3 |" in (out / "report.md").read_text()
+    assert heavy_ridge_student in CompareConfig().students  # the default run takes it too
+
+
+def test_an_unknown_student_is_refused_by_the_registry():
+    from p2t_torch.errors import OptionError
+
+    with pytest.raises(OptionError, match="students: unknown student 'transformer'; expected some of"):
+        COMPARE_STUDENTS["transformer"]
+    with pytest.raises(OptionError, match="'linear' is already registered in compare"):
+        COMPARE_STUDENTS.register("linear")(lambda context, lr: None)
