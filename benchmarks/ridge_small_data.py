@@ -1,4 +1,5 @@
-"""Would a ridge chosen on validation reach 100% from 20 demonstrations and 95% from 10? The plain closed form at several ridges.
+"""Would a ridge chosen on validation reach 100% from 20 demonstrations and 95% from 10? The plain closed form
+at several ridges.
 
 The paper sweep's plain closed form (``l1 = 0``) of the first 10 and 20 demonstrations of its data
 (``runs/paper/data/train.npz``, collected if missing), at each ridge on ``L`` of ``--ridges`` (the sweep uses

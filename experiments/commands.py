@@ -7,6 +7,7 @@ import argparse
 from p2t.experiments.settings import Settings
 
 from p2t_torch.errors import P2TError
+from p2t_torch.saving import SavedObserver
 
 
 def run_swingup_command(run: argparse.Namespace, config) -> int:
@@ -80,7 +81,7 @@ def run_balance_command(name: str, run: argparse.Namespace, config) -> int:
         print(f"fitted {path}: ρ(A-BK) {student.info['spectral_radius']:.3f}, ‖A-BK‖₂ "
               f"{student.info['spectral_norm']:.2f}, {student.info['nonzero_L']} non-zero gains")
     elif name == "evaluate":
-        student = pipeline.FittedStudent.load(run.observer)
+        student = SavedObserver.load(run.observer)
         sweep.prepare_run(config, out)
         result = pipeline.evaluate_student(student, config, purpose="test")
         summary = result.score.summary()

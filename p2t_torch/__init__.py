@@ -17,6 +17,7 @@ from p2t_torch.errors import (
 )
 from p2t_torch.observers import FitReport, KoopmanObserver, LinearObserver, Observer
 from p2t_torch.policy import OutputFeedbackPolicy, Policy, TrackingPolicy
+from p2t_torch.saving import SavedObserver
 
 __all__ = [
     "Certificate",
@@ -32,6 +33,7 @@ __all__ = [
     "OutputFeedbackPolicy",
     "Policy",
     "P2TError",
+    "SavedObserver",
     "ShapeError",
     "SolverError",
     "TrackingPolicy",

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import pickle
 import time
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +24,11 @@ from p2t.envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
 from p2t.envs.teachers import lqg_teacher
 from p2t.experiments.balance.config import ExperimentConfig
 
-from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch import LinearObserver, certify
 from p2t_torch.control import linearize
 from p2t_torch.errors import DatasetError, OptionError
 from p2t_torch.linalg import spectral_radius
-from p2t_torch.observers import Observer
+from p2t_torch.saving import SavedObserver
 from p2t_torch.stability import closed_loop_matrix, refit_until_certified
 
 FORCE_LIMIT = CartPoleParameters.dm_control().force_limit  # N: dm-control's motor, as the teacher knows it
@@ -73,48 +71,8 @@ def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
 # -- fit ------------------------------------------------------------------------------------------
 
 
-@dataclass
-class FittedStudent:
-    """A fitted observer with what is needed to run and judge it."""
-
-    observer: Observer
-    gain: torch.Tensor
-    image_shape: tuple[int, int]
-    info: dict
-
-    def policy(self) -> OutputFeedbackPolicy:
-        limit = FORCE_LIMIT if not self.observer.folded else None
-        return OutputFeedbackPolicy(self.observer, self.gain, limit=limit)
-
-    def save(self, path: Path) -> Path:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"spec": self.observer.spec(), "state_dict": self.observer.state_dict(), "gain": self.gain,
-                    "image_shape": list(self.image_shape), "input_dim": self.observer.input_dim, "info": self.info},
-                   path)
-        return path
-
-    @classmethod
-    def load(cls, path: Path) -> FittedStudent:
-        path = Path(path)
-        if not path.is_file():
-            raise OptionError(f"observer: no such file {str(path)!r}")
-        try:
-            saved = torch.load(path, weights_only=True)
-            height, width = saved["image_shape"]
-            state = saved["state_dict"]
-            # Files from before observers saved their own description hold a 4-state linear observer.
-            spec = saved.get("spec") or {"kind": "linear", "state_dim": 4, "obs_dim": height * width,
-                                         "input_dim": saved["input_dim"]}
-            observer = Observer.from_spec(spec).to(next(v.dtype for v in state.values() if v.is_floating_point()))
-            observer.load_state_dict(state)
-        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
-                pickle.UnpicklingError) as error:
-            raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
-        return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"])
-
-
 def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
-                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0) -> FittedStudent:
+                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0) -> SavedObserver:
     """Fit the observer on the first ``size`` demonstrations.
 
     ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
@@ -167,7 +125,8 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             "kept_pixels": report.kept_pixels, "mirror": mirror, "translate": translate,
             "disturbances": [{"kind": type(model).__name__, **dataclasses.asdict(model)}
                              for model in disturbances or ()]}
-    return FittedStudent(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info)
+    return SavedObserver(observer=observer, gain=gain, image_shape=tuple(data.images.shape[2:]), info=info,
+                         limit=FORCE_LIMIT)
 
 
 def translations(data: Demonstrations, translate: int) -> Demonstrations:
@@ -185,7 +144,7 @@ def translations(data: Demonstrations, translate: int) -> Demonstrations:
 # -- evaluate -------------------------------------------------------------------------------------
 
 
-def evaluate_student(student: FittedStudent, config: ExperimentConfig, *, purpose: str = "test",
+def evaluate_student(student: SavedObserver, config: ExperimentConfig, *, purpose: str = "test",
                      count: int | None = None, env: PixelCartPoleConfig | None = None,
                      record_images: bool = False) -> ClosedLoop:
     """Closed loops of ``student`` on pixels alone from the ``purpose`` starts (scored as the paper)."""
@@ -212,7 +171,7 @@ def evaluate_teacher(config: ExperimentConfig, *, purpose: str = "test") -> Clos
 # -- closed-loop analysis -------------------------------------------------------------------------
 
 
-def linear_analysis(student: FittedStudent, demos: Demonstrations, env: PixelCartPoleConfig) -> dict:
+def linear_analysis(student: SavedObserver, demos: Demonstrations, env: PixelCartPoleConfig) -> dict:
     """Eigenvalues predicted by a linear pixel model ``y ≈ C x + c`` fitted on the training images.
 
     Returns the spectral radii of the nominal plant with the student in the loop,

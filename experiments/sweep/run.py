@@ -24,7 +24,6 @@ from p2t.envs.scoring import outside_limits
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.balance.gain_reading import ROLES, gain_shares, pixel_roles
 from p2t.experiments.balance.pipeline import (
-    FittedStudent,
     collect_training_data,
     evaluate_student,
     evaluate_teacher,
@@ -38,6 +37,7 @@ from p2t.experiments.balance.plots import belief_frames, gain_heatmaps, sweep_pl
 from tqdm import tqdm
 
 from p2t_torch.errors import OptionError
+from p2t_torch.saving import SavedObserver
 
 ROBUSTNESS = (("occlusion 5%", (Occlusion(0.05),)), ("occlusion 10%", (Occlusion(0.10),)),
               ("occlusion 20%", (Occlusion(0.20),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
@@ -84,7 +84,7 @@ def pick_candidate(candidates: list[dict], selection: str = "best", margin: floa
 
 
 def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, gain, timer: Timer,
-                    reuse: dict | None = None) -> tuple[FittedStudent, dict, dict[str, FittedStudent]]:
+                    reuse: dict | None = None) -> tuple[SavedObserver, dict, dict[str, SavedObserver]]:
     """Pick ``l1`` on the validation starts (``config.selection``, see :func:`pick_candidate`), then score on the
     test starts; returns the chosen student, its row, and the ``"best"`` and the ``"sparsest"`` candidates
     (one of them the chosen one) for the heat maps."""
@@ -179,7 +179,7 @@ def prediction_agreement(rows: list[dict]) -> dict:
     return {"cells": len(rows), "agree": int(sum(agree))}
 
 
-def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, title: str) -> None:
+def figures(student: SavedObserver, demos, config: ExperimentConfig, out: Path, title: str) -> None:
     """Heat maps of ``L`` over the cart-pole at rest, and one test rollout's camera vs belief frames."""
     env = config.env_config()
     with PixelCartPole(env, seed=0) as cart:
@@ -193,7 +193,7 @@ def figures(student: FittedStudent, demos, config: ExperimentConfig, out: Path, 
     belief_frames(loop.images[0, indices], believed, indices * env.dt, out / "plots" / "beliefs.png")
 
 
-def gain_reading_figures(alternatives: dict[str, FittedStudent], demos, config: ExperimentConfig, out: Path,
+def gain_reading_figures(alternatives: dict[str, SavedObserver], demos, config: ExperimentConfig, out: Path,
                          title: str) -> dict:
     """Heat maps of the best candidate on validation (``plots/heatmaps_dense.png``) and of the sparsest within
     the margin (``plots/heatmaps_sparse.png``), and for both the share of ``|L|`` on pole, cart and static
@@ -216,7 +216,7 @@ def gain_reading_figures(alternatives: dict[str, FittedStudent], demos, config: 
     return reading
 
 
-def robustness(student: FittedStudent, config: ExperimentConfig, out: Path, variant: str, progress: bool) -> list[dict]:
+def robustness(student: SavedObserver, config: ExperimentConfig, out: Path, variant: str, progress: bool) -> list[dict]:
     """Test success under image disturbances (the student unchanged), and with dm-control's default look
     (data collected, fitted and tested in that look, since a clean-look observer cannot read it)."""
     env = config.env_config()

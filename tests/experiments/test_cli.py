@@ -8,8 +8,9 @@ import pytest
 import torch
 import yaml
 from p2t.experiments.balance.config import ExperimentConfig
-from p2t.experiments.balance.pipeline import FittedStudent
 from p2t.experiments.cli import main
+
+from p2t_torch.saving import SavedObserver
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +52,8 @@ def test_tiny_sweep_writes_every_artefact(tiny_run, capsys):
 
 
 def test_reloaded_observer_gives_the_same_torques(tiny_run):
-    student = FittedStudent.load(tiny_run / "observers" / "none_5.pt")
-    again = FittedStudent.load(tiny_run / "observers" / "none_5.pt")
+    student = SavedObserver.load(tiny_run / "observers" / "none_5.pt")
+    again = SavedObserver.load(tiny_run / "observers" / "none_5.pt")
     images = torch.rand(3, 24 * 32, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     start = torch.zeros(3, 4, dtype=torch.float64)
     first, second = student.policy(), again.policy()
@@ -89,18 +90,19 @@ def test_bad_input_is_one_line(tiny_run, tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"sizes": [3], "colour": "blue"}))
     one_line_error(capsys, ["sweep", "--config", str(bad), "--out", str(tmp_path / "x")],
-                   "unknown setting(s) ['colour']")
+                   "Subcommand 'sweep' does not accept option 'colour'")
 
 
 def test_unknown_option_exits_with_one_line_and_no_traceback():
-    done = subprocess.run([sys.executable, "-m", "p2t.experiments.cli", "sweep", "--colour", "blue"], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-m", "p2t.experiments.cli", "sweep", "--colour", "blue"],
+                          capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == ["p2t: error: unrecognized arguments: --colour blue (see p2t --help)"]
 
 
 def test_help_lists_the_commands():
-    done = subprocess.run([sys.executable, "-m", "p2t.experiments.cli", "--help"], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-m", "p2t.experiments.cli", "--help"], capture_output=True, text=True,
+                          timeout=120)
     assert done.returncode == 0
     for command in ("collect", "fit", "evaluate", "sweep", "report"):
         assert command in done.stdout

@@ -44,7 +44,7 @@ def test_each_learning_rate_is_scored_on_validation_and_the_best_kept(tmp_path):
     ({"checkpoint_every": -1}, "checkpoint_every: expected an int >= 0"),
     ({"epoch_ties": "first"}, "epoch_ties: expected one of ['later', 'earlier'], found 'first'"),
     ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
-    ({"baseline": "x"}, "config: unknown setting(s) ['baseline']"),
+    ({"baseline": "x"}, "Subcommand 'compare' does not accept option 'baseline'"),
 ])
 def test_bad_compare_settings_end_in_one_line(tmp_path, capsys, settings, message):
     path = tmp_path / "settings.yaml"

@@ -64,7 +64,7 @@ def test_bad_selection_settings_name_the_field(changes, match):
 def test_full_box_preset_and_demonstrations_within_the_limits():
     from p2t.experiments.sweep.run import demos_within_limits
 
-    from tests.train.test_pipeline import fake_demos
+    from tests.experiments.test_pipeline import fake_demos
 
     full = ExperimentConfig.preset("full-box")
     assert full.box_scale == 1.0 and ExperimentConfig.preset("paper").box_scale == 0.6 and not full.robustness
@@ -80,7 +80,7 @@ def test_the_noise_robust_sweep_fit_is_the_ridge_n_sigma_squared():
     from p2t.experiments.balance.pipeline import fit_student, teacher_gain
 
     from p2t_torch.robust import NoiseModel
-    from tests.train.test_pipeline import fake_demos
+    from tests.experiments.test_pipeline import fake_demos
 
     assert ExperimentConfig().disturbances() is None
     assert ExperimentConfig(noise_std=1.0).disturbances() == [NoiseModel(1.0)]

@@ -7,11 +7,12 @@ from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.balance.config import ExperimentConfig
-from p2t.experiments.balance.pipeline import FittedStudent, linear_analysis, starts_and_seeds, teacher_gain
+from p2t.experiments.balance.pipeline import linear_analysis, starts_and_seeds, teacher_gain
 
 from p2t_torch import LinearObserver
 from p2t_torch.control import linearize
 from p2t_torch.errors import DatasetError, OptionError
+from p2t_torch.saving import SavedObserver
 
 
 def fake_demos(batch=3, horizon=6, height=4, width=5, seed=0):
@@ -30,7 +31,7 @@ def test_without_pixel_gains_the_loop_is_plant_and_observer_apart():
     observer = LinearObserver(state_dim=4, obs_dim=20, input_dim=1).double()
     with torch.no_grad():
         observer.A.copy_(0.5 * torch.eye(4, dtype=torch.float64))  # L stays 0
-    student = FittedStudent(observer=observer, gain=gain, image_shape=(4, 5), info={"size": 3})
+    student = SavedObserver(observer=observer, gain=gain, image_shape=(4, 5), info={"size": 3})
     analysis = linear_analysis(student, fake_demos(), env)
     a, b = linearize(discrete_cartpole(CartPoleParameters.dm_control(), env.dt, env.substeps),
                      torch.zeros(4, dtype=torch.float64), torch.zeros(1, dtype=torch.float64))

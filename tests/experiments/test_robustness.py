@@ -35,11 +35,11 @@ def test_the_models_and_conditions_of_a_config():
 @pytest.mark.parametrize("settings,message", [
     ({"areas": [1.5]}, "areas: expected occluded fractions in [0, 1)"),
     ({"noises": [-1]}, "noises: expected noise levels >= 0"),
-    ({"shifts": [0.5]}, "shifts: expected whole pixels"),
+    ({"shifts": [0.5]}, 'Parser key "shifts": Expected a <class \'int\'>. Got value: 0.5'),
     ({"stds": []}, "areas, probabilities, stds: the robust fit needs at least one candidate"),
     ({"probabilities": [0.0]}, "probabilities: expected fractions of frames in (0, 1]"),
-    ({"strength": 3}, "config: unknown setting(s) ['strength']"),
-    ({"mirror": "yes"}, "mirror: expected true or false"),
+    ({"strength": 3}, "Subcommand 'robustness' does not accept option 'strength'"),
+    ({"mirror": "often"}, 'Parser key "mirror"'),
     ({"translate": -1}, "translate"),
 ])
 def test_bad_robustness_settings_end_in_one_line(tmp_path, capsys, settings, message):

@@ -78,7 +78,7 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
     from p2t.envs.swing_up import swing_up_reference
 
     from p2t_torch.lifting import authors_lifting
-    from tests.train.test_pipeline import fake_demos
+    from tests.experiments.test_pipeline import fake_demos
 
     with pytest.raises(OptionError, match="terminal"):
         swing_up_reference(terminal="100Q")

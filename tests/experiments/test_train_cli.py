@@ -65,7 +65,7 @@ def test_resume_continues_to_the_uninterrupted_result(tmp_path):
     part.mkdir()
     config = _config(part, epochs=2)
     assert main(["train", "--config", str(config)]) == 0
-    assert main(["train", "--config", str(config), "--trainer.max_epochs", "4", "--resume", "true"]) == 0
+    assert main(["train", "--config", str(config), "--trainer.max_epochs", "4", "--resume"]) == 0
     ours = torch.load(part / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
     theirs = torch.load(whole / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
     for key, value in theirs.items():

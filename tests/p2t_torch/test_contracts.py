@@ -113,15 +113,16 @@ def test_certify_saving_and_closed_loops_take_any_observer(name, tmp_path):
     import numpy as np
     from p2t.envs.closed_loop import run_closed_loop
     from p2t.envs.pixel_cartpole import PixelCartPoleConfig
-    from p2t.experiments.balance.pipeline import FittedStudent
+
+    from p2t_torch.saving import SavedObserver
 
     observer = _fitted(name)
     gain = torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64)
     certificate = certify(observer, None if observer.folded else gain)
     expected = float(torch.linalg.eigvals(observer.internal_dynamics(None if observer.folded else gain)).abs().max())
     assert certificate.spectral_radius == pytest.approx(expected, rel=1e-12)
-    student = FittedStudent(observer=observer, gain=gain, image_shape=(5, 6), info={"size": 4})
-    loaded = FittedStudent.load(student.save(tmp_path / "student.pt"))
+    student = SavedObserver(observer=observer, gain=gain, image_shape=(5, 6), info={"size": 4})
+    loaded = SavedObserver.load(student.save(tmp_path / "student.pt"))
     assert type(loaded.observer) is type(observer) and loaded.observer.spec() == observer.spec()
     for key, value in observer.state_dict().items():
         assert torch.equal(loaded.observer.state_dict()[key], value), key

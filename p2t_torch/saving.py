@@ -1,0 +1,78 @@
+"""The saved-observer format: a fitted observer with what it takes to run and judge it, in one ``.pt`` file.
+
+The file holds plain data only (``torch.load(..., weights_only=True)`` reads it): the observer's
+:meth:`~p2t_torch.observers.Observer.spec` and ``state_dict``, the teacher's gain ``K``, the frame size, the
+force limit and a free-form ``info`` mapping (the fit's facts).
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from p2t_torch.errors import DatasetError, OptionError
+from p2t_torch.observers import Observer
+from p2t_torch.policy import OutputFeedbackPolicy
+
+
+@dataclass
+class SavedObserver:
+    """A fitted observer and what is needed to run and judge it.
+
+    Attributes:
+        observer: the fitted observer.
+        gain: the teacher's ``K (m, n)``: the policy is ``u = -K x̂``.
+        image_shape: ``(H, W)`` of the frames it reads.
+        info: the fit's facts (size, variant, solver, certificate, ...), plain data.
+        limit: the force limit the unfolded policy clips to (``None``: unclipped; a folded observer has no torque
+            to clip).
+    """
+
+    observer: Observer
+    gain: torch.Tensor
+    image_shape: tuple[int, int]
+    info: dict = field(default_factory=dict)
+    limit: float | None = None
+
+    def policy(self) -> OutputFeedbackPolicy:
+        return OutputFeedbackPolicy(self.observer, self.gain, limit=None if self.observer.folded else self.limit)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"spec": self.observer.spec(), "state_dict": self.observer.state_dict(), "gain": self.gain,
+                    "image_shape": list(self.image_shape), "input_dim": self.observer.input_dim, "info": self.info,
+                    "limit": self.limit}, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SavedObserver:
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            OptionError: when there is no such file.
+            DatasetError: when the file is not a saved observer.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise OptionError(f"observer: no such file {str(path)!r}")
+        try:
+            saved = torch.load(path, weights_only=True)
+            height, width = saved["image_shape"]
+            state = saved["state_dict"]
+            # Files from before observers saved their own description hold a 4-state linear observer.
+            spec = saved.get("spec") or {"kind": "linear", "state_dim": 4, "obs_dim": height * width,
+                                         "input_dim": saved["input_dim"]}
+            observer = Observer.from_spec(spec).to(next(v.dtype for v in state.values() if v.is_floating_point()))
+            observer.load_state_dict(state)
+        except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
+                pickle.UnpicklingError) as error:
+            raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
+        return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"],
+                   limit=saved.get("limit"))
+
+
+__all__ = ["SavedObserver"]
