@@ -1,5 +1,5 @@
 # Two set-up commands (see README): `make demo` runs the main job, `make test` runs the tests.
-# Each creates .venv from pyproject.toml when it is missing.
+# Each creates .venv from pyproject.toml (pinned by constraints.txt) when it is missing.
 
 PYTHON ?= python3
 VENV := .venv
@@ -9,11 +9,11 @@ export MUJOCO_GL ?= egl
 
 .PHONY: demo synthetic-demo test bench system-deps
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@$(MAKE) --no-print-directory system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 # Mesa's software EGL for headless MuJoCo rendering; installed only when missing (Debian, as root).

@@ -142,3 +142,19 @@ def test_dm_control_first_is_a_clear_error_not_a_segfault():
                           env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
     assert done.returncode == 1
     assert "import p2t.envs (or torch._dynamo) before dm_control" in done.stderr
+
+
+def test_an_install_puts_no_generic_top_level_name_into_site_packages(tmp_path):
+    """``pip install .`` (here into a target folder, from this checkout) gives ``p2t_torch`` and the ``p2t``
+    namespace only, with the presets; the installed command line runs from there."""
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(site), str(ROOT)], check=True, capture_output=True, cwd=tmp_path)
+    top = {path.name for path in site.iterdir() if not path.name.endswith(".dist-info") and path.name != "bin"}
+    assert top == {"p2t", "p2t_torch"}
+    assert {path.name for path in (site / "p2t").iterdir()} >= {"envs", "models", "train", "experiments"}
+    assert (site / "p2t" / "experiments" / "presets" / "sweep" / "main.yaml").is_file()
+    script = "import p2t.experiments.cli as cli; print(cli.__file__)"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path,
+                          env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}, check=True)
+    assert done.stdout.strip().startswith(str(site))
