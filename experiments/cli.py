@@ -82,23 +82,56 @@ def _default(field: dataclasses.Field) -> Any:
     return field.default_factory() if field.default_factory is not dataclasses.MISSING else field.default
 
 
+def attribute_docs(cls: type) -> dict[str, str]:
+    """``name -> text`` from the ``Attributes:`` section of ``cls``'s docstring (Google style; ``a, b: text``
+    documents both), for ``--help``."""
+    docs, names, lines = {}, [], (cls.__doc__ or "").splitlines()
+    inside = False
+    for line in lines:
+        stripped = line.strip()
+        if stripped == "Attributes:":
+            inside = True
+            continue
+        if not inside:
+            continue
+        if not stripped or (not line.startswith(" " * 8) and stripped.endswith(":")):
+            if not stripped:
+                continue
+            break
+        head, colon, text = stripped.partition(": ")
+        if colon and line.startswith(" " * 8) and not line.startswith(" " * 12) and all(
+                part.strip().isidentifier() for part in head.split(",")):
+            names = [part.strip() for part in head.split(",")]
+            for name in names:
+                docs[name] = text
+        else:
+            for name in names:
+                docs[name] += " " + stripped
+    return docs
+
+
 def add_settings(parser: ArgumentParser, settings: type[Settings]) -> None:
     """One option per field of ``settings``, typed by its hint; a camera mapping ``env`` gets one per key
     (``--env.height``), so files and overrides change single keys of it."""
     hints = typing.get_type_hints(settings)
     env_hints = typing.get_type_hints(PixelCartPoleConfig)
+    docs, env_docs = attribute_docs(settings), attribute_docs(PixelCartPoleConfig)
     for field in dataclasses.fields(settings):
         default = _default(field)
         if field.name == "env" and isinstance(default, dict):
             for key, value in default.items():
-                parser.add_argument(f"--env.{key}", type=_field_type(env_hints[key]), default=value)
+                parser.add_argument(f"--env.{key}", type=_field_type(env_hints[key]), default=value,
+                                    help=env_docs.get(key, "a camera or plant setting"))
             continue
-        parser.add_argument(f"--{field.name}", type=_field_type(hints[field.name]), default=default)
+        parser.add_argument(f"--{field.name}", type=_field_type(hints[field.name]), default=default,
+                            help=docs.get(field.name, ""))
 
 
 def command_parser(name: str) -> ArgumentParser:
     command = COMMANDS[name]
-    parser = OneLineParser(prog=f"p2t {name}", description=command.help)
+    presets = ", ".join(command.settings.presets())
+    parser = OneLineParser(prog=f"p2t {name}", description=f"{command.help}. --preset NAME reads the preset's YAML "
+                                                          f"file first (presets: {presets}; default: the paper's).")
     parser.add_argument("--config", action=ActionConfigFile, help="YAML settings over what came before")
     parser.add_argument("--out", type=Path | None, default=None,
                         help=f"run folder (default: runs/{command.prefix}<preset>)")

@@ -7,7 +7,7 @@ Presets: ``"paper"`` reproduces the paper's sweep (10-150 training trajectories,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Literal, get_args
 
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
@@ -17,9 +17,10 @@ from p2t_torch.errors import OptionError
 from p2t_torch.robust import NoiseModel
 from p2t_torch.validation import check_int, check_number
 
-VARIANTS = ("none", "spectral", "lyapunov")
-FORMS = ("unfolded", "folded")
-SELECTIONS = ("best", "sparsest")
+Variant = Literal["none", "spectral", "lyapunov"]
+Form = Literal["unfolded", "folded"]
+Selection = Literal["best", "sparsest"]
+VARIANTS, FORMS, SELECTIONS = get_args(Variant), get_args(Form), get_args(Selection)
 
 
 @dataclass
@@ -65,8 +66,8 @@ class ExperimentConfig(Settings):
 
     env: dict = field(default_factory=lambda: PixelCartPoleConfig(image_ops=(GaussianBlur(9, 2.0),)).to_dict())
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
-    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
-    form: str = "unfolded"
+    variants: list[Variant] = field(default_factory=lambda: list(VARIANTS))
+    form: Form = "unfolded"
     l1_grid: list[float] = field(default_factory=lambda: [0.0, 1e-5, 1e-4, 1e-3])
     ridge: float = 1e-2
     validation: int = 20
@@ -77,7 +78,7 @@ class ExperimentConfig(Settings):
     workers: int = 2
     seed: int = 0
     robustness: bool = True
-    selection: str = "best"
+    selection: Selection = "best"
     sparsity_margin: float = 0.05
     noise_std: float = 0.0
     mirror: bool = False

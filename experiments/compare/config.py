@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.compare.students import COMPARE_STUDENTS
@@ -54,7 +54,7 @@ class CompareConfig(Settings):
     ridge: float = 1e-2
     robustness: bool = True
     checkpoint_every: int = 5
-    epoch_ties: str = "later"
+    epoch_ties: Literal["later", "earlier"] = "later"
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -1,8 +1,9 @@
 """Learnable state observers: the :class:`Observer` contract and its implementations."""
 
-from p2t_torch.observers.base import Observer, register_observer, registered_observers
+from p2t_torch.observers.base import Observer, Regression, register_observer, registered_observers
 from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.observers.koopman import KoopmanObserver
 from p2t_torch.observers.linear import LinearObserver
 
-__all__ = ["FitReport", "KoopmanObserver", "LinearObserver", "Observer", "register_observer", "registered_observers"]
+__all__ = ["FitReport", "KoopmanObserver", "LinearObserver", "Observer", "Regression", "register_observer",
+           "registered_observers"]

@@ -14,13 +14,14 @@ from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
 from tests.exported_policy import torques_without_the_package
-from tests.observer_for_tests import PixelSubsetObserver
+from tests.observer_for_tests import PixelSubsetObserver, StaticReadoutObserver
 
 OBSERVER_FACTORIES = {
     "linear": lambda: LinearObserver(state_dim=4, obs_dim=30, input_dim=1),
     "linear-folded": lambda: LinearObserver(state_dim=4, obs_dim=30),
     "test-pixel-subset": lambda: PixelSubsetObserver(state_dim=4, obs_dim=30, input_dim=1,
                                                      pixels=list(range(0, 30, 3))),
+    "test-static-readout": lambda: StaticReadoutObserver(state_dim=4, obs_dim=30, input_dim=1),
     "koopman": lambda: KoopmanObserver(obs_dim=30, input_dim=1, lifting=StateLifting(4) + ChebyshevLifting(
         orders=[2, 3], ranges=[(-2.0, 2.0)] * 2, components=[0, 1])),
     "encoded-flatten": lambda: EncodedObserver(FlattenEncoder(height=5, width=6),
