@@ -129,8 +129,8 @@ def test_bad_collection_arguments_fail_before_any_file_is_made(tmp_path):
 
 
 SCRIPT = ("import sys, numpy as np\n"
-          "from envs.collect import collect\n"
-          "from envs.pixel_cartpole import PixelCartPoleConfig\n"
+          "from p2t.envs.collect import collect\n"
+          "from p2t.envs.pixel_cartpole import PixelCartPoleConfig\n"
           "starts = np.array(eval(sys.argv[2])); seeds = eval(sys.argv[3])\n"
           "collect(sys.argv[1], starts, seeds, horizon=40, config=PixelCartPoleConfig(height=16, width=20),"
           " progress=False)\n")
