@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 
+import p2t.envs  # noqa: F401 - before any dm_control import (see p2t.envs)
 import pytest
 import torch
-import torch._dynamo  # noqa: F401 - before any dm_control import: see envs/__init__.py
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ.get("PYTEST_XDIST_WORKER"):  # one of several test processes on the machine's cores: no oversubscription
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))))
 
 from p2t_torch.synthetic import image_like_demonstrations, known_observer_system, simulate_known_observer
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 import tomllib
@@ -158,3 +159,15 @@ def test_an_install_puts_no_generic_top_level_name_into_site_packages(tmp_path):
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path,
                           env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}, check=True)
     assert done.stdout.strip().startswith(str(site))
+
+
+def test_no_file_speaks_of_issues_or_sessions():
+    """History lives in git: the docs and the code name no issue or session."""
+    pattern = re.compile(r"\b(issues?|sessions?) ?#?\d+|\bissue's\b|\bthis session\b", re.IGNORECASE)
+    files = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *[path for folder in (*LAYERS, "benchmarks", "tests")
+                                                           for path in (ROOT / folder).rglob("*.py")],
+             *(ROOT / "experiments").rglob("*.yaml")]
+    found = [f"{path.relative_to(ROOT)}:{number}" for path in files
+             for number, line in enumerate(path.read_text().splitlines(), 1)
+             if pattern.search(line) and path != Path(__file__)]
+    assert found == []

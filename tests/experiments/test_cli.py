@@ -100,12 +100,13 @@ def test_unknown_option_exits_with_one_line_and_no_traceback():
     assert done.stderr.strip().splitlines() == ["p2t: error: unrecognized arguments: --colour blue (see p2t --help)"]
 
 
-def test_help_lists_the_commands():
-    done = subprocess.run([sys.executable, "-m", "p2t.experiments.cli", "--help"], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0
-    for command in ("collect", "fit", "evaluate", "sweep", "report"):
-        assert command in done.stdout
+def test_help_lists_the_commands(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("collect", "fit", "evaluate", "sweep", "report", "swingup", "compare", "robustness"):
+        assert command in out
 
 
 def test_a_failed_command_leaves_the_run_and_its_config_as_they_were(tiny_run, tmp_path, capsys):
