@@ -171,3 +171,11 @@ def test_no_file_speaks_of_issues_or_sessions():
              for number, line in enumerate(path.read_text().splitlines(), 1)
              if pattern.search(line) and path != Path(__file__)]
     assert found == []
+
+
+def test_the_command_line_parses_without_lightning_or_torchvision():
+    """``p2t`` reads every command's settings (the compare students' names too) without the training stack."""
+    parse_all = ("from p2t.experiments.cli import COMMANDS, parse\n"
+                 "for name in COMMANDS:\n"
+                 "    parse([name, '--observer', 'o.pt'] if name == 'evaluate' else [name])")
+    assert _loaded_after(parse_all, ["pytorch_lightning", "lightning", "torchvision"]) == []

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, get_args
 
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.compare.students import COMPARE_STUDENTS
 from p2t.experiments.settings import Settings
-from p2t.train.callbacks import EPOCH_TIES
 
 from p2t_torch.errors import OptionError
 from p2t_torch.validation import check_int
+
+EpochTies = Literal["later", "earlier"]  # p2t.train.callbacks.EPOCH_TIES, without importing Lightning
 
 
 @dataclass
@@ -54,7 +55,7 @@ class CompareConfig(Settings):
     ridge: float = 1e-2
     robustness: bool = True
     checkpoint_every: int = 5
-    epoch_ties: Literal["later", "earlier"] = "later"
+    epoch_ties: EpochTies = "later"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -69,8 +70,8 @@ class CompareConfig(Settings):
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
         check_int(self.checkpoint_every, "checkpoint_every", low=0)
-        if self.epoch_ties not in EPOCH_TIES:
-            raise OptionError(f"epoch_ties: expected one of {list(EPOCH_TIES)}, found {self.epoch_ties!r}")
+        if self.epoch_ties not in get_args(EpochTies):
+            raise OptionError(f"epoch_ties: expected one of {list(get_args(EpochTies))}, found {self.epoch_ties!r}")
         height, width = self.experiment_config().env_config().observation_shape
         if height % self.pooling or width % self.pooling:
             raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "

@@ -10,7 +10,9 @@ stable linear dynamics and a linear decoder) with the teacher's gain on its deco
 ``z = 0, u = 0``, which is ``(A, B)``).
 
 A recipe takes a :class:`StudentContext` (the data, the settings, the camera, the teacher's gain, the
-validation score) and a learning rate, and returns a :class:`Trained`.
+validation score) and a learning rate, and returns a :class:`Trained`. Lightning and the neural models are
+imported when a recipe runs, not with this module: the ``p2t`` command line reads the registry's names to
+parse its settings, and starts faster without them.
 """
 
 from __future__ import annotations
@@ -18,22 +20,22 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pytorch_lightning as pl
 import torch
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.balance.pipeline import FORCE_LIMIT
 from p2t.experiments.students import StudentRegistry
-from p2t.models import EncodedObserver, PreprocessEncoder, SmallCNN
-from p2t.models.baselines import ClonedPolicy, DeepKoopman, DeepKoopmanObserver, LatentLQRPolicy, VirtualSensor
-from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
-from p2t.train.callbacks import BestEpochOnValidation
-from p2t.train.datamodule import DemonstrationsDataModule
-from p2t.train.training import ObserverTraining
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy
+
+if TYPE_CHECKING:
+    import pytorch_lightning as pl
+    from p2t.models import SmallCNN
+    from p2t.models.baselines import DeepKoopman, LatentLQRPolicy
+    from p2t.train.callbacks import BestEpochOnValidation
+    from p2t.train.datamodule import DemonstrationsDataModule
 
 COMPARE_STUDENTS = StudentRegistry("compare")
 DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
@@ -82,11 +84,15 @@ class StudentContext:
 
     def cnn(self, features: int | None = None) -> SmallCNN:
         """The deep baselines' CNN on the last ``config.frames`` frames."""
+        from p2t.models import SmallCNN
+
         height, width = self.image_shape
         return SmallCNN(height=height, width=width, frames=self.config.frames,
                         features=self.config.features if features is None else features)
 
     def windows(self, window: int = 1, frames: int | None = None, stride: int = 1) -> DemonstrationsDataModule:
+        from p2t.train.datamodule import DemonstrationsDataModule
+
         return DemonstrationsDataModule(demonstrations=self.data, validation=0, window=window,
                                         frames=self.config.frames if frames is None else frames, batch_size=128,
                                         seed=self.config.seed, stride=stride)
@@ -97,6 +103,8 @@ class StudentContext:
 
     def check_for(self, model: torch.nn.Module, controllers: dict) -> BestEpochOnValidation | None:
         """The epoch check of ``model``'s ``controllers`` (``None`` without checks)."""
+        from p2t.train.callbacks import BestEpochOnValidation
+
         if self.config.checkpoint_every > 0 and self.score is not None:
             return BestEpochOnValidation(model, controllers, self.score, self.config.checkpoint_every,
                                          self.config.epoch_ties)
@@ -105,6 +113,8 @@ class StudentContext:
     def fit(self, module: pl.LightningModule, data: DemonstrationsDataModule,
             check: BestEpochOnValidation | None = None) -> float:
         """Train for ``config.epochs``; the seconds of training, without the epoch checks' closed loops."""
+        import pytorch_lightning as pl
+
         trainer = pl.Trainer(max_epochs=self.config.epochs, logger=False, enable_checkpointing=False,
                              enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
                              limit_val_batches=0, callbacks=[check] if check is not None else [])
@@ -145,6 +155,8 @@ def linear(context: StudentContext, lr: float) -> Trained:
 
 @COMPARE_STUDENTS.register("pooled-linear", closed_form=True)
 def pooled_linear(context: StudentContext, lr: float) -> Trained:
+    from p2t.models import EncodedObserver, PreprocessEncoder
+
     height, width = context.image_shape
     encoder = PreprocessEncoder(height=height, width=width, downsample=context.config.pooling)
     return closed_form(context, EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
@@ -154,6 +166,9 @@ def pooled_linear(context: StudentContext, lr: float) -> Trained:
 @COMPARE_STUDENTS.register("cnn-linear")
 def cnn_linear(context: StudentContext, lr: float) -> Trained:
     """The observer recursion on one frame's CNN features, trained end to end."""
+    from p2t.models import EncodedObserver, SmallCNN
+    from p2t.train.training import ObserverTraining
+
     height, width = context.image_shape
     observer = EncodedObserver(SmallCNN(height=height, width=width, features=context.config.features),
                                LinearObserver(state_dim=4, obs_dim=context.config.features, input_dim=1))
@@ -166,6 +181,9 @@ def cnn_linear(context: StudentContext, lr: float) -> Trained:
 @COMPARE_STUDENTS.register("virtual-sensor")
 def virtual_sensor(context: StudentContext, lr: float) -> Trained:
     """The last frames straight to the state (no pixel gain ``L``, so no ridge)."""
+    from p2t.models.baselines import VirtualSensor
+    from p2t.train.training import ObserverTraining
+
     observer = VirtualSensor(context.cnn())
     check = context.check_for(observer, {context.name: context.on_state})
     seconds = context.fit(ObserverTraining(observer, ridge=0.0, lr=lr), context.windows(), check)
@@ -174,6 +192,9 @@ def virtual_sensor(context: StudentContext, lr: float) -> Trained:
 
 @COMPARE_STUDENTS.register("cloned-cnn")
 def cloned_cnn(context: StudentContext, lr: float) -> Trained:
+    from p2t.models.baselines import ClonedPolicy
+    from p2t.train.baselines import CloningTraining
+
     policy = ClonedPolicy(context.cnn(), limit=FORCE_LIMIT)
     check = context.check_for(policy, {context.name: lambda model: model})
     seconds = context.fit(CloningTraining(policy, lr=lr), context.windows(window=1, frames=None), check)
@@ -182,6 +203,8 @@ def cloned_cnn(context: StudentContext, lr: float) -> Trained:
 
 def koopman_controller(name: str, context: StudentContext):
     """``model -> policy`` for a deep Koopman student: the teacher's gain on the decoded state, or the latent LQR."""
+    from p2t.models.baselines import DeepKoopmanObserver, LatentLQRPolicy
+
     if not DEEP_KOOPMAN[name][1]:
         return lambda model: context.on_state(DeepKoopmanObserver(model))
 
@@ -194,6 +217,9 @@ def koopman_controller(name: str, context: StudentContext):
 
 def deep_koopman(context: StudentContext, lr: float) -> Trained:
     """One trained deep Koopman model per ``(size, lr, bilinear)``, shared by its two controllers."""
+    from p2t.models.baselines import DeepKoopman
+    from p2t.train.baselines import DeepKoopmanTraining
+
     config, name = context.config, context.name
     bilinear, _ = DEEP_KOOPMAN[name]
     key = ("deep-koopman", context.size, lr, bilinear)

@@ -42,7 +42,7 @@ def test_each_learning_rate_is_scored_on_validation_and_the_best_kept(tmp_path):
     ({"lrs": []}, "lrs: expected positive learning rates"),
     ({"stride": 0}, "stride: expected an int >= 1"),
     ({"checkpoint_every": -1}, "checkpoint_every: expected an int >= 0"),
-    ({"epoch_ties": "first"}, "epoch_ties: expected one of ['later', 'earlier'], found 'first'"),
+    ({"epoch_ties": "first"}, 'Parser key "epoch_ties": Expected a typing.Literal[\'later\', \'earlier\']'),
     ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
     ({"baseline": "x"}, "Subcommand 'compare' does not accept option 'baseline'"),
 ])
@@ -183,3 +183,12 @@ def test_an_unknown_student_is_refused_by_the_registry():
         COMPARE_STUDENTS["transformer"]
     with pytest.raises(OptionError, match="'linear' is already registered in compare"):
         COMPARE_STUDENTS.register("linear")(lambda context, lr: None)
+
+
+def test_the_settings_epoch_ties_are_the_callbacks():
+    from typing import get_args
+
+    from p2t.experiments.compare.config import EpochTies
+    from p2t.train.callbacks import EPOCH_TIES
+
+    assert get_args(EpochTies) == EPOCH_TIES

@@ -36,10 +36,12 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out
-    # a second run reuses the planned reference and the collected demonstrations
-    stamp = (out / "reference.npz").stat().st_mtime_ns
-    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
-    assert (out / "reference.npz").stat().st_mtime_ns == stamp
+    # a second run (one student: its results are not what is checked) reuses the planned reference and the
+    # collected demonstrations
+    stamps = [(out / name).stat().st_mtime_ns for name in ("reference.npz", "data/train.npz")]
+    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--students", "[linear]",
+                 "--sizes", "[3]"]) == 0
+    assert [(out / name).stat().st_mtime_ns for name in ("reference.npz", "data/train.npz")] == stamps
 
 
 def test_hanging_starts_exact_or_perturbed_and_seeds_apart():
