@@ -13,7 +13,7 @@ from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, cer
 from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
-from tests.exported_policy import torques_without_the_package
+from tests.exported_policy import many_torques_without_the_package
 from tests.observer_for_tests import PixelSubsetObserver, StaticReadoutObserver
 
 OBSERVER_FACTORIES = {
@@ -67,27 +67,42 @@ def test_runs_before_any_fit_from_documented_zeros(name):
     assert torch.equal(rolled[:, 1:], torch.zeros_like(rolled[:, 1:]))
 
 
-@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
-def test_state_dict_round_trip_in_a_new_process(name, tmp_path):
-    observer = _fitted(name)
-    torch.save(observer.state_dict(), tmp_path / "observer.pt")
-    states, inputs, images = _inputs(observer, dtype=torch.float64)
-    torch.save({"states": states, "inputs": inputs, "images": images}, tmp_path / "data.pt")
+@pytest.fixture(scope="module")
+def rolled_out_in_a_new_process(tmp_path_factory) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """``name -> (rollout in a new process from the saved spec and state_dict, rollout here)`` of every observer,
+    all in one new interpreter."""
+    folder = tmp_path_factory.mktemp("round_trip")
+    jobs, expected = {}, {}
+    for name in OBSERVER_FACTORIES:
+        observer = _fitted(name)
+        states, inputs, images = _inputs(observer, dtype=torch.float64)
+        jobs[name] = {"spec": observer.spec(), "state": observer.state_dict(), "states": states, "inputs": inputs,
+                      "images": images}
+        expected[name] = observer.rollout(states[:, 0], inputs, images)
+    torch.save(jobs, folder / "jobs.pt")
     script = textwrap.dedent(f"""
         import sys
         import torch
         sys.path.insert(0, "{Path(__file__).resolve().parents[2]}")
-        import tests.observer_for_tests  # registers the test observer's kind
-        import models  # registers the encoded observer's kind
+        import tests.observer_for_tests  # registers the test observers' kinds
+        import p2t.models  # registers the encoded observer's kind
         from p2t_torch.observers import Observer
-        observer = Observer.from_spec({observer.spec()!r}).double()
-        observer.load_state_dict(torch.load("{tmp_path}/observer.pt"))
-        data = torch.load("{tmp_path}/data.pt")
-        torch.save(observer.rollout(data["states"][:, 0], data["inputs"], data["images"]), "{tmp_path}/out.pt")
+        results = {{}}
+        for name, job in torch.load("{folder}/jobs.pt").items():
+            observer = Observer.from_spec(job["spec"]).double()
+            observer.load_state_dict(job["state"])
+            results[name] = observer.rollout(job["states"][:, 0], job["inputs"], job["images"])
+        torch.save(results, "{folder}/out.pt")
     """)
     subprocess.run([sys.executable, "-c", script], check=True)
-    expected = observer.rollout(states[:, 0], inputs, images)
-    assert torch.equal(torch.load(tmp_path / "out.pt"), expected)
+    rolled = torch.load(folder / "out.pt")
+    return {name: (rolled[name], expected[name]) for name in OBSERVER_FACTORIES}
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_state_dict_round_trip_in_a_new_process(name, rolled_out_in_a_new_process):
+    there, here = rolled_out_in_a_new_process[name]
+    assert torch.equal(there, here)
 
 
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
@@ -97,16 +112,26 @@ def test_fit_is_deterministic(name):
         assert torch.equal(value, second.state_dict()[key]), key
 
 
+@pytest.fixture(scope="module")
+def exported_torques(tmp_path_factory) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """``name -> (torques of the exported policy without the package, torques here)`` of every observer's policy,
+    all in one new interpreter."""
+    folder = tmp_path_factory.mktemp("exported")
+    jobs, expected = {}, {}
+    for name in OBSERVER_FACTORIES:
+        observer = _fitted(name)
+        policy = OutputFeedbackPolicy(observer, torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64))
+        states, _, images = _inputs(observer, batch=6, horizon=8, dtype=torch.float64)
+        expected[name] = torch.stack([policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 8)])
+        jobs[name] = (policy.export(folder / f"{name}.pt"), states[:, 0], images)
+    exported = many_torques_without_the_package(jobs, folder)
+    return {name: (exported[name], expected[name]) for name in OBSERVER_FACTORIES}
+
+
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
-def test_exported_policy_gives_the_same_torques_without_the_package(name, tmp_path):
-    observer = _fitted(name)
-    gain = torch.tensor([[0.5, -1.0, 0.2, 0.3]], dtype=torch.float64)
-    policy = OutputFeedbackPolicy(observer, gain)
-    states, _, images = _inputs(observer, batch=6, horizon=8, dtype=torch.float64)
-    torques = [policy.reset(states[:, 0])] + [policy.step(images[:, k]) for k in range(1, 8)]
-    path = policy.export(tmp_path / "policy.pt")
-    exported = torques_without_the_package(path, states[:, 0], images, tmp_path)
-    torch.testing.assert_close(exported, torch.stack(torques), rtol=0, atol=1e-12)
+def test_exported_policy_gives_the_same_torques_without_the_package(name, exported_torques):
+    exported, here = exported_torques[name]
+    torch.testing.assert_close(exported, here, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
