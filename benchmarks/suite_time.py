@@ -45,7 +45,7 @@ def worktree(revision: str, folder: Path) -> str:
 
 def run_suite(folder: Path) -> tuple[float, str]:
     """Wall-clock seconds of the whole suite in ``folder`` and pytest's summary line."""
-    env = dict(os.environ, MUJOCO_GL="egl", PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, MUJOCO_GL="egl")
     env.pop("PYTHONPATH", None)
     started = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q"], cwd=folder, env=env,

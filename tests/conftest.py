@@ -41,3 +41,17 @@ def noisy_small_problem():
 def sketch_data():
     """Image-like data: (estimates (8, 40, 4), images (8, 40, 20 * 24))."""
     return image_like_demonstrations(num_trajectories=8, horizon=40, height=20, width=24, seed=0)
+
+
+# Files whose tests take longest (measured with --durations), scheduled first: pytest-xdist hands whole files to
+# its processes in collection order, and a long file started last leaves the other processes idle at the end.
+SLOW_FIRST = ("tests/test_readme.py", "tests/experiments/test_cli.py", "tests/experiments/test_compare.py",
+              "tests/envs/test_collect.py", "tests/train/test_training.py",
+              "tests/p2t_torch/control/test_trajectory.py", "tests/experiments/test_swingup.py",
+              "tests/envs/test_cartpole_model.py", "tests/test_layout.py", "tests/experiments/test_robustness.py",
+              "tests/train/test_preconditioning.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: index for index, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))  # stable: the rest in order
