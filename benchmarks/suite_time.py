@@ -48,7 +48,7 @@ def run_suite(folder: Path) -> tuple[float, str]:
     env = dict(os.environ, MUJOCO_GL="egl")
     env.pop("PYTHONPATH", None)
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q"], cwd=folder, env=env,
+    done = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-v"], cwd=folder, env=env,
                           capture_output=True, text=True)
     seconds = time.perf_counter() - started
     lines = [line for line in done.stdout.splitlines() if re.search(r"\d+ (passed|failed)", line)]
