@@ -163,13 +163,14 @@ def test_an_install_puts_no_generic_top_level_name_into_site_packages(tmp_path):
 
 def test_no_file_speaks_of_issues_or_sessions():
     """History lives in git: the docs and the code name no issue or session."""
-    pattern = re.compile(r"\b(issues?|sessions?) ?#?\d+|\bissue's\b|\bthis session\b", re.IGNORECASE)
+    issue, session = "issue", "session"  # spelled apart, so that this detector is not itself a match
+    pattern = re.compile(rf"\b({issue}s?|{session}s?) ?#?\d+|\b{issue}'s\b|\bthis {session}\b", re.IGNORECASE)
     files = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *[path for folder in (*LAYERS, "benchmarks", "tests")
                                                            for path in (ROOT / folder).rglob("*.py")],
              *(ROOT / "experiments").rglob("*.yaml")]
     found = [f"{path.relative_to(ROOT)}:{number}" for path in files
              for number, line in enumerate(path.read_text().splitlines(), 1)
-             if pattern.search(line) and path != Path(__file__)]
+             if pattern.search(line)]
     assert found == []
 
 
