@@ -74,9 +74,9 @@ def make_observer(name: str, obs_dim: int, config=None) -> Observer:
     return student_recipe(name).recipe(obs_dim, config or SwingUpConfig())[0]
 
 
-def fit_options(name: str, config) -> dict:
-    """The fit options student ``name`` takes from ``config`` beside the ridge on ``L``."""
-    return student_recipe(name).recipe(1, config)[1]
+def observer_and_fit_options(name: str, obs_dim: int, config) -> tuple[Observer, dict]:
+    """A fresh student observer of ``name`` and the fit options it takes from ``config`` beside the ridge."""
+    return student_recipe(name).recipe(obs_dim, config)
 
 
 @dataclass

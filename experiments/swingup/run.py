@@ -36,8 +36,8 @@ from p2t.experiments.swingup.config import (
     WITH_BALANCE,
     WITH_DAGGER,
     SwingUpConfig,
-    fit_options,
     make_observer,
+    observer_and_fit_options,
 )
 from p2t.experiments.swingup.dagger import fit_with_dagger
 from p2t.experiments.swingup.evaluation import evaluate, hanging_starts, tracking_policy
@@ -117,9 +117,10 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     states = torch.from_numpy(data.estimates)
     images = torch.from_numpy(data.observation_codes())
     inputs = torch.from_numpy(data.commanded)
-    observer = make_observer(name, images.shape[-1]).double()
+    observer, options = observer_and_fit_options(name, images.shape[-1], config)
+    observer = observer.double()
     started = time.perf_counter()
-    observer.fit(states, inputs, images, ridge=config.ridge, **fit_options(name, config))
+    observer.fit(states, inputs, images, ridge=config.ridge, **options)
     info = {"student": name, "size": size, "demonstrations": len(data), "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples}
