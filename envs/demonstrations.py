@@ -87,6 +87,20 @@ class Demonstrations:
         batch, horizon = self.images.shape[:2]
         return self.images.reshape(batch, horizon, -1)
 
+    def encoder_readings(self) -> np.ndarray:
+        """What the teacher's encoders read along the trajectories: quantised ``(x, θ)`` of the true states
+        with the recorded camera's ``encoder_counts``, shape ``(B, T, 2)`` (what a virtual sensor regresses).
+
+        Raises:
+            DatasetError: when the data do not record the camera they were taken with.
+        """
+        from p2t.envs.pixel_cartpole import PixelCartPoleConfig, encoder_readings
+
+        if "env" not in self.config:
+            raise DatasetError("encoder_readings: the demonstrations do not record the camera they were taken with")
+        env = PixelCartPoleConfig.from_dict(self.config["env"])
+        return encoder_readings(self.true_states, env.encoder_counts)
+
     def observations(self) -> np.ndarray:
         """Frames as floats in ``[0, 1]``, flattened row-major: ``(B, T, H * W)`` float32."""
         batch, horizon = self.images.shape[:2]

@@ -5,11 +5,12 @@ from p2t.models.encoded import EncodedObserver
 from p2t.models.encoders import (
     FlattenEncoder,
     ImageEncoder,
+    KeypointCNN,
     PreprocessEncoder,
     ResNet18Encoder,
     SmallCNN,
     encoder_from_spec,
 )
 
-__all__ = ["EncodedObserver", "FlattenEncoder", "ImageEncoder", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
-           "encoder_from_spec"]
+__all__ = ["EncodedObserver", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder",
+           "SmallCNN", "encoder_from_spec"]

@@ -9,6 +9,7 @@ reading its features can be built before any data is seen. ``C`` is the number o
   threshold, each rounded to 8 bits as :mod:`~p2t.envs.image_ops` (OpenCV) does, so the two agree on the same
   frame to within one grey level (blur, downsampling) and on the threshold's side of almost every pixel.
 - :class:`SmallCNN`: three strided convolutions and a linear layer.
+- :class:`KeypointCNN`: convolutions to heat maps and their spatial soft-argmax (keypoint positions).
 - :class:`ResNet18Encoder`: torchvision's ResNet-18 with a ``C``-channel first convolution and ``p'``
   outputs, randomly initialised (``weights=None``: nothing is downloaded).
 
@@ -264,6 +265,48 @@ class SmallCNN(ImageEncoder):
 
 
 @register_encoder
+class KeypointCNN(ImageEncoder):
+    """A spatial-softmax CNN (Levine et al. 2016's deep spatial autoencoder): two convolutions (5x5 stride 2,
+    3x3; ReLU), a 1x1 convolution to ``keypoints`` heat maps ``h_j``, and each map's expected image position
+
+        s_j = sum_{u,v} softmax(h_j / τ_j)_{u,v} (u, v),  u, v in [-1, 1] across the map,
+
+    so ``p' = 2 keypoints`` features that move continuously with what they track (a cart, a pole's tip), to
+    well below a pixel: the spatial detail that global pooling throws away. ``τ_j`` are learned.
+    ``downsample``: area-average the frame by this factor first (4x fewer operations at 2)."""
+
+    kind = "keypoints"
+
+    def __init__(self, *, height: int, width: int, frames: int = 1, keypoints: int = 16, channels: int = 16,
+                 downsample: int = 1):
+        super().__init__(height=height, width=width, frames=frames)
+        self.keypoints = check_int(keypoints, "keypoints", low=1)
+        self.channels = check_int(channels, "channels", low=1)
+        self.downsample = check_int(downsample, "downsample", low=1)
+        if min(self.height, self.width) < 6 * self.downsample:
+            raise OptionError(f"height, width: the CNN needs frames of at least 6x6 after downsampling by "
+                              f"{self.downsample}, found {self.height}x{self.width}")
+        c = self.channels
+        self.body = nn.Sequential(nn.AvgPool2d(self.downsample, ceil_mode=True), nn.Conv2d(self.frames, c, 5, stride=2,
+                                                                                          padding=2), nn.ReLU(),
+                                  nn.Conv2d(c, c, 3, padding=1), nn.ReLU(), nn.Conv2d(c, self.keypoints, 1))
+        self.log_temperature = nn.Parameter(torch.zeros(self.keypoints))
+        rows = (-(-self.height // self.downsample) + 1) // 2
+        columns = (-(-self.width // self.downsample) + 1) // 2
+        grid_v, grid_u = torch.meshgrid(torch.linspace(-1, 1, rows), torch.linspace(-1, 1, columns), indexing="ij")
+        self.register_buffer("grid", torch.stack([grid_u.flatten(), grid_v.flatten()], dim=1), persistent=False)
+        self.output_dim = 2 * self.keypoints
+
+    def spec(self) -> dict[str, Any]:
+        return {**super().spec(), "keypoints": self.keypoints, "channels": self.channels, "downsample": self.downsample}
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        maps = self.body(images).flatten(2)  # (B, K, h w)
+        weights = torch.softmax(maps * torch.exp(-self.log_temperature).unsqueeze(-1), dim=-1)
+        return (weights @ self.grid.to(weights)).flatten(1)  # (B, K, 2) -> (B, 2K), (u, v) per keypoint
+
+
+@register_encoder
 class ResNet18Encoder(ImageEncoder):
     """torchvision's ResNet-18, randomly initialised (``weights=None``), its first convolution taking ``C``
     channels and its last layer giving ``features``; adaptive pooling fits any frame of at least 32x32."""
@@ -296,5 +339,5 @@ def parameter_count(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-__all__ = ["FlattenEncoder", "ImageEncoder", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN", "encoder_from_spec",
-           "gaussian_kernel", "otsu_threshold", "parameter_count", "register_encoder"]
+__all__ = ["FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
+           "encoder_from_spec", "gaussian_kernel", "otsu_threshold", "parameter_count", "register_encoder"]

@@ -15,7 +15,7 @@ from p2t_torch.errors import (
     SolverError,
     UnstableError,
 )
-from p2t_torch.observers import FitReport, KoopmanObserver, LinearObserver, Observer
+from p2t_torch.observers import FitReport, KoopmanObserver, LinearObserver, Observer, SensorFilterObserver
 from p2t_torch.policy import OutputFeedbackPolicy, Policy, TrackingPolicy
 from p2t_torch.saving import SavedObserver
 
@@ -34,6 +34,7 @@ __all__ = [
     "Policy",
     "P2TError",
     "SavedObserver",
+    "SensorFilterObserver",
     "ShapeError",
     "SolverError",
     "TrackingPolicy",

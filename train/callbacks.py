@@ -1,4 +1,5 @@
-"""Training callbacks: keep the epoch a caller's closed-loop score likes best."""
+"""Training callbacks: keep the epoch a caller's closed-loop score likes best, or the step of the lowest held-out
+error (early stopping that keeps the best weights instead of stopping)."""
 
 from __future__ import annotations
 
@@ -76,4 +77,59 @@ class BestEpochOnValidation(pl.Callback):
         return model
 
 
-__all__ = ["EPOCH_TIES", "BestEpochOnValidation"]
+class BestStepOnHeldOut(pl.Callback):
+    """Every ``every_n_steps`` optimizer steps and after the last, ``error(model) -> dict`` with a key ``"error"``
+    (lower is better: a held-out per-state RMSE, say) is evaluated, recorded, and the weights of the lowest
+    are kept (ties keep the later step). :meth:`best_model` returns a copy of ``model`` holding them.
+
+    Attributes:
+        history: ``[(step, {"error": ..., ...}), ...]``, the training curve.
+        seconds: wall-clock spent in the checks, to subtract from the training time.
+    """
+
+    def __init__(self, model: nn.Module, error: Callable[[nn.Module], dict], every_n_steps: int):
+        self.model, self.error = model, error
+        self.every_n_steps = check_int(every_n_steps, "every_n_steps", low=1)
+        self.history: list[tuple[int, dict]] = []
+        self.best: tuple[int, float, dict] | None = None
+        self.seconds = 0.0
+
+    def check(self, step: int) -> None:
+        if self.history and self.history[-1][0] == step:
+            return
+        started = time.perf_counter()
+        was_training = self.model.training
+        self.model.eval()
+        with torch.no_grad():
+            found = dict(self.error(self.model))
+        self.model.train(was_training)
+        if "error" not in found:
+            raise OptionError(f"error: expected a mapping with an 'error' entry, found keys {sorted(found)}")
+        value = float(found["error"])
+        self.history.append((step, found))
+        if self.best is None or value <= self.best[1]:
+            self.best = (step, value, copy.deepcopy(self.model.state_dict()))
+        self.seconds += time.perf_counter() - started
+
+    def on_train_batch_end(self, trainer: pl.Trainer, module: pl.LightningModule, outputs, batch, index) -> None:
+        if trainer.global_step % self.every_n_steps == 0:
+            self.check(trainer.global_step)
+
+    def on_train_end(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+        self.check(trainer.global_step)
+
+    def best_step(self) -> tuple[int, float]:
+        """``(step, error)`` of the best check."""
+        if self.best is None:
+            raise OptionError("best_step: no check has run yet")
+        return self.best[0], self.best[1]
+
+    def best_model(self) -> nn.Module:
+        """A copy of ``model`` holding the weights of the best check."""
+        self.best_step()
+        model = copy.deepcopy(self.model)
+        model.load_state_dict(self.best[2])
+        return model
+
+
+__all__ = ["EPOCH_TIES", "BestEpochOnValidation", "BestStepOnHeldOut"]

@@ -27,6 +27,7 @@ class TrajectoryWindows(Dataset):
     Args:
         states: ``(B, T, n)`` float; inputs: ``(B, T-1, m)`` float, or ``None`` (folded observers);
         images: ``(B, T, p)`` (``uint8`` stays ``uint8``); window: ``k >= 1`` steps (``k <= T - 1``).
+        measurements: what the teacher's sensors read, ``(B, T, q)``, served as ``"measurements"``, or ``None``.
         frames: images per step: ``C > 1`` serves each step's stack of the last ``C`` frames, ``(C p)``, the
             oldest first and the trajectory's first frame repeated before it has ``C`` (as
             :func:`~p2t_torch.pixels.stack_frames` and the policy); gathered per batch, never stored.
@@ -35,14 +36,14 @@ class TrajectoryWindows(Dataset):
     """
 
     def __init__(self, states: torch.Tensor, inputs: torch.Tensor | None, images: torch.Tensor, window: int = 1,
-                 frames: int = 1, stride: int = 1):
+                 frames: int = 1, stride: int = 1, measurements: torch.Tensor | None = None):
         self.window = check_int(window, "window", low=1)
         self.frames = check_int(frames, "frames", low=1)
         self.stride = check_int(stride, "stride", low=1)
         batch, horizon = states.shape[:2]
         if self.window > horizon - 1:
             raise OptionError(f"window: {window} steps do not fit trajectories of {horizon} samples")
-        self.states, self.inputs, self.images = states, inputs, images
+        self.states, self.inputs, self.images, self.measurements = states, inputs, images, measurements
         self.starts_per_trajectory = (horizon - self.window - 1) // self.stride + 1
         self.trajectories = batch
 
@@ -65,6 +66,8 @@ class TrajectoryWindows(Dataset):
             start, start + self.window + 1))}
         if self.inputs is not None:
             item["inputs"] = self.inputs[trajectory, start:start + self.window]
+        if self.measurements is not None:
+            item["measurements"] = self.measurements[trajectory, steps]
         return item
 
     def _frames(self, rows, steps: torch.Tensor) -> torch.Tensor:
@@ -82,6 +85,8 @@ class TrajectoryWindows(Dataset):
         batch = {"states": self.states[rows, steps], "images": self._frames(rows, steps)}
         if self.inputs is not None:
             batch["inputs"] = self.inputs[rows, steps[:, :-1]]
+        if self.measurements is not None:
+            batch["measurements"] = self.measurements[rows, steps]
         return batch
 
 
@@ -145,11 +150,13 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         frames: images per step (``C > 1``: stacks of the last ``C``, for encoders of frame stacks).
         stride: steps between window starts (see :class:`TrajectoryWindows`).
         seed: the split's and the shuffling's seed.
+        measurements: serve the teacher's encoder readings (:meth:`Demonstrations.encoder_readings
+            <p2t.envs.demonstrations.Demonstrations.encoder_readings>`) as ``"measurements"``.
     """
 
     def __init__(self, path: str | None = None, *, trajectories: int | None = None, validation: int | float = 0.2,
                  window: int = 1, batch_size: int | None = 256, folded: bool = False, frames: int = 1, seed: int = 0,
-                 demonstrations: Demonstrations | None = None, stride: int = 1):
+                 demonstrations: Demonstrations | None = None, stride: int = 1, measurements: bool = False):
         super().__init__()
         if (path is None) == (demonstrations is None):
             raise OptionError("path: give the demonstrations file (path) or the demonstrations, not both or neither")
@@ -162,6 +169,7 @@ class DemonstrationsDataModule(pl.LightningDataModule):
         self.frames = check_int(frames, "frames", low=1)
         self.stride = check_int(stride, "stride", low=1)
         self.seed = check_int(seed, "seed", low=0)
+        self.measurements = bool(measurements)
         self._demonstrations = demonstrations
         self.train_set: TrajectoryWindows | None = None
         self.val_set: TrajectoryWindows | None = None
@@ -186,8 +194,9 @@ class DemonstrationsDataModule(pl.LightningDataModule):
     def _windows(self, demos: Demonstrations, indices: list[int]) -> TrajectoryWindows:
         part = demos.select(np.asarray(indices))
         inputs = None if self.folded else torch.from_numpy(part.commanded)
+        readings = torch.from_numpy(part.encoder_readings()) if self.measurements else None
         return TrajectoryWindows(torch.from_numpy(part.estimates), inputs, torch.from_numpy(part.observation_codes()),
-                                 self.window, self.frames, self.stride)
+                                 self.window, self.frames, self.stride, readings)
 
     @property
     def num_train_samples(self) -> int:

@@ -25,10 +25,11 @@ from typing import TYPE_CHECKING, Any
 import torch
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
+from p2t.envs.teachers import lqg_teacher
 from p2t.experiments.balance.pipeline import FORCE_LIMIT
 from p2t.experiments.students import StudentRegistry
 
-from p2t_torch import LinearObserver, OutputFeedbackPolicy
+from p2t_torch import LinearObserver, OutputFeedbackPolicy, SensorFilterObserver
 
 if TYPE_CHECKING:
     import pytorch_lightning as pl
@@ -137,12 +138,12 @@ def count_parameters(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def closed_form(context: StudentContext, observer) -> Trained:
-    """Fit ``observer`` in closed form (ridge on ``L``) on the context's data."""
+def closed_form(context: StudentContext, observer, **options) -> Trained:
+    """Fit ``observer`` in closed form (ridge on ``L``, and ``options``) on the context's data."""
     data = context.data
     states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
     started = time.perf_counter()
-    observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=context.config.ridge)
+    observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=context.config.ridge, **options)
     return Trained(OutputFeedbackPolicy(observer, context.gain, limit=FORCE_LIMIT), time.perf_counter() - started,
                    count_parameters(observer))
 
@@ -161,6 +162,21 @@ def pooled_linear(context: StudentContext, lr: float) -> Trained:
     encoder = PreprocessEncoder(height=height, width=width, downsample=context.config.pooling)
     return closed_form(context, EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
                                                                         input_dim=1)).double())
+
+
+def sensor_filter_head(context: StudentContext, obs_dim: int) -> SensorFilterObserver:
+    """A read-out of the encoders' ``(x, θ)`` feeding the teacher's own Kalman filter (its nominal model and
+    process covariance; the measurement covariance from held-out residuals)."""
+    kalman = lqg_teacher(dt=context.env.dt, substeps=context.env.substeps).filter
+    return SensorFilterObserver(A=kalman.A, B=kalman.B, C=kalman.C, process_cov=kalman.W, obs_dim=obs_dim).double()
+
+
+@COMPARE_STUDENTS.register("sensor-filter", closed_form=True)
+def sensor_filter(context: StudentContext, lr: float) -> Trained:
+    """Ridge from the frame to the encoders' ``(x, θ)``, through the teacher's Kalman filter and LQR."""
+    height, width = context.image_shape
+    readings = torch.from_numpy(context.data.encoder_readings())
+    return closed_form(context, sensor_filter_head(context, height * width), measurements=readings)
 
 
 @COMPARE_STUDENTS.register("cnn-linear")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 from p2t.envs.image_ops import GaussianBlur, OtsuThreshold, Pipeline, Resize
-from p2t.models import FlattenEncoder, PreprocessEncoder, ResNet18Encoder, SmallCNN, encoder_from_spec
+from p2t.models import FlattenEncoder, KeypointCNN, PreprocessEncoder, ResNet18Encoder, SmallCNN, encoder_from_spec
 from p2t.models.encoders import gaussian_kernel, otsu_threshold
 
 from p2t_torch.errors import OptionError, ShapeError
@@ -71,6 +71,7 @@ def test_a_frame_of_one_grey_level_thresholds_to_zero():
     (lambda: PreprocessEncoder(height=40, width=50, downsample=10), 20),
     (lambda: SmallCNN(height=40, width=50, frames=3, features=7), 7),
     (lambda: ResNet18Encoder(height=40, width=50, frames=2, features=5), 5),
+    (lambda: KeypointCNN(height=40, width=50, frames=2, keypoints=6, downsample=2), 12),
 ])
 def test_output_sizes_are_known_before_any_data_and_specs_rebuild(make, size):
     encoder = make()

@@ -9,7 +9,7 @@ import pytest
 import torch
 from p2t.models import EncodedObserver, FlattenEncoder, PreprocessEncoder
 
-from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, certify
+from p2t_torch import KoopmanObserver, LinearObserver, OutputFeedbackPolicy, SensorFilterObserver, certify
 from p2t_torch.errors import NotFittedError
 from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.observers import Observer
@@ -28,6 +28,12 @@ OBSERVER_FACTORIES = {
                                                LinearObserver(state_dim=4, obs_dim=30, input_dim=1)),
     "encoded-preprocess": lambda: EncodedObserver(PreprocessEncoder(height=5, width=6, blur_kernel=3),
                                                   LinearObserver(state_dim=4, obs_dim=30, input_dim=1)),
+    "sensor-filter": lambda: SensorFilterObserver(A=0.9 * torch.eye(4), B=torch.ones(4, 1), C=torch.eye(2, 4),
+                                                  process_cov=torch.eye(4), obs_dim=30),
+    "encoded-sensor-filter": lambda: EncodedObserver(
+        PreprocessEncoder(height=5, width=6, blur_kernel=3),
+        SensorFilterObserver(A=0.9 * torch.eye(4), B=torch.ones(4, 1), C=torch.eye(2, 4), process_cov=torch.eye(4),
+                             obs_dim=30)),
 }
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -61,10 +67,18 @@ def test_shapes_dtype_and_device(name, dtype, device):
 
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
 def test_runs_before_any_fit_from_documented_zeros(name):
+    """Zero parameters: a regressed observer outputs 0; a sensor-filter (read-out 0) runs its model's filter on
+    zero readings, ``x̂' = (I - M C)(A x̂ + B u)``."""
     observer = OBSERVER_FACTORIES[name]()
     states, inputs, images = _inputs(observer)
     rolled = observer.rollout(states[:, 0], inputs, images)
-    assert torch.equal(rolled[:, 1:], torch.zeros_like(rolled[:, 1:]))
+    inner = getattr(observer, "observer", observer)
+    if isinstance(inner, SensorFilterObserver):
+        blind = (torch.eye(4) - inner.filter_gain.float() @ inner.C.float())
+        expected = (rolled[:, :-1] @ inner.A.float().mT + inputs @ inner.B.float().mT) @ blind.mT
+        torch.testing.assert_close(rolled[:, 1:], expected)
+    else:
+        assert torch.equal(rolled[:, 1:], torch.zeros_like(rolled[:, 1:]))
 
 
 @pytest.fixture(scope="module")
