@@ -3,6 +3,7 @@ never envs or train)."""
 
 from p2t.models.encoded import EncodedObserver
 from p2t.models.encoders import (
+    ConvMapEncoder,
     FlattenEncoder,
     ImageEncoder,
     KeypointCNN,
@@ -12,5 +13,5 @@ from p2t.models.encoders import (
     encoder_from_spec,
 )
 
-__all__ = ["EncodedObserver", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder",
+__all__ = ["ConvMapEncoder", "EncodedObserver", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder",
            "SmallCNN", "encoder_from_spec"]

@@ -6,12 +6,14 @@
 - :class:`ClonedPolicy`: the last ``C`` frames → the torque, ``u_k = clip(W E(y_{k-C+1..k}) + b)``,
   behaviour cloning of the teacher (a policy with ``reset``/``step``, exportable).
 - :class:`DeepKoopman`: a CNN encoder of the last frames to a latent ``z``, latent dynamics
-  ``z' = A z + B u (+ Σ_i u_i C_i z)`` with ``||A||_2 <= radius < 1`` by construction (so ``ρ(A) < 1``), and a
-  linear decoder to the state ``x = D z``; :meth:`DeepKoopman.losses` gives state reconstruction,
-  multi-step state prediction and latent linearity on a window. In closed loop,
-  :class:`DeepKoopmanObserver` decodes each frame stack for the teacher's gain, and
-  :class:`LatentLQRPolicy` applies LQR designed in the learned latent model (``dlqr`` on ``A, B`` with
-  ``Q_z = D^T Q D``).
+  ``z' = A z + B u (+ Σ_i u_i C_i z)`` (``A`` free by default, or norm-bounded), and the state read from the
+  latent, ``x = D z`` (by default ``D = [I 0]``: the latent's first components are the state);
+  :meth:`DeepKoopman.losses` gives state reconstruction, multi-step state prediction and latent linearity on a
+  window. In closed loop, :class:`LatentFilterPolicy` runs a steady-state Kalman filter in the learned latent
+  model with the encoder as its measurement (:func:`latent_filter_gain`), so the learned dynamics are used,
+  and feeds back either the teacher's gain on the decoded state (``K D``) or LQR designed in the latent model
+  (:meth:`DeepKoopman.latent_lqr_gain`). :class:`DeepKoopmanObserver` (each frame stack decoded, no memory)
+  and :class:`LatentLQRPolicy` (latent LQR on each encoding, no filter) are the memoryless forms.
 
 Encoders are those of :mod:`~p2t.models.encoders` (random initialisation; nothing downloaded).
 """
@@ -25,7 +27,7 @@ import torch
 from p2t.models.encoders import ImageEncoder, encoder_from_spec
 from torch import nn
 
-from p2t_torch.control import dlqr
+from p2t_torch.control import dlqe, dlqr
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer, register_observer
 from p2t_torch.validation import check_int, check_number
@@ -163,16 +165,20 @@ class VirtualSensor(Observer):
 
 
 class DeepKoopman(nn.Module):
-    """``z = E(stack)``, ``z' = A z + B u (+ Σ_i u_i C_i z)``, ``x = D z``; ``A = radius W / max(||W||_2, radius)``.
+    """``z = E(stack)``, ``z' = A z + B u (+ Σ_i u_i C_i z)``, ``x = D z`` (Lusch et al. 2018, from pixels).
 
     Args:
         encoder: an :class:`~p2t.models.encoders.ImageEncoder` (its ``output_dim`` is the latent size ``r``).
         state_dim, input_dim: ``n``, ``m``; bilinear: learn the ``u_i C_i z`` terms.
-        radius: the bound on ``||A||_2`` (``< 1``: the latent dynamics are stable whatever the weights).
+        radius: ``None`` (the default): ``A`` is free, so the latent model can hold the plant's unstable upright
+            mode and the cart's integrator; a number ``r > 0``: ``||A||_2 <= r`` by construction
+            (``A = r W / max(||W||_2, r)``; ``r < 1`` makes the latent dynamics stable whatever the weights).
+        state_in_latent: the latent's first ``n`` components are the state (``D = [I 0]``, fixed; needs
+            ``r >= n``), as pykoop lifts the state first; ``False``: a learned linear decoder ``D``.
     """
 
     def __init__(self, encoder: ImageEncoder, *, state_dim: int = 4, input_dim: int = 1, bilinear: bool = False,
-                 radius: float = 0.999):
+                 radius: float | None = None, state_in_latent: bool = True):
         super().__init__()
         if not isinstance(encoder, ImageEncoder):
             raise OptionError(f"encoder: expected an ImageEncoder (models.encoders), found {type(encoder).__name__}")
@@ -180,17 +186,27 @@ class DeepKoopman(nn.Module):
         self.latent_dim = r = encoder.output_dim
         self.state_dim = check_int(state_dim, "state_dim", low=1)
         self.input_dim = check_int(input_dim, "input_dim", low=1)
-        self.radius = check_number(radius, "radius", low=0.0, strict=True)
-        if self.radius >= 1.0:
-            raise OptionError(f"radius: expected a bound in (0, 1) for stable latent dynamics, found {radius!r}")
-        self.raw_dynamics = nn.Parameter(0.9 * self.radius * torch.eye(r))
+        self.radius = None if radius is None else check_number(radius, "radius", low=0.0, strict=True)
+        if not isinstance(state_in_latent, bool):
+            raise OptionError(f"state_in_latent: expected True or False, found {state_in_latent!r}")
+        if state_in_latent and r < self.state_dim:
+            raise OptionError(f"state_in_latent: the latent ({r}) must hold the {self.state_dim} states; give the "
+                              "encoder at least as many outputs")
+        self.state_in_latent = state_in_latent
+        self.raw_dynamics = nn.Parameter(torch.eye(r) * (1.0 if self.radius is None else 0.9 * min(self.radius, 1.0)))
         self.B = nn.Parameter(torch.zeros(r, self.input_dim))
         self.C = nn.Parameter(torch.zeros(self.input_dim if bilinear else 0, r, r))
         self.decoder = nn.Linear(r, self.state_dim, bias=False)
+        if state_in_latent:
+            with torch.no_grad():
+                self.decoder.weight.copy_(torch.eye(self.state_dim, r))
+            self.decoder.weight.requires_grad_(False)
 
     @property
     def A(self) -> torch.Tensor:  # noqa: N802 - the control literature's name
-        """The latent dynamics ``radius · W / max(||W||_2, radius)``: ``||A||_2 <= radius``."""
+        """The latent dynamics: ``W`` itself, or ``radius · W / max(||W||_2, radius)`` (``||A||_2 <= radius``)."""
+        if self.radius is None:
+            return self.raw_dynamics
         norm = torch.linalg.matrix_norm(self.raw_dynamics, ord=2)
         return self.raw_dynamics * (self.radius / torch.clamp(norm, min=self.radius))
 
@@ -246,7 +262,7 @@ class DeepKoopmanObserver(Observer):
     def spec(self) -> dict[str, Any]:
         m = self.model
         return {"kind": self.kind, "encoder": m.encoder.spec(), "state_dim": m.state_dim, "input_dim": m.input_dim,
-                "bilinear": bool(m.C.shape[0]), "radius": m.radius}
+                "bilinear": bool(m.C.shape[0]), "radius": m.radius, "state_in_latent": m.state_in_latent}
 
     @classmethod
     def build(cls, **fields) -> DeepKoopmanObserver:
@@ -282,5 +298,95 @@ class LatentLQRPolicy(FrameStackPolicy):
         return (-latent @ self.K.t()).clamp(-self.limit, self.limit)
 
 
-__all__ = ["ClonedPolicy", "DeepKoopman", "DeepKoopmanObserver", "FrameStackPolicy", "LatentLQRPolicy",
-           "VirtualSensor", "cloning_pairs"]
+def latent_filter_gain(model: DeepKoopman, stacks: torch.Tensor, inputs: torch.Tensor, *, trust: float = 1.0,
+                       batch_size: int = 1024) -> torch.Tensor:
+    """The steady-state Kalman gain ``M (r, r)`` of the latent model with the encoder as its measurement,
+    ``z' = A z + B u + w``, ``E(y) = z + v``, from demonstrations:
+
+    ``W`` is the second moment of the one-step latent residuals ``E(y_{t+1}) - (A E(y_t) + B u_t (+ ...))`` over
+    ``stacks (B, T, C H W)`` (intensities or ``uint8``) and ``inputs (B, T-1, m)``; ``V = trust · W`` (a larger
+    ``trust`` leans on the model's prediction, a smaller one on the encoder). Returns the filter-form gain of
+    ``dlqe(A, I, W, V)``, in float64.
+    """
+    trust = check_number(trust, "trust", low=0.0, strict=True)
+    batch, horizon, _ = stacks.shape
+    like = model.decoder.weight
+    with torch.no_grad():
+        flat = stacks.reshape(batch * horizon, -1)
+        chunks = [model.encode((flat[i:i + batch_size].to(like.dtype) / 255.0) if flat.dtype == torch.uint8
+                               else flat[i:i + batch_size].to(like.dtype)) for i in range(0, flat.shape[0], batch_size)]
+        latents = torch.cat(chunks).reshape(batch, horizon, -1).to(torch.float64)
+        a, b, c = (t.detach().to(torch.float64) for t in (model.A, model.B, model.C))
+        z, u = latents[:, :-1].reshape(-1, model.latent_dim), inputs.reshape(-1, model.input_dim).to(torch.float64)
+        predicted = z @ a.mT + u @ b.mT
+        if c.shape[0]:
+            predicted = predicted + torch.einsum("bi,ijk,bk->bj", u, c, z)
+        residual = latents[:, 1:].reshape(-1, model.latent_dim) - predicted
+    eye = torch.eye(model.latent_dim, dtype=torch.float64)
+    process = residual.mT @ residual / residual.shape[0] + 1e-9 * eye
+    return dlqe(a, eye, process, trust * process).filter_gain
+
+
+class LatentFilterPolicy(FrameStackPolicy):
+    """``u_k = clip(-K_z ẑ_k)`` with ``ẑ`` filtered in the learned latent model (the encoder as the measurement):
+
+        ẑ⁻ = A ẑ_{k-1} + B u_{k-1} (+ Σ_i u_i C_i ẑ_{k-1}),    ẑ_k = ẑ⁻ + M (E(stack_k) - ẑ⁻),
+
+    starting from ``ẑ = E(stack)`` at the first frame. ``reset(x̂_0)`` returns ``-K_z [x̂_0; 0]`` (with the state in
+    the latent; zero torques otherwise). The model's matrices are copied at construction.
+
+    Args:
+        model: a trained :class:`DeepKoopman`.
+        gain: ``K_z (m, r)``: the teacher's gain on the decoded state, ``K D``, or :meth:`DeepKoopman.latent_lqr_gain`.
+        filter_gain: ``M (r, r)`` (:func:`latent_filter_gain`).
+        limit: ``|u| <= limit``.
+    """
+
+    def __init__(self, model: DeepKoopman, gain: torch.Tensor, filter_gain: torch.Tensor, limit: float | None = None):
+        if not isinstance(model, DeepKoopman):
+            raise OptionError(f"model: expected a DeepKoopman, found {type(model).__name__}")
+        super().__init__(model.encoder, model.input_dim, limit)
+        like = model.decoder.weight
+        r = model.latent_dim
+        for name, value, shape in (("K", gain, (model.input_dim, r)), ("M", filter_gain, (r, r))):
+            value = torch.as_tensor(value)
+            if tuple(value.shape) != shape:
+                raise OptionError(f"{'gain' if name == 'K' else 'filter_gain'}: expected shape {shape}, "
+                                  f"found {tuple(value.shape)}")
+            self.register_buffer(name, value.detach().to(like).clone())
+        self.register_buffer("A", model.A.detach().to(like).clone())
+        self.register_buffer("B", model.B.detach().to(like).clone())
+        self.register_buffer("C", model.C.detach().to(like).clone())
+        self.state_dim, self.latent_dim = model.state_dim, r
+        self.state_in_latent = model.state_in_latent
+        self.register_buffer("latent", like.new_zeros(0, r), persistent=False)
+        self.register_buffer("last_u", like.new_zeros(0, model.input_dim), persistent=False)
+
+    @torch.jit.export
+    def reset(self, initial_estimate: torch.Tensor) -> torch.Tensor:
+        self.stack = self.stack.new_zeros(0, self.encoder.input_dim)
+        self.latent = self.latent.new_zeros(0, self.latent_dim)
+        batch = initial_estimate.shape[0]
+        start = initial_estimate.new_zeros(batch, self.latent_dim).to(self.K.dtype)
+        if self.state_in_latent:
+            start[:, :self.state_dim] = initial_estimate.to(self.K.dtype)
+        self.last_u = (-start @ self.K.t()).clamp(-self.limit, self.limit)
+        return self.last_u.to(initial_estimate.dtype)
+
+    @torch.jit.export
+    def step(self, image: torch.Tensor) -> torch.Tensor:
+        measured = self.features(self.push(image, self.K))
+        if self.latent.shape[0] != measured.shape[0]:
+            self.latent = measured
+        else:
+            z, u = self.latent, self.last_u
+            predicted = z @ self.A.t() + u @ self.B.t()
+            if self.C.shape[0] > 0:
+                predicted = predicted + torch.einsum("bi,ijk,bk->bj", u, self.C, z)
+            self.latent = predicted + (measured - predicted) @ self.M.t()
+        self.last_u = (-self.latent @ self.K.t()).clamp(-self.limit, self.limit)
+        return self.last_u
+
+
+__all__ = ["ClonedPolicy", "DeepKoopman", "DeepKoopmanObserver", "FrameStackPolicy", "LatentFilterPolicy",
+           "LatentLQRPolicy", "VirtualSensor", "cloning_pairs", "latent_filter_gain"]

@@ -9,6 +9,7 @@ reading its features can be built before any data is seen. ``C`` is the number o
   threshold, each rounded to 8 bits as :mod:`~p2t.envs.image_ops` (OpenCV) does, so the two agree on the same
   frame to within one grey level (blur, downsampling) and on the threshold's side of almost every pixel.
 - :class:`SmallCNN`: three strided convolutions and a linear layer.
+- :class:`ConvMapEncoder`: a learned strided convolution, its map flattened (starts as area averaging).
 - :class:`KeypointCNN`: convolutions to heat maps and their spatial soft-argmax (keypoint positions).
 - :class:`ResNet18Encoder`: torchvision's ResNet-18 with a ``C``-channel first convolution and ``p'``
   outputs, randomly initialised (``weights=None``: nothing is downloaded).
@@ -265,6 +266,47 @@ class SmallCNN(ImageEncoder):
 
 
 @register_encoder
+class ConvMapEncoder(ImageEncoder):
+    """A learned strided convolution whose flattened map keeps where things are: ``channels`` maps of
+    ``ceil(H / stride) x ceil(W / stride)`` cells, each a ``kernel x kernel`` window (centred on its cell,
+    zero-padded), so ``p' = channels · cells``. It starts as area averaging of each ``stride x stride`` cell
+    in its first channel (the frozen pooling encoder, :class:`PreprocessEncoder` without rounding) and small
+    random filters in the others, so training it through a closed-form head starts from that head's
+    frozen-encoder solution."""
+
+    kind = "conv-map"
+
+    def __init__(self, *, height: int, width: int, frames: int = 1, stride: int = 5, kernel: int | None = None,
+                 channels: int = 1):
+        super().__init__(height=height, width=width, frames=frames)
+        self.stride = check_int(stride, "stride", low=1)
+        self.kernel = check_int(stride if kernel is None else kernel, "kernel", low=self.stride)
+        self.channels = check_int(channels, "channels", low=1)
+        pad = self.kernel - self.stride
+        self.padding = (pad // 2, pad - pad // 2)
+        self.conv = nn.Conv2d(self.frames, self.channels, self.kernel, stride=self.stride)
+        with torch.no_grad():
+            nn.init.normal_(self.conv.weight, std=0.1 / self.kernel)
+            self.conv.bias.zero_()
+            start = self.padding[0]
+            self.conv.weight[0].zero_()
+            self.conv.weight[0, :, start:start + self.stride, start:start + self.stride] = 1.0 / (
+                self.stride * self.stride * self.frames)
+        self.cells = (-(-self.height // self.stride), -(-self.width // self.stride))
+        self.output_dim = self.channels * self.cells[0] * self.cells[1]
+
+    def spec(self) -> dict[str, Any]:
+        return {**super().spec(), "stride": self.stride, "kernel": self.kernel, "channels": self.channels}
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        rows = self.cells[0] * self.stride - images.shape[2]
+        columns = self.cells[1] * self.stride - images.shape[3]
+        low, high = self.padding
+        padded = F.pad(images, (low, high + columns, low, high + rows))
+        return self.conv(padded).flatten(1)
+
+
+@register_encoder
 class KeypointCNN(ImageEncoder):
     """A spatial-softmax CNN (Levine et al. 2016's deep spatial autoencoder): two convolutions (5x5 stride 2,
     3x3; ReLU), a 1x1 convolution to ``keypoints`` heat maps ``h_j``, and each map's expected image position
@@ -339,5 +381,5 @@ def parameter_count(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-__all__ = ["FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
+__all__ = ["ConvMapEncoder", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
            "encoder_from_spec", "gaussian_kernel", "otsu_threshold", "parameter_count", "register_encoder"]

@@ -12,9 +12,11 @@ from p2t.models.baselines import (
     ClonedPolicy,
     DeepKoopman,
     DeepKoopmanObserver,
+    LatentFilterPolicy,
     LatentLQRPolicy,
     VirtualSensor,
     cloning_pairs,
+    latent_filter_gain,
 )
 from p2t.train.baselines import CloningTraining, DeepKoopmanTraining
 from p2t.train.datamodule import TrajectoryWindows
@@ -98,6 +100,59 @@ def test_the_latent_lqr_of_a_known_linear_latent_model_is_dlqr(bilinear):
     torch.testing.assert_close(policy.step(image), (-image @ ours.T).clamp(-5, 5))
 
 
+def _known_latent_model():
+    """A latent of 3 read straight from the image (the identity encoder), the state its first 2."""
+    model = DeepKoopman(FlattenEncoder(height=1, width=3), state_dim=2, input_dim=1).double()
+    a = torch.tensor([[1.02, 0.1, 0.0], [0.0, 0.95, 0.2], [0.1, 0.0, 0.7]], dtype=torch.float64)  # unstable
+    with torch.no_grad():
+        model.raw_dynamics.copy_(a)
+        model.B.copy_(torch.tensor([[0.0], [0.5], [1.0]], dtype=torch.float64))
+    return model, a
+
+
+def test_the_latent_dynamics_are_free_by_default_and_the_state_is_the_latents_head():
+    model, a = _known_latent_model()
+    torch.testing.assert_close(model.A, a)  # an unstable latent mode is representable
+    assert torch.equal(model.decoder.weight, torch.eye(2, 3, dtype=torch.float64))
+    assert not model.decoder.weight.requires_grad
+
+
+def test_the_latent_filter_gain_is_python_controls_dlqe_on_the_residuals():
+    model, a = _known_latent_model()
+    generator = torch.Generator().manual_seed(0)
+    latents = torch.randn(4, 10, 3, generator=generator, dtype=torch.float64)
+    inputs = torch.randn(4, 9, 1, generator=generator, dtype=torch.float64)
+    gain = latent_filter_gain(model, latents, inputs, trust=2.0)
+    residual = (latents[:, 1:] - latents[:, :-1] @ a.T - inputs @ model.B.detach().T).reshape(-1, 3).numpy()
+    w = residual.T @ residual / len(residual) + 1e-9 * np.eye(3)
+    predictor, _, _ = control.dlqe(a.numpy(), np.eye(3), np.eye(3), w, 2.0 * w)
+    np.testing.assert_allclose((a @ gain).numpy(), predictor, rtol=1e-7, atol=1e-10)
+
+
+def test_the_latent_filter_policy_runs_the_filter_equations_and_exports(tmp_path):
+    model, a = _known_latent_model()
+    b = model.B.detach()
+    k = torch.tensor([[1.0, 2.0, 0.5]], dtype=torch.float64)
+    m = 0.5 * torch.eye(3, dtype=torch.float64)
+    policy = LatentFilterPolicy(model, k, m, limit=3.0)
+    x0 = torch.tensor([[0.1, -0.2], [0.0, 0.3]], dtype=torch.float64)
+    u0 = policy.reset(x0)
+    torch.testing.assert_close(u0, (-x0 @ k[:, :2].T).clamp(-3, 3))
+    first = torch.tensor([[0.2, -0.1, 0.4], [0.0, 0.3, 0.1]], dtype=torch.float64)
+    u1 = policy.step(first)  # the first frame: the latent is its encoding
+    torch.testing.assert_close(u1, (-first @ k.T).clamp(-3, 3))
+    second = torch.tensor([[0.3, 0.0, 0.2], [0.1, 0.1, 0.1]], dtype=torch.float64)
+    predicted = first @ a.T + u1 @ b.T
+    expected = predicted + (second - predicted) @ m.T
+    torch.testing.assert_close(policy.step(second), (-expected @ k.T).clamp(-3, 3))
+    scripted = torch.jit.script(policy)
+    scripted.reset(x0)
+    scripted.step(first)
+    torch.testing.assert_close(scripted.step(second), (-expected @ k.T).clamp(-3, 3))
+    with pytest.raises(OptionError, match=r"filter_gain: expected shape \(3, 3\)"):
+        LatentFilterPolicy(model, k, torch.eye(2))
+
+
 def test_the_stability_parametrisation_keeps_the_spectral_radius_below_one():
     model = DeepKoopman(SmallCNN(height=8, width=8, features=5), radius=0.95)
     for scale in (0.1, 3.0, 100.0):
@@ -141,8 +196,10 @@ def test_a_deep_koopman_model_trains_in_lightning_and_reads_as_an_observer():
 
 def test_bad_baseline_settings_are_named():
     encoder = SmallCNN(height=8, width=8, features=5)
-    with pytest.raises(OptionError, match=r"radius: expected a bound in \(0, 1\)"):
-        DeepKoopman(encoder, radius=1.0)
+    with pytest.raises(OptionError, match="radius: expected a finite number > 0"):
+        DeepKoopman(encoder, radius=0.0)
+    with pytest.raises(OptionError, match=r"state_in_latent: the latent \(3\) must hold the 4 states"):
+        DeepKoopman(SmallCNN(height=8, width=8, features=3))
     with pytest.raises(OptionError, match="encoder: expected an ImageEncoder"):
         VirtualSensor(torch.nn.Identity())
     with pytest.raises(OptionError, match=r"gain: expected K_z of shape \(1, 5\)"):
@@ -160,7 +217,7 @@ def test_the_pixel_policies_script_and_close_the_loop_in_the_harness():
     from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
     cloned = ClonedPolicy(SmallCNN(height=12, width=16, frames=2, features=4), limit=10.0).double()
-    model = DeepKoopman(SmallCNN(height=12, width=16, frames=2, features=4)).double()
+    model = DeepKoopman(SmallCNN(height=12, width=16, frames=2, features=4), radius=0.999).double()  # B = 0: stable A
     latent = LatentLQRPolicy(model, model.latent_lqr_gain(torch.eye(4), torch.eye(1)), limit=10.0)
     images = torch.randint(0, 256, (3, 4, 192), dtype=torch.uint8)
     for policy in (cloned, latent):
