@@ -66,9 +66,13 @@ def part_identity(initial_state: np.ndarray, seed: int, horizon: int, config: Pi
 
 def _work(job: tuple) -> Path:
     index, initial_state, seed, horizon, config, teacher, part = job
-    torch.set_num_threads(1)
-    with PixelCartPole(config, seed=seed) as env:  # closed here: an interrupt never lands in a finaliser
-        demo = rollout(env, teacher.build(config, seed), initial_state, horizon)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one per worker process; restored when run in the caller's process
+    try:
+        with PixelCartPole(config, seed=seed) as env:  # closed here: an interrupt never lands in a finaliser
+            demo = rollout(env, teacher.build(config, seed), initial_state, horizon)
+    finally:
+        torch.set_num_threads(threads)
     demo.seeds[:] = seed
     demo.config = {"part": part_identity(initial_state, seed, horizon, config, teacher)}
     return demo.save(part)

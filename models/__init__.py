@@ -13,5 +13,5 @@ from p2t.models.encoders import (
     encoder_from_spec,
 )
 
-__all__ = ["ConvMapEncoder", "EncodedObserver", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder",
-           "SmallCNN", "encoder_from_spec"]
+__all__ = ["ConvMapEncoder", "EncodedObserver", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder",
+           "ResNet18Encoder", "SmallCNN", "encoder_from_spec"]

@@ -381,5 +381,5 @@ def parameter_count(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-__all__ = ["ConvMapEncoder", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder", "SmallCNN",
-           "encoder_from_spec", "gaussian_kernel", "otsu_threshold", "parameter_count", "register_encoder"]
+__all__ = ["ConvMapEncoder", "FlattenEncoder", "ImageEncoder", "KeypointCNN", "PreprocessEncoder", "ResNet18Encoder",
+           "SmallCNN", "encoder_from_spec", "gaussian_kernel", "otsu_threshold", "parameter_count", "register_encoder"]

@@ -53,7 +53,9 @@ class ClosedFormHeadTraining(pl.LightningModule):
         images, states = batch["images"], batch["states"]
         windows, steps = images.shape[:2]
         encoder = self.observer.encoder
-        features = encoder(images.reshape(windows * steps, -1)).reshape(windows, steps, -1).to(torch.float64)
+        later = encoder(images[:, 1:].reshape(windows * (steps - 1), -1)).reshape(windows, steps - 1, -1)
+        # the regression reads y_2..y_T only: the first frame of each window is not encoded
+        features = torch.cat([later.new_zeros(windows, 1, later.shape[-1]), later], dim=1).to(torch.float64)
         options = dict(self.head_options)
         if "measurements" in batch:
             options["measurements"] = batch["measurements"].to(torch.float64)

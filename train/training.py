@@ -24,6 +24,7 @@ import time
 
 import pytorch_lightning as pl
 import torch
+from p2t.train.optimisation import adamw_cosine
 from p2t.train.preconditioning import (
     PreconditionedGradientDescent,
     SketchedPreconditioner,
@@ -37,7 +38,7 @@ from p2t_torch.observers import Observer
 from p2t_torch.pixels import as_intensities
 from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
 
-OPTIMIZERS = ("sgd", "adam", "lbfgs", "gauss-newton")
+OPTIMIZERS = ("sgd", "adam", "adamw", "lbfgs", "gauss-newton")
 
 
 class ObserverTraining(pl.LightningModule):
@@ -49,8 +50,10 @@ class ObserverTraining(pl.LightningModule):
         max_norm: radius of ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (``None``: unconstrained);
             gain: the teacher's ``K (m, n)``; weight: ``P (n, n)`` or ``None`` for ``I``.
         rollout: the multi-step loss over each window (else one step per transition, teacher forced).
-        optimizer: ``"sgd"`` (with ``momentum``), ``"adam"``, ``"lbfgs"`` (smooth objectives only, best with
-            full batches: 20 iterations with a strong-Wolfe line search per step, ``lr = 1``), or
+        optimizer: ``"sgd"`` (with ``momentum``), ``"adam"``, ``"adamw"`` (decoupled ``weight_decay`` and a cosine
+            decay of the rate over ``max_steps``: :func:`~p2t.train.optimisation.adamw_cosine`), ``"lbfgs"``
+            (smooth objectives only, best with full batches: 20 iterations with a strong-Wolfe line search per step,
+            ``lr = 1``), or
             ``"gauss-newton"``: gradient descent on the observer's linear head preconditioned by a sketch of the
             Gauss-Newton matrix (``lr = 1`` the Gauss-Newton step, with ``momentum``; smooth objectives, the
             head's parameters only; with ``max_norm`` the Euclidean projection after its step lands near, not
@@ -64,7 +67,8 @@ class ObserverTraining(pl.LightningModule):
                  gain: torch.Tensor | list[list[float]] | str | None = None,
                  weight: torch.Tensor | list[list[float]] | None = None, rollout: bool = False,
                  optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
-                 num_samples: int | None = None, rank: int = 512, damping: float = 0.0):
+                 num_samples: int | None = None, rank: int = 512, damping: float = 0.0, weight_decay: float = 0.0,
+                 max_steps: int | None = None):
         super().__init__()
         if not isinstance(observer, Observer):
             raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
@@ -111,6 +115,10 @@ class ObserverTraining(pl.LightningModule):
         self.lr = check_number(lr, "lr", low=0.0, strict=True)
         self.momentum = check_number(momentum, "momentum", low=0.0)
         self.lr_decay = check_number(lr_decay, "lr_decay", low=0.0, strict=True)
+        self.weight_decay = check_nonnegative(weight_decay, "weight_decay")
+        self.max_steps = None if max_steps is None else check_int(max_steps, "max_steps", low=1)
+        if self.optimizer_name == "adamw" and self.max_steps is None:
+            raise OptionError("max_steps: 'adamw' decays its rate over a budget of optimizer steps; give max_steps")
         if self.lr_decay > 1.0:
             raise OptionError(f"lr_decay: expected a factor in (0, 1], found {lr_decay!r}")
         self.num_samples = None if num_samples is None else check_int(num_samples, "num_samples", low=1)
@@ -208,6 +216,8 @@ class ObserverTraining(pl.LightningModule):
             optimizer = torch.optim.LBFGS(self.parameters(), lr=self.lr, max_iter=20, history_size=50,
                                           line_search_fn="strong_wolfe", tolerance_grad=1e-12,
                                           tolerance_change=1e-15)
+        elif self.optimizer_name == "adamw":
+            return adamw_cosine(self.parameters(), lr=self.lr, weight_decay=self.weight_decay, max_steps=self.max_steps)
         elif self.optimizer_name == "gauss-newton":
             optimizer = PreconditionedGradientDescent(head_blocks(self.observer), lr=self.lr, momentum=self.momentum)
         else:

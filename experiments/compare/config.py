@@ -3,38 +3,44 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal, get_args
+from typing import ClassVar
 
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.compare.students import COMPARE_STUDENTS
 from p2t.experiments.settings import Settings
 
 from p2t_torch.errors import OptionError
-from p2t_torch.validation import check_int
-
-EpochTies = Literal["later", "earlier"]  # p2t.train.callbacks.EPOCH_TIES, without importing Lightning
+from p2t_torch.validation import check_int, check_nonnegative
 
 
 @dataclass
 class CompareConfig(Settings):
     """Settings of a comparison (defaults: the ``paper`` preset).
 
+    Every learned (deep) row at a size trains for the same budget, ``steps`` optimizer steps of ``batch_size``
+    windows (AdamW, ``weight_decay``, cosine decay), on the demonstrations less the ``held_out`` fraction; every
+    ``check_every`` steps its teacher-forced state error on the held-out trajectories is recorded (the training
+    curve) and the weights of the lowest are kept (early stopping); the learning rate with the lowest held-out
+    error among ``lrs`` is chosen at the first seed and reused at the others. Closed-form rows fit every
+    demonstration (their held-out error is that of a fit without the held-out trajectories).
+
     Attributes:
         experiment: the sweep preset whose camera, demonstrations and starts are used (``paper``, ``main``, ``tiny``).
         sizes: numbers of demonstrations; students: which of the registered students
             (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`; default: every one).
-        epochs: gradient epochs of every learned student; lrs: the learning rates tried (chosen on validation).
+        seeds: each learned row is trained once per seed (its spread is reported); closed forms need one.
+        steps, batch_size, lrs, weight_decay, check_every, held_out: the training protocol above.
         pooling: the ``pooled-linear`` encoder's area-averaging factor (it must divide the frame's height and width).
-        frames: stacked frames for the CNN baselines; features: the CNN's output size; window: steps per window
-            of the deep Koopman losses; stride: steps between those windows' starts (``None``: ``window``, so
-            consecutive windows share one state and each frame is encoded about once an epoch; 1: every window).
-        test, validation: closed-loop starts (the sweep's); ridge: on the linear observer's ``L``.
-        robustness: success under :data:`DISTURBANCES` at the largest size.
-        checkpoint_every: 0 keeps each learned student's last epoch; ``k > 0`` closes its loop on the validation
-            starts every ``k`` epochs (and after the last) and keeps its best epoch's weights
-            (:class:`~p2t.train.callbacks.BestEpochOnValidation`); that check's success is also what chooses the rate.
-        epoch_ties: which of two equally scored checks is kept, ``"later"`` (the longer-trained model) or
-            ``"earlier"`` (what the committed ``search`` run used).
+        frames: stacked frames for the CNN policy, virtual sensor and deep Koopman encoders; features: the small
+            CNN's output size (a deep Koopman latent); keypoints, downsample: the keypoint CNN's (its input's
+            area-averaging factor); window: steps per window of the deep Koopman losses; stride: steps between
+            those windows' starts (``None``: ``window``).
+        mirror: train the learned rows on the held-in demonstrations and their mirror images too (the cart-pole's
+            reflection symmetry, label-consistent), twice the frames.
+        test: closed-loop test starts (the sweep's); ridge: the closed forms' on ``L``; head_ridge: the ridge of
+            the heads solved per batch and refitted after training.
+        robustness: success under :data:`~p2t.experiments.compare.run.DISTURBANCES` at the largest size (first
+            seed).
     """
 
     PRESETS: ClassVar[str] = "compare"
@@ -43,45 +49,59 @@ class CompareConfig(Settings):
     experiment: str = "paper"
     sizes: list[int] = field(default_factory=lambda: [10, 20, 40, 80, 150])
     students: list[str] = field(default_factory=COMPARE_STUDENTS.names)
-    epochs: int = 15
-    lrs: list[float] = field(default_factory=lambda: [1e-3, 3e-3])
+    seeds: list[int] = field(default_factory=lambda: [0])
+    steps: int = 600
+    batch_size: int = 64
+    lrs: list[float] = field(default_factory=lambda: [3e-4, 1e-3, 3e-3, 1e-2, 3e-2])
+    weight_decay: float = 1e-4
+    check_every: int = 100
+    held_out: float = 0.2
     pooling: int = 5
     frames: int = 2
     features: int = 32
-    window: int = 8
+    keypoints: int = 16
+    downsample: int = 2
+    window: int = 4
     stride: int | None = None
+    mirror: bool = False
     test: int = 100
-    validation: int = 20
     ridge: float = 1e-2
+    head_ridge: float = 1e-4
     robustness: bool = True
-    checkpoint_every: int = 5
-    epoch_ties: EpochTies = "later"
-    seed: int = 0
 
     def __post_init__(self) -> None:
         COMPARE_STUDENTS.check(self.students)
-        if not self.sizes or any(not isinstance(s, int) or s < 1 for s in self.sizes):
-            raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
+        if not self.sizes or any(not isinstance(s, int) or s < 2 for s in self.sizes):
+            raise OptionError(f"sizes: expected whole numbers >= 2 of demonstrations (some are held out), "
+                              f"found {self.sizes!r}")
         if not self.lrs or any(not isinstance(lr, int | float) or lr <= 0 for lr in self.lrs):
             raise OptionError(f"lrs: expected positive learning rates, found {self.lrs!r}")
-        for name, low in (("epochs", 1), ("pooling", 1), ("frames", 1), ("features", 1), ("window", 1), ("test", 1),
-                          ("validation", 1)):
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or any(
+                isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise OptionError(f"seeds: expected distinct whole numbers >= 0, found {self.seeds!r}")
+        for name, low in (("steps", 1), ("batch_size", 2), ("check_every", 1), ("pooling", 1), ("frames", 1),
+                          ("features", 4), ("keypoints", 1), ("downsample", 1), ("window", 1), ("test", 1)):
             check_int(getattr(self, name), name, low=low)
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
-        check_int(self.checkpoint_every, "checkpoint_every", low=0)
-        if self.epoch_ties not in get_args(EpochTies):
-            raise OptionError(f"epoch_ties: expected one of {list(get_args(EpochTies))}, found {self.epoch_ties!r}")
+        check_nonnegative(self.weight_decay, "weight_decay")
+        if not isinstance(self.held_out, int | float) or not 0 < self.held_out < 1:
+            raise OptionError(f"held_out: expected a fraction in (0, 1), found {self.held_out!r}")
         height, width = self.experiment_config().env_config().observation_shape
         if height % self.pooling or width % self.pooling:
             raise OptionError(f"pooling: {self.pooling} must divide the {self.experiment!r} camera's "
                               f"{height}x{width} frames")
 
+    @property
+    def seed(self) -> int:
+        """The first seed: the demonstrations' and the starts' (the experiment's), and the rate search's."""
+        return self.seeds[0]
+
     def experiment_config(self) -> ExperimentConfig:
-        """The sweep's settings (camera, data, starts) with this comparison's sizes and counts."""
+        """The sweep's settings (camera, data, starts) with this comparison's sizes and test count."""
         base = ExperimentConfig.preset(self.experiment)
         base.sizes = sorted(set(base.sizes) | set(self.sizes))
-        base.test, base.validation, base.seed = self.test, self.validation, self.seed
+        base.test = self.test
         return base
 
 

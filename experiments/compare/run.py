@@ -22,7 +22,9 @@ import numpy as np
 import torch
 import yaml
 from p2t.envs.closed_loop import run_closed_loops
+from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
+from p2t.envs.teachers import lqg_teacher
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.balance.pipeline import (
     collect_training_data,
@@ -43,21 +45,37 @@ DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (Pi
 PIXEL_RL_FRAMES = 100_000
 
 
-def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float,
-                  cache: dict | None = None, score=None) -> Trained:
-    """Train student ``name`` (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`) on the first ``size``
-    demonstrations at learning rate ``lr``.
+def held_out_split(size: int, fraction: float) -> tuple[list[int], list[int]]:
+    """``(held-in, held-out)`` indices of ``size`` demonstrations: ``max(1, round(fraction size))`` held out, drawn
+    by a permutation seeded by ``size`` alone, so every student and seed at a size sees the same split."""
+    held = max(1, round(fraction * size))
+    if held >= size:
+        raise OptionError(f"held_out: holding out {held} of {size} demonstrations leaves none to learn from")
+    order = np.random.default_rng(1000 + size).permutation(size)
+    return sorted(order[held:].tolist()), sorted(order[:held].tolist())
 
-    ``cache`` is shared by the recipes of one run (each deep Koopman model's two controllers share a model).
-    ``score(policy) -> float`` (validation success) checks the epochs when ``config.checkpoint_every > 0``."""
+
+def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float, seed: int | None = None,
+                  cache: dict | None = None) -> Trained:
+    """Train student ``name`` (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`) on the first ``size``
+    demonstrations at learning rate ``lr`` and ``seed`` (default: the first of ``config.seeds``).
+
+    ``cache`` is shared by the recipes of one run (each deep Koopman model's two controllers share a model)."""
     student = COMPARE_STUDENTS[name]
-    torch.manual_seed(config.seed)
-    context = StudentContext(name=name, size=size, data=demos.select(range(size)), config=config, env=env,
-                             gain=teacher_gain(env), score=score, cache={} if cache is None else cache)
+    seed = config.seed if seed is None else seed
+    torch.manual_seed(seed)
+    data = demos.select(range(size))
+    inside, outside = held_out_split(size, config.held_out)
+    train = data.select(np.asarray(inside))
+    if config.mirror:
+        train = Demonstrations.concatenate([train, train.mirrored()])
+    context = StudentContext(name=name, size=size, seed=seed, data=data, train=train,
+                             held=data.select(np.asarray(outside)), config=config, env=env, gain=teacher_gain(env),
+                             cache={} if cache is None else cache)
     return student.recipe(context, lr)
 
 
-def closed_loops(policy, experiment: ExperimentConfig, purpose: str, env=None) -> dict:
+def closed_loops(policy, experiment: ExperimentConfig, purpose: str = "test", env=None) -> dict:
     env = env or experiment.env_config()
     count = experiment.test if purpose == "test" else experiment.validation
     starts, seeds = starts_and_seeds(experiment, purpose, count)
@@ -83,7 +101,7 @@ def latency(policy, pixels: int, batch: int, repeats: int) -> float:
 
 
 def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dict]:
-    """The rows an earlier run of the same ``config`` left in ``out/metrics.json``, by ``(size, student)``.
+    """The rows an earlier run of the same ``config`` left in ``out/metrics.json``, by ``(size, student, seed)``.
 
     Raises:
         OptionError: when ``out`` holds a comparison with other settings (the differing ones are named).
@@ -99,18 +117,21 @@ def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dic
     if differing:
         raise OptionError(f"resume: {out} holds a comparison with other settings ({', '.join(differing)}); "
                           "give another --out, or leave out --resume to start it again")
-    return {(row["size"], row["student"]): row for row in json.loads(metrics.read_text())["rows"]}
+    return {(row["size"], row["student"], row.get("seed", 0)): row for row in json.loads(metrics.read_text())["rows"]}
 
 
 def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
     """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``, after every row).
 
-    With ``resume``, the rows an interrupted run of the same settings left in ``out`` are kept and only the
-    others are trained (:func:`finished_rows`). A deep Koopman model whose other controller's row was kept is
-    trained again, from the same seed.
+    Rows are ``(size, student, seed)``: a closed form once per size, a learned student once per seed, its
+    learning rate searched at the first seed (the lowest held-out error) and reused at the others. With
+    ``resume``, the rows an interrupted run of the same settings left in ``out`` are kept and only the others
+    are trained (:func:`finished_rows`); a deep Koopman model whose other controller's row was kept is trained
+    again, from the same seed.
     """
     warnings.filterwarnings("ignore", module="pytorch_lightning")
-    logging.getLogger("pytorch_lightning").setLevel(logging.WARNING)
+    for name in ("pytorch_lightning", "pytorch_lightning.utilities.rank_zero", "lightning.pytorch"):
+        logging.getLogger(name).setLevel(logging.WARNING)
     out.mkdir(parents=True, exist_ok=True)
     kept = finished_rows(config, out) if resume else {}
     config.save(out / "compare.yaml")
@@ -124,42 +145,54 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
     else:
         demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
     pixels = env.observation_shape[0] * env.observation_shape[1]
-    score = lambda policy: closed_loops(policy, experiment, "validation")["success_rate"]  # noqa: E731
-    rows, cache = [], {}
-    jobs = [(size, name) for size in config.sizes for name in config.students]
-    for size, name in tqdm(jobs, desc="compare", unit="student", disable=not progress):
+    rows, cache, chosen = [], {}, {}
+    jobs = [(size, name, seed) for size in config.sizes for name in config.students
+            for seed in (config.seeds[:1] if COMPARE_STUDENTS[name].closed_form else config.seeds)]
+    for size, name, seed in tqdm(jobs, desc="compare", unit="row", disable=not progress):
         if size > len(demos):
             raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
-        if (size, name) in kept:
-            rows.append(kept[size, name])
+        if (size, name, seed) in kept:
+            rows.append(kept[size, name, seed])
+            chosen.setdefault((size, name), rows[-1]["lr"])
             metrics = _write(out, rows, len(jobs), config)
             continue
-        candidates = [None] if COMPARE_STUDENTS[name].closed_form else list(config.lrs)
-        best, best_validation, by_lr = None, -1.0, {}
+        closed = COMPARE_STUDENTS[name].closed_form
+        candidates = [None] if closed else [chosen[size, name]] if (size, name) in chosen else list(config.lrs)
+        best, by_lr, started = None, {}, time.perf_counter()
         for lr in candidates:
-            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, cache, score)
-            validation = trained.validation
-            if validation is None:
-                validation = (closed_loops(trained.policy, experiment, "validation")["success_rate"]
-                              if len(candidates) > 1 else 0.0)
-            if len(candidates) > 1 or trained.validation is not None:
-                by_lr[str(lr)] = validation
-            if validation > best_validation:  # ties keep the first rate
-                best, best_validation = trained, validation
-        test = closed_loops(best.policy, experiment, "test")
-        row = {"student": name, "size": size, "frames_of_data": size * int(demos.estimates.shape[1]),
-               "lr": best.lr, "validation_by_lr": by_lr, "epoch": best.epoch,
-               "validation_by_epoch": best.validation_by_epoch, "train_seconds": best.seconds,
-               "parameters": best.parameters,
+            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, seed, cache)
+            if not closed:
+                by_lr[str(lr)] = trained.error
+            if best is None or trained.error < best.error:  # ties keep the first rate
+                best = trained
+        chosen.setdefault((size, name), best.lr)
+        row = {"student": name, "size": size, "seed": seed, "frames_of_data": size * int(demos.estimates.shape[1]),
+               "closed_form": closed, "lr": best.lr, "error_by_lr": by_lr, "steps": None if closed else config.steps,
+               "batch_size": None if closed else config.batch_size, "step": best.step,
+               "held_out_error": best.error, "state_rmse": best.state_rmse, "command_rmse": best.command_rmse,
+               "curve": best.curve, "train_seconds": best.seconds, "search_seconds": time.perf_counter() - started,
+               "parameters": best.parameters, **best.facts,
                "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
-               "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3), "test": test}
-        if config.robustness and size == max(config.sizes):
+               "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3),
+               "device": device_name(), "test": closed_loops(best.policy, experiment)}
+        if config.robustness and size == max(config.sizes) and seed == config.seed:
             row["robustness"] = {label: closed_loops(best.policy, experiment, "test",
                                                      env.replace(image_ops=ops + tuple(env.image_ops)))
                                  for label, ops in DISTURBANCES}
         rows.append(row)
         metrics = _write(out, rows, len(jobs), config)
     return metrics
+
+
+def experiment_env(config: CompareConfig):
+    return config.experiment_config().env_config()
+
+
+def device_name() -> str:
+    """Where the learned rows train: the GPU's name, or the CPU's thread count."""
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name()
+    return f"cpu ({torch.get_num_threads()} threads)"
 
 
 def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dict:
@@ -180,9 +213,28 @@ def size_axis(axis, sizes: list[int]) -> None:
     axis.set_xticks(sizes, [str(size) for size in sizes])
 
 
+def _spread(values: list[float], scale: float = 100.0, digits: int = 0) -> str:
+    """``mean`` of one value, ``mean ± std (min-max)`` of several (population std)."""
+    values = [scale * v for v in values]
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return (f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f} "
+            f"({min(values):.{digits}f}–{max(values):.{digits}f})")
+
+
+def _rmse_cells(row: dict) -> str:
+    """Held-out teacher-forced RMSE: ``x`` mm, ``θ`` degrees, ``ẋ`` m/s, ``θ̇`` rad/s (or the command's, N)."""
+    if row.get("state_rmse"):
+        x, theta, rate, spin = row["state_rmse"]
+        return f"{1e3 * x:.2f} mm, {np.degrees(theta):.3f}°, {rate:.3f}, {spin:.3f}"
+    if row.get("command_rmse") is not None:
+        return f"command {row['command_rmse']:.3f} N"
+    return "–"
+
+
 def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Path:
-    """``out/report.md``: the tables and the plots (success against demonstrations, latency against success, and
-    bars of success under each disturbance when the rows were scored under them)."""
+    """``out/report.md``: a table per (size, student) over seeds, the held-out training curves, robustness, and
+    the plots (success against demonstrations, training curves, success under each disturbance)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -191,18 +243,28 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     rows = metrics["rows"]
     robust = [row for row in rows if "robustness" in row]
     labels = [label for label, _ in DISTURBANCES]
+    groups: dict[tuple[int, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["size"], row["student"]), []).append(row)
     (out / "plots").mkdir(parents=True, exist_ok=True)
     figure, axes = plt.subplots(1, 3 if robust else 2, figsize=(17 if robust else 11, 4))
     for name in dict.fromkeys(row["student"] for row in rows):
-        mine = [row for row in rows if row["student"] == name]
-        axes[0].plot([r["size"] for r in mine], [100 * r["test"]["success_rate"] for r in mine], "o-", label=name)
-        axes[1].scatter([r["latency_one_ms"] for r in mine], [100 * r["test"]["success_rate"] for r in mine],
-                        label=name)
-    axes[0].set(xlabel="demonstrations", ylabel="test success (%)", title="success against data")
+        mine = sorted((size, [r["test"]["success_rate"] for r in group]) for (size, student), group in groups.items()
+                      if student == name)
+        means = [100 * np.mean(rates) for _, rates in mine]
+        axes[0].plot([size for size, _ in mine], means, "o-", label=name)
+        curves = [r for r in rows if r["student"] == name and r["curve"] and r["seed"] == config.seed]
+        if curves:
+            last = max(curves, key=lambda r: r["size"])
+            steps, errors = zip(*last["curve"], strict=True)
+            axes[1].plot(steps, errors, "o-", label=f"{name} ({last['size']} demos, lr {last['lr']:g})")
+    axes[0].set(xlabel="demonstrations", ylabel="test success (%, mean over seeds)", title="success against data")
     size_axis(axes[0], [row["size"] for row in rows])
-    axes[1].set(xlabel="policy latency, one image (ms)", ylabel="test success (%)", xscale="log",
-                title="latency against success")
     axes[0].legend(fontsize=7)
+    axes[1].set(xlabel="optimizer step", ylabel="held-out error (sum of squared state RMSE)", yscale="log",
+                title="training curves of the chosen rate")
+    if axes[1].lines:
+        axes[1].legend(fontsize=6)
     if robust:  # grouped bars: one group per student, one bar per condition
         width = 0.8 / (1 + len(labels))
         for k, condition in enumerate(["clean", *labels]):
@@ -218,38 +280,52 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     figure.savefig(out / "plots" / "compare.png", dpi=120)
     plt.close(figure)
     test = metrics["test_starts"]
-    lines = [f"# Closed-form linear observer against deep baselines ({config.experiment} data)", "",
-             f"Every student learns from the same demonstrations; learning rates chosen on {config.validation} "
-             "validation starts" + (f" (and the epoch, checked every {config.checkpoint_every}; ties keep the "
-                                    f"{config.epoch_ties} epoch)"
-                                    if config.checkpoint_every else "") +
-             f"; success over the same {test} test starts, scored as the sweep. "
-             f"Pixel RL for reference (literature, not run): DrQ-v2 needs ~{metrics['pixel_rl_frames']:,} frames "
-             "of interaction to balance dm-control's cart-pole.", "",
-             "| student | demos | frames of data | success | error median | train (s) | parameters | "
-             "latency 1 image (ms) | latency 1,000 (ms) | lr | epoch |", "|---|---|---|---|---|---|---|---|---|---|"
-             "---|"]
-    for row in rows:
-        t = row["test"]
-        lines.append(f"| {row['student']} | {row['size']} | {row['frames_of_data']:,} | "
-                     f"{t['successes']}/{t['rollouts']} | {t['error_median']:.3f} | {row['train_seconds']:.1f} | "
-                     f"{row['parameters']:,} | "
-                     f"{row['latency_one_ms']:.3f} | {row['latency_batch_ms']:.2f} | {row['lr'] or '–'} | "
-                     f"{row.get('epoch') or '–'} |")
+    device = next((row.get("device") for row in rows if row.get("device")), "?")
+    lines = [f"# Closed-form observers against deep baselines ({config.experiment} data)", "",
+             f"Every student learns from the same demonstrations; {config.held_out:.0%} of them are held out. "
+             f"Learned rows: {config.steps} AdamW steps of {config.batch_size} windows (weight decay "
+             f"{config.weight_decay:g}, cosine decay), held-out state error checked every {config.check_every} "
+             f"steps and the best step kept, the rate chosen among {', '.join(f'{lr:g}' for lr in config.lrs)} by "
+             f"held-out error at seed {config.seed}, seeds {', '.join(map(str, config.seeds))}; device: {device}. "
+             f"Closed forms fit every demonstration (their held-out error: a fit without the held-out ones). "
+             f"Success over the same {test} test starts, scored as the sweep: one figure per seed, or mean ± std "
+             f"(range) over seeds. Pixel RL for reference (literature, not run): DrQ-v2 needs "
+             f"~{metrics['pixel_rl_frames']:,} frames of interaction to balance dm-control's cart-pole.", "",
+             "| student | demos | success (%) | seeds | held-out RMSE (x, θ, ẋ, θ̇) | error median | budget | lr | "
+             "kept step | train (s) | parameters | latency 1 image (ms) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (size, name), group in groups.items():
+        first = group[0]
+        budget = "closed form" if first["closed_form"] else f"{first['steps']} × {first['batch_size']}"
+        lr = "–" if first["lr"] is None else f"{first['lr']:g} of {len(first['error_by_lr']) or 1}"
+        lines.append(f"| {name} | {size} | {_spread([r['test']['success_rate'] for r in group])} | {len(group)} | "
+                     f"{_rmse_cells(first)} | {np.median([r['test']['error_median'] for r in group]):.3f} | "
+                     f"{budget} | {lr} | {first['step'] if first['step'] is not None else '–'} | "
+                     f"{np.mean([r['train_seconds'] for r in group]):.1f} | {first['parameters']:,} | "
+                     f"{first['latency_one_ms']:.3f} |")
+    koopman = [row for row in rows if "latent_eigenvalue_moduli" in row and row["seed"] == config.seed]
+    if koopman:
+        plant = torch.linalg.eigvals(lqg_teacher(dt=experiment_env(config).dt,
+                                                 substeps=experiment_env(config).substeps).filter.A).abs()
+        lines += ["", "Largest moduli of the deep Koopman models' latent eigenvalues, against the nominal plant "
+                  f"linearised at upright ({', '.join(f'{v:.4f}' for v in plant.sort(descending=True).values)} a "
+                  "step: one unstable mode and the cart's integrator):", ""]
+        lines += [f"- {row['student']} at {row['size']}: "
+                  + ", ".join(f"{v:.3f}" for v in row["latent_eigenvalue_moduli"]) for row in koopman]
     if robust:
-        lines += ["", f"Success under image disturbances at {robust[0]['size']} demonstrations:", "",
-                  "| student | clean | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+        lines += ["", f"Success under image disturbances at {robust[0]['size']} demonstrations (seed {config.seed}):",
+                  "", "| student | clean | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
         for row in robust:
             cells = [f"{row['robustness'][label]['successes']}/{row['robustness'][label]['rollouts']}"
                      for label in labels]
             lines.append(f"| {row['student']} | {row['test']['successes']}/{row['test']['rollouts']} | "
                          + " | ".join(cells) + " |")
-    lines += ["", "![success against data, latency against success" + (", robustness" if robust else "") +
+    lines += ["", "![success against data, training curves" + (", robustness" if robust else "") +
               "](plots/compare.png)", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
 
 
-__all__ = ["COMPARE_STUDENTS", "CompareConfig", "DISTURBANCES", "finished_rows", "run_compare", "size_axis",
-           "train_student", "write_compare_report"]
+__all__ = ["COMPARE_STUDENTS", "CompareConfig", "DISTURBANCES", "finished_rows", "held_out_split", "run_compare",
+           "size_axis", "train_student", "write_compare_report"]

@@ -1,18 +1,22 @@
 """The comparison's students, one registration each in :data:`COMPARE_STUDENTS`.
 
-The paper's ``linear`` observer (closed form); ``pooled-linear`` (a frozen preprocessing encoder,
-``pooling x pooling`` area averaging, and the closed form on its features); ``cnn-linear`` (a small CNN encoder +
-linear observer, end to end); ``virtual-sensor`` (the last frames → the state, the teacher's gain on it);
-``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (CNN encoder to a latent with
-stable linear dynamics and a linear decoder) with the teacher's gain on its decoded state, and
-``deep-koopman-lqr`` (LQR designed in its learned latent model); the same two with bilinear latent dynamics
-``z' = A z + B u + Σ_i u_i C_i z`` (``deep-koopman-bilinear``, ``-bilinear-lqr``: the LQR of its linearisation at
-``z = 0, u = 0``, which is ``(A, B)``).
+Closed forms (no learning rate): the paper's ``linear`` observer; ``pooled-linear`` (a frozen ``pooling x
+pooling`` area-averaging encoder and the closed form on its features); ``sensor-filter`` (ridge from the frame
+to what the teacher's encoders read, ``(x, θ)``, fed to the teacher's own Kalman filter and LQR: the teacher
+with its encoders replaced by a camera, :class:`~p2t_torch.SensorFilterObserver`).
 
-A recipe takes a :class:`StudentContext` (the data, the settings, the camera, the teacher's gain, the
-validation score) and a learning rate, and returns a :class:`Trained`. Lightning and the neural models are
-imported when a recipe runs, not with this module: the ``p2t`` command line reads the registry's names to
-parse its settings, and starts faster without them.
+Learned (AdamW, a budget of optimizer steps, held-out early stopping): ``keypoints-sensor-filter`` (a
+spatial-softmax CNN trained *through* the sensor-filter's closed-form read-out, which is refitted after
+training: the neural virtual sensor feeding the teacher's filter); ``keypoints-linear`` (the same encoder
+trained through the paper observer's closed-form head); ``cnn-linear`` (a small CNN and the linear observer,
+end to end); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (a CNN
+encoder to a latent that holds the state, free linear latent dynamics, multi-step prediction and linearity
+losses; in closed loop a Kalman filter in the latent model with the teacher's gain on its state) and
+``deep-koopman-lqr`` (the same filter, LQR designed in the learned latent model).
+
+A recipe takes a :class:`StudentContext` (the data, the settings, the camera, the teacher's gain) and a
+learning rate, and returns a :class:`Trained`. Lightning and the neural models are imported when a recipe runs,
+not with this module: the ``p2t`` command line reads the registry's names to parse its settings.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
@@ -30,32 +35,35 @@ from p2t.experiments.balance.pipeline import FORCE_LIMIT
 from p2t.experiments.students import StudentRegistry
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, SensorFilterObserver
+from p2t_torch.diagnostics import one_step_errors
+from p2t_torch.pixels import stack_frames
 
 if TYPE_CHECKING:
     import pytorch_lightning as pl
     from p2t.models import SmallCNN
-    from p2t.models.baselines import DeepKoopman, LatentLQRPolicy
-    from p2t.train.callbacks import BestEpochOnValidation
-    from p2t.train.datamodule import DemonstrationsDataModule
+    from p2t.train.callbacks import BestStepOnHeldOut
 
 COMPARE_STUDENTS = StudentRegistry("compare")
-DEEP_KOOPMAN = {"deep-koopman": (False, False), "deep-koopman-lqr": (False, True),  # name: (bilinear, latent LQR)
-                "deep-koopman-bilinear": (True, False), "deep-koopman-bilinear-lqr": (True, True)}
+DEEP_KOOPMAN = {"deep-koopman": False, "deep-koopman-lqr": True}  # name: the latent LQR (else the teacher's gain)
 LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
 
 
 @dataclass
 class Trained:
-    """A trained student: its closed-loop policy, training seconds and parameter count; with epoch checks, the
-    kept epoch, its validation success and every check's ``{epoch: success}``."""
+    """A trained student: its closed-loop policy, training seconds and parameter count; its held-out
+    teacher-forced state RMSE per state (``None`` for a policy without a state) or command RMSE; for a learned
+    row the kept step, its held-out error and the training curve ``[[step, error], ...]``."""
 
     policy: torch.nn.Module
     seconds: float
     parameters: int
     lr: float | None = None
-    epoch: int | None = None
-    validation: float | None = None
-    validation_by_epoch: dict = field(default_factory=dict)
+    state_rmse: list[float] | None = None
+    command_rmse: float | None = None
+    step: int | None = None
+    error: float | None = None
+    curve: list = field(default_factory=list)
+    facts: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -63,105 +71,115 @@ class StudentContext:
     """What a recipe builds a student from.
 
     Attributes:
-        name: the student's registered name; size: demonstrations; data: the first ``size`` of them.
+        name: the student's registered name; size: demonstrations; seed: the training seed.
+        data: the first ``size`` demonstrations; train, held: their held-in and held-out parts (``train``
+            with its mirror images when ``config.mirror``).
         config: the comparison's settings (:class:`~p2t.experiments.compare.config.CompareConfig`).
         env: the camera and plant; gain: the teacher's ``K (1, 4)``.
-        score: ``policy -> validation success``, or ``None`` (no epoch checks).
         cache: shared across the recipes of one run (a deep Koopman model serves two controllers).
     """
 
     name: str
     size: int
+    seed: int
     data: Demonstrations
+    train: Demonstrations
+    held: Demonstrations
     config: Any
     env: PixelCartPoleConfig
     gain: torch.Tensor
-    score: Callable[[Any], float] | None = None
     cache: dict = field(default_factory=dict)
 
     @property
     def image_shape(self) -> tuple[int, int]:
         return tuple(self.env.observation_shape)
 
-    def cnn(self, features: int | None = None) -> SmallCNN:
-        """The deep baselines' CNN on the last ``config.frames`` frames."""
+    def cnn(self, features: int | None = None, frames: int | None = None) -> SmallCNN:
+        """The deep baselines' small CNN on the last ``frames`` (default ``config.frames``) frames."""
         from p2t.models import SmallCNN
 
         height, width = self.image_shape
-        return SmallCNN(height=height, width=width, frames=self.config.frames,
+        return SmallCNN(height=height, width=width, frames=self.config.frames if frames is None else frames,
                         features=self.config.features if features is None else features)
 
-    def windows(self, window: int = 1, frames: int | None = None, stride: int = 1) -> DemonstrationsDataModule:
+    def keypoint_cnn(self):
+        from p2t.models import KeypointCNN
+
+        height, width = self.image_shape
+        return KeypointCNN(height=height, width=width, keypoints=self.config.keypoints,
+                           downsample=self.config.downsample)
+
+    def windows(self, window: int = 1, frames: int = 1, stride: int = 1, measurements: bool = False):
+        """The held-in demonstrations in batches of windows (a ``DemonstrationsDataModule``)."""
         from p2t.train.datamodule import DemonstrationsDataModule
 
-        return DemonstrationsDataModule(demonstrations=self.data, validation=0, window=window,
-                                        frames=self.config.frames if frames is None else frames, batch_size=128,
-                                        seed=self.config.seed, stride=stride)
+        return DemonstrationsDataModule(demonstrations=self.train, validation=0, window=window, frames=frames,
+                                        batch_size=self.config.batch_size, seed=self.seed, stride=stride,
+                                        measurements=measurements)
 
     def on_state(self, observer) -> OutputFeedbackPolicy:
         """The teacher's gain on the observer's estimate."""
         return OutputFeedbackPolicy(observer, self.gain.to(observer.parameter_like()), limit=FORCE_LIMIT)
 
-    def check_for(self, model: torch.nn.Module, controllers: dict) -> BestEpochOnValidation | None:
-        """The epoch check of ``model``'s ``controllers`` (``None`` without checks)."""
-        from p2t.train.callbacks import BestEpochOnValidation
+    def check(self, model: torch.nn.Module, error: Callable[[torch.nn.Module], dict]) -> BestStepOnHeldOut:
+        from p2t.train.callbacks import BestStepOnHeldOut
 
-        if self.config.checkpoint_every > 0 and self.score is not None:
-            return BestEpochOnValidation(model, controllers, self.score, self.config.checkpoint_every,
-                                         self.config.epoch_ties)
-        return None
+        return BestStepOnHeldOut(model, error, self.config.check_every)
 
-    def fit(self, module: pl.LightningModule, data: DemonstrationsDataModule,
-            check: BestEpochOnValidation | None = None) -> float:
-        """Train for ``config.epochs``; the seconds of training, without the epoch checks' closed loops."""
+    def fit(self, module: pl.LightningModule, data, check: BestStepOnHeldOut) -> float:
+        """Train for ``config.steps`` optimizer steps; the seconds of training, without the held-out checks."""
         import pytorch_lightning as pl
 
-        trainer = pl.Trainer(max_epochs=self.config.epochs, logger=False, enable_checkpointing=False,
+        trainer = pl.Trainer(max_steps=self.config.steps, max_epochs=-1, logger=False, enable_checkpointing=False,
                              enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                             limit_val_batches=0, callbacks=[check] if check is not None else [])
+                             limit_val_batches=0, callbacks=[check], accelerator="auto", devices=1)
         started = time.perf_counter()
         trainer.fit(module, data)
-        return time.perf_counter() - started - (check.seconds if check is not None else 0.0)
+        return time.perf_counter() - started - check.seconds
 
-    def trained(self, model: torch.nn.Module, build, seconds: float, lr: float,
-                check: BestEpochOnValidation | None) -> Trained:
-        """The student from ``build(model)``, at its best checked epoch when there is a ``check``."""
-        parameters = count_parameters(model)
-        if check is None:
-            return Trained(build(model), seconds, parameters, lr)
-        epoch, validation = check.best_epoch(self.name)
-        return Trained(build(check.best_model(self.name)), seconds, parameters, lr, epoch, validation,
-                       {str(e): v for e, v in check.history[self.name]})
+    def trained(self, model: torch.nn.Module, build, seconds: float, lr: float, check: BestStepOnHeldOut) -> Trained:
+        """The student ``build(best model)`` at the check's best step, with the check's curve and error."""
+        step, error = check.best_step()
+        best = check.best_model()
+        details = dict(check.history[[s for s, _ in check.history].index(step)][1])
+        return Trained(build(best), seconds, count_parameters(model), lr, details.get("rmse"),
+                       details.get("command_rmse"), step, error,
+                       [[s, float(d["error"])] for s, d in check.history])
 
 
 def count_parameters(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def closed_form(context: StudentContext, observer, **options) -> Trained:
-    """Fit ``observer`` in closed form (ridge on ``L``, and ``options``) on the context's data."""
-    data = context.data
-    states, inputs = torch.from_numpy(data.estimates), torch.from_numpy(data.commanded)
+def arrays(data: Demonstrations) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(estimates, commands, frames as uint8 codes)`` of ``data`` as tensors."""
+    return (torch.from_numpy(data.estimates), torch.from_numpy(data.commanded),
+            torch.from_numpy(data.observation_codes()))
+
+
+def state_errors(observer, data: Demonstrations) -> list[float]:
+    """Teacher-forced one-step RMSE per state on ``data`` (:func:`p2t_torch.diagnostics.one_step_errors`)."""
+    states, inputs, images = arrays(data)
+    return one_step_errors(observer, states, inputs, images).tolist()
+
+
+def closed_form(context: StudentContext, make, options: Callable[[Demonstrations], dict] = lambda data: {}) -> Trained:
+    """``make()`` fitted in closed form (ridge on ``L``, and ``options(data)``) on every demonstration; its
+    held-out error from a fit on the held-in part only."""
+    probe = make()
+    states, inputs, images = arrays(context.train)
+    probe.fit(states, inputs, images, ridge=context.config.ridge, **options(context.train))
+    rmse = state_errors(probe, context.held)
+    observer = make()
+    states, inputs, images = arrays(context.data)
     started = time.perf_counter()
-    observer.fit(states, inputs, torch.from_numpy(data.observation_codes()), ridge=context.config.ridge, **options)
+    observer.fit(states, inputs, images, ridge=context.config.ridge, **options(context.data))
     return Trained(OutputFeedbackPolicy(observer, context.gain, limit=FORCE_LIMIT), time.perf_counter() - started,
-                   count_parameters(observer))
+                   count_parameters(observer), state_rmse=rmse, error=float(np.square(rmse).sum()))
 
 
-@COMPARE_STUDENTS.register("linear", closed_form=True)
-def linear(context: StudentContext, lr: float) -> Trained:
-    height, width = context.image_shape
-    return closed_form(context, LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double())
-
-
-@COMPARE_STUDENTS.register("pooled-linear", closed_form=True)
-def pooled_linear(context: StudentContext, lr: float) -> Trained:
-    from p2t.models import EncodedObserver, PreprocessEncoder
-
-    height, width = context.image_shape
-    encoder = PreprocessEncoder(height=height, width=width, downsample=context.config.pooling)
-    return closed_form(context, EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim,
-                                                                        input_dim=1)).double())
+def readings(data: Demonstrations) -> dict:
+    return {"measurements": torch.from_numpy(data.encoder_readings())}
 
 
 def sensor_filter_head(context: StudentContext, obs_dim: int) -> SensorFilterObserver:
@@ -171,38 +189,89 @@ def sensor_filter_head(context: StudentContext, obs_dim: int) -> SensorFilterObs
     return SensorFilterObserver(A=kalman.A, B=kalman.B, C=kalman.C, process_cov=kalman.W, obs_dim=obs_dim).double()
 
 
+@COMPARE_STUDENTS.register("linear", closed_form=True)
+def linear(context: StudentContext, lr: float) -> Trained:
+    height, width = context.image_shape
+    return closed_form(context, lambda: LinearObserver(state_dim=4, obs_dim=height * width, input_dim=1).double())
+
+
+@COMPARE_STUDENTS.register("pooled-linear", closed_form=True)
+def pooled_linear(context: StudentContext, lr: float) -> Trained:
+    from p2t.models import EncodedObserver, PreprocessEncoder
+
+    height, width = context.image_shape
+
+    def make():
+        encoder = PreprocessEncoder(height=height, width=width, downsample=context.config.pooling)
+        return EncodedObserver(encoder, LinearObserver(state_dim=4, obs_dim=encoder.output_dim, input_dim=1)).double()
+
+    return closed_form(context, make)
+
+
 @COMPARE_STUDENTS.register("sensor-filter", closed_form=True)
 def sensor_filter(context: StudentContext, lr: float) -> Trained:
     """Ridge from the frame to the encoders' ``(x, θ)``, through the teacher's Kalman filter and LQR."""
     height, width = context.image_shape
-    readings = torch.from_numpy(context.data.encoder_readings())
-    return closed_form(context, sensor_filter_head(context, height * width), measurements=readings)
+    return closed_form(context, lambda: sensor_filter_head(context, height * width), readings)
+
+
+def through_closed_form_head(context: StudentContext, lr: float, head, measurements: bool) -> Trained:
+    """The keypoint CNN trained through ``head``'s closed-form solve on each batch; the head refitted on the
+    held-in part at every check (held-out error) and on every demonstration at the end."""
+    from p2t.models import EncodedObserver
+    from p2t.train.closed_form_head import ClosedFormHeadTraining
+
+    encoder = context.keypoint_cnn()
+    observer = EncodedObserver(encoder, head(encoder.output_dim).float())
+    config = context.config
+    options = readings if measurements else (lambda data: {})
+
+    def refit(model, data: Demonstrations):
+        states, inputs, images = arrays(data)
+        model.fit(states, inputs, images, ridge=config.head_ridge, **options(data))
+        return model
+
+    def error(model) -> dict:
+        rmse = state_errors(refit(model, context.train), context.held)
+        return {"error": float(np.square(rmse).sum()), "rmse": rmse}
+
+    module = ClosedFormHeadTraining(observer, ridge=config.head_ridge, lr=lr, weight_decay=config.weight_decay,
+                                    max_steps=config.steps)
+    check = context.check(observer, error)
+    seconds = context.fit(module, context.windows(measurements=measurements), check)
+    return context.trained(observer, lambda model: context.on_state(refit(model.double(), context.data)), seconds, lr,
+                           check)
+
+
+@COMPARE_STUDENTS.register("keypoints-sensor-filter")
+def keypoints_sensor_filter(context: StudentContext, lr: float) -> Trained:
+    return through_closed_form_head(context, lr, lambda features: sensor_filter_head(context, features), True)
+
+
+@COMPARE_STUDENTS.register("keypoints-linear")
+def keypoints_linear(context: StudentContext, lr: float) -> Trained:
+    return through_closed_form_head(context, lr, lambda features: LinearObserver(state_dim=4, obs_dim=features,
+                                                                                 input_dim=1), False)
 
 
 @COMPARE_STUDENTS.register("cnn-linear")
 def cnn_linear(context: StudentContext, lr: float) -> Trained:
     """The observer recursion on one frame's CNN features, trained end to end."""
-    from p2t.models import EncodedObserver, SmallCNN
+    from p2t.models import EncodedObserver
     from p2t.train.training import ObserverTraining
 
-    height, width = context.image_shape
-    observer = EncodedObserver(SmallCNN(height=height, width=width, features=context.config.features),
-                               LinearObserver(state_dim=4, obs_dim=context.config.features, input_dim=1))
-    check = context.check_for(observer, {context.name: context.on_state})
-    seconds = context.fit(ObserverTraining(observer, ridge=context.config.ridge, lr=lr), context.windows(frames=1),
-                          check)
-    return context.trained(observer, context.on_state, seconds, lr, check)
+    config = context.config
+    observer = EncodedObserver(context.cnn(frames=1), LinearObserver(state_dim=4, obs_dim=config.features,
+                                                                      input_dim=1))
 
+    def error(model) -> dict:
+        rmse = state_errors(model, context.held)
+        return {"error": float(np.square(rmse).sum()), "rmse": rmse}
 
-@COMPARE_STUDENTS.register("virtual-sensor")
-def virtual_sensor(context: StudentContext, lr: float) -> Trained:
-    """The last frames straight to the state (no pixel gain ``L``, so no ridge)."""
-    from p2t.models.baselines import VirtualSensor
-    from p2t.train.training import ObserverTraining
-
-    observer = VirtualSensor(context.cnn())
-    check = context.check_for(observer, {context.name: context.on_state})
-    seconds = context.fit(ObserverTraining(observer, ridge=0.0, lr=lr), context.windows(), check)
+    module = ObserverTraining(observer, ridge=config.ridge, optimizer="adamw", lr=lr, weight_decay=config.weight_decay,
+                              max_steps=config.steps)
+    check = context.check(observer, error)
+    seconds = context.fit(module, context.windows(), check)
     return context.trained(observer, context.on_state, seconds, lr, check)
 
 
@@ -211,44 +280,72 @@ def cloned_cnn(context: StudentContext, lr: float) -> Trained:
     from p2t.models.baselines import ClonedPolicy
     from p2t.train.baselines import CloningTraining
 
+    config = context.config
     policy = ClonedPolicy(context.cnn(), limit=FORCE_LIMIT)
-    check = context.check_for(policy, {context.name: lambda model: model})
-    seconds = context.fit(CloningTraining(policy, lr=lr), context.windows(window=1, frames=None), check)
+    held_stacks = stack_frames(torch.from_numpy(context.held.observation_codes()), config.frames)[:, :-1]
+    held_commands = torch.from_numpy(context.held.commanded)
+
+    def error(model) -> dict:
+        stacks = held_stacks.reshape(-1, held_stacks.shape[-1]).float() / 255.0
+        predicted = torch.cat([model.command(chunk) for chunk in stacks.split(1024)])
+        rms = float((predicted.double() - held_commands.reshape(-1, 1)).square().mean().sqrt())
+        return {"error": rms * rms, "command_rmse": rms}
+
+    module = CloningTraining(policy, lr=lr, weight_decay=config.weight_decay, max_steps=config.steps)
+    check = context.check(policy, error)
+    seconds = context.fit(module, context.windows(frames=config.frames), check)
     return context.trained(policy, lambda model: model, seconds, lr, check)
 
 
 def koopman_controller(name: str, context: StudentContext):
-    """``model -> policy`` for a deep Koopman student: the teacher's gain on the decoded state, or the latent LQR."""
-    from p2t.models.baselines import DeepKoopmanObserver, LatentLQRPolicy
+    """``model -> policy``: a Kalman filter in the learned latent model (gain from the held-in demonstrations'
+    one-step residuals) with the teacher's gain on the decoded state, or the latent model's LQR."""
+    from p2t.models.baselines import LatentFilterPolicy, latent_filter_gain
 
-    if not DEEP_KOOPMAN[name][1]:
-        return lambda model: context.on_state(DeepKoopmanObserver(model))
+    stacks = stack_frames(torch.from_numpy(context.train.observation_codes()), context.config.frames)
+    inputs = torch.from_numpy(context.train.commanded)
 
-    def latent_lqr(model: DeepKoopman) -> LatentLQRPolicy:
-        q, r = LQR_WEIGHTS
-        return LatentLQRPolicy(model, model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]])),
-                               limit=FORCE_LIMIT)
-    return latent_lqr
+    def build(model):
+        model = model.double()
+        if DEEP_KOOPMAN[name]:
+            q, r = LQR_WEIGHTS
+            gain = model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]]))
+        else:
+            gain = context.gain.to(torch.float64) @ model.decoder.weight.detach()
+        return LatentFilterPolicy(model, gain, latent_filter_gain(model, stacks, inputs), limit=FORCE_LIMIT)
+
+    return build
 
 
 def deep_koopman(context: StudentContext, lr: float) -> Trained:
-    """One trained deep Koopman model per ``(size, lr, bilinear)``, shared by its two controllers."""
+    """One deep Koopman model per (size, seed, rate), shared by its two controllers (trained once)."""
     from p2t.models.baselines import DeepKoopman
     from p2t.train.baselines import DeepKoopmanTraining
 
-    config, name = context.config, context.name
-    bilinear, _ = DEEP_KOOPMAN[name]
-    key = ("deep-koopman", context.size, lr, bilinear)
+    config = context.config
+    key = ("deep-koopman", context.size, context.seed, lr)
+    held_stacks = stack_frames(torch.from_numpy(context.held.observation_codes()), config.frames)
+    held_states = torch.from_numpy(context.held.estimates)
     if key not in context.cache:
-        model = DeepKoopman(context.cnn(), bilinear=bilinear)
+        model = DeepKoopman(context.cnn())
+
+        def error(model) -> dict:  # the decoded encoding against the teacher's estimate, per state
+            frames = held_stacks.reshape(-1, held_stacks.shape[-1]).float() / 255.0
+            decoded = torch.cat([model.decoder(model.encode(chunk)) for chunk in frames.split(1024)])
+            rmse = (decoded.double() - held_states.reshape(-1, 4)).square().mean(0).sqrt().tolist()
+            return {"error": float(np.square(rmse).sum()), "rmse": rmse}
+
         stride = config.window if config.stride is None else config.stride
-        check = context.check_for(model, {other: koopman_controller(other, context)
-                                          for other, (shared, _) in DEEP_KOOPMAN.items()
-                                          if shared == bilinear and (other in config.students or other == name)})
-        data = context.windows(window=config.window, stride=stride)
-        context.cache[key] = model, check, context.fit(DeepKoopmanTraining(model, lr=lr), data, check)
+        module = DeepKoopmanTraining(model, lr=lr, weight_decay=config.weight_decay, max_steps=config.steps)
+        check = context.check(model, error)
+        data = context.windows(window=config.window, frames=config.frames, stride=stride)
+        context.cache[key] = model, check, context.fit(module, data, check)
     model, check, seconds = context.cache[key]
-    return context.trained(model, koopman_controller(name, context), seconds, lr, check)
+    trained = context.trained(model, koopman_controller(context.name, context), seconds, lr, check)
+    best = check.best_model()
+    moduli = torch.linalg.eigvals(best.A.detach().double()).abs().sort(descending=True).values
+    trained.facts["latent_eigenvalue_moduli"] = moduli[:6].tolist()  # against the plant's upright mode
+    return trained
 
 
 for _name in DEEP_KOOPMAN:

@@ -1,15 +1,18 @@
-# CI: one size, one epoch, a few rollouts.
+# CI: one size, a few steps, two rates, a few rollouts.
 out: runs/compare-tiny
 experiment: tiny
 sizes:
-- 3
-epochs: 1
+- 5
+steps: 4
+batch_size: 16
 lrs:
 - 0.001
+- 0.003
+check_every: 2
 pooling: 4
 features: 8
+keypoints: 4
+downsample: 1
 window: 4
 test: 2
-validation: 2
 robustness: false
-checkpoint_every: 0
