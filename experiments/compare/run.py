@@ -261,7 +261,7 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     axes[0].set(xlabel="demonstrations", ylabel="test success (%, mean over seeds)", title="success against data")
     size_axis(axes[0], [row["size"] for row in rows])
     axes[0].legend(fontsize=7)
-    axes[1].set(xlabel="optimizer step", ylabel="held-out error (sum of squared state RMSE)", yscale="log",
+    axes[1].set(xlabel="optimizer step", ylabel="held-out error (Σ state MSE; cloning: command MSE)", yscale="log",
                 title="training curves of the chosen rate")
     if axes[1].lines:
         axes[1].legend(fontsize=6)
@@ -291,7 +291,8 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
              f"Success over the same {test} test starts, scored as the sweep: one figure per seed, or mean ± std "
              f"(range) over seeds. Pixel RL for reference (literature, not run): DrQ-v2 needs "
              f"~{metrics['pixel_rl_frames']:,} frames of interaction to balance dm-control's cart-pole.", "",
-             "| student | demos | success (%) | seeds | held-out RMSE (x, θ, ẋ, θ̇) | error median | budget | lr | "
+             "| student | demos | success (%) | seeds | held-out RMSE (x, θ, ẋ, θ̇), first seed | error median | "
+             "budget | lr | "
              "kept step | train (s) | parameters | latency 1 image (ms) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (size, name), group in groups.items():

@@ -4,22 +4,38 @@ sizes:
 - 40
 students:
 - linear
+- pooled-linear
+- sensor-filter
+- keypoints-sensor-filter
+- keypoints-linear
 - cnn-linear
-- virtual-sensor
 - cloned-cnn
 - deep-koopman
 - deep-koopman-lqr
-- deep-koopman-bilinear
-- deep-koopman-bilinear-lqr
-epochs: 5
+seeds:
+- 0
+- 1
+- 2
+steps: 250
+batch_size: 64
 lrs:
+- 0.0003
 - 0.001
+- 0.003
+- 0.01
+- 0.03
+weight_decay: 0.0001
+check_every: 50
+held_out: 0.2
+pooling: 5
 frames: 2
 features: 32
-window: 4
+keypoints: 16
+downsample: 2
+window: 2
 stride: null
+mirror: false
 test: 30
-validation: 10
 ridge: 0.01
-robustness: true
-seed: 0
+head_ridge: 0.0001
+robustness: false
