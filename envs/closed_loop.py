@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -166,8 +166,10 @@ def _evaluate_chunk(job: tuple) -> ClosedLoop:
 
 
 def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
-                     workers: int = 1, scorer: Callable[..., Score] = score, **options) -> ClosedLoop:
-    """:func:`run_closed_loop` split over ``workers`` processes (spawned; the policy is pickled to each).
+                     workers: int = 1, scorer: Callable[..., Score] = score, pool: Executor | None = None,
+                     **options) -> ClosedLoop:
+    """:func:`run_closed_loop` split over ``workers`` processes (spawned; the policy is pickled to each), or over
+    ``workers`` jobs of an existing ``pool`` of processes (which then pays no spawn).
 
     Each rollout depends only on its own start and seed, so the result does not depend on ``workers``.
     """
@@ -181,8 +183,11 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
     jobs = [(policy, initial_states[c], [seeds[i] for i in c], config,
              {**options, "scorer": scorer, "initial_estimate": np.asarray(estimate)[c] if per_start else estimate})
             for c in chunks]
-    with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+    if pool is not None:
         parts = list(pool.map(_evaluate_chunk, jobs))
+    else:
+        with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as spawned:
+            parts = list(spawned.map(_evaluate_chunk, jobs))
     horizon = parts[0].states.shape[1]
     join = lambda name: None if getattr(parts[0], name) is None else np.concatenate(  # noqa: E731
         [getattr(part, name) for part in parts])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import pytorch_lightning as pl
 import torch
@@ -77,10 +78,24 @@ class BestEpochOnValidation(pl.Callback):
         return model
 
 
+@dataclass
+class HeldOutOutcome:
+    """What a :class:`BestStepOnHeldOut` run leaves: the best check's ``step`` and ``error``, its ``details``
+    (the error function's mapping), the training curve ``history`` ``[(step, details), ...]`` and ``model`` holding
+    the best weights. Plain data: it pickles (unlike the callback, which holds its error function)."""
+
+    step: int
+    error: float
+    details: dict
+    history: list
+    model: nn.Module
+
+
 class BestStepOnHeldOut(pl.Callback):
     """Every ``every_n_steps`` optimizer steps and after the last, ``error(model) -> dict`` with a key ``"error"``
-    (lower is better: a held-out per-state RMSE, say) is evaluated, recorded, and the weights of the lowest
-    are kept (ties keep the later step). :meth:`best_model` returns a copy of ``model`` holding them.
+    (lower is better: a held-out per-state RMSE, say) is evaluated (on a CPU copy of a model trained elsewhere),
+    recorded, and the weights of the lowest are kept (ties keep the later step).
+    :meth:`best_model` returns a copy of ``model`` holding them.
 
     Attributes:
         history: ``[(step, {"error": ..., ...}), ...]``, the training curve.
@@ -100,8 +115,9 @@ class BestStepOnHeldOut(pl.Callback):
         started = time.perf_counter()
         was_training = self.model.training
         self.model.eval()
-        with torch.no_grad():
-            found = dict(self.error(self.model))
+        on_cpu = all(t.device.type == "cpu" for t in [*self.model.parameters(), *self.model.buffers()])
+        with torch.no_grad():  # the error functions hold their data on the CPU
+            found = dict(self.error(self.model if on_cpu else copy.deepcopy(self.model).cpu()))
         self.model.train(was_training)
         if "error" not in found:
             raise OptionError(f"error: expected a mapping with an 'error' entry, found keys {sorted(found)}")
@@ -131,5 +147,11 @@ class BestStepOnHeldOut(pl.Callback):
         model.load_state_dict(self.best[2])
         return model
 
+    def outcome(self) -> HeldOutOutcome:
+        """The best check, its curve and a copy of the model at it (:class:`HeldOutOutcome`)."""
+        step, error = self.best_step()
+        details = dict(self.history[[s for s, _ in self.history].index(step)][1])
+        return HeldOutOutcome(step, error, details, list(self.history), self.best_model())
 
-__all__ = ["EPOCH_TIES", "BestEpochOnValidation", "BestStepOnHeldOut"]
+
+__all__ = ["EPOCH_TIES", "BestEpochOnValidation", "BestStepOnHeldOut", "HeldOutOutcome"]

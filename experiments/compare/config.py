@@ -41,6 +41,9 @@ class CompareConfig(Settings):
             the heads solved per batch and refitted after training.
         robustness: success under :data:`~p2t.experiments.compare.run.DISTURBANCES` at the largest size (first
             seed).
+        accelerator, devices: where Lightning trains the learned rows (``auto``: a GPU where there is one).
+        workers: processes of one thread each that train side by side and run the closed loops (``None``: the
+            experiment's ``workers``); a GPU run trains in one process.
     """
 
     PRESETS: ClassVar[str] = "compare"
@@ -68,6 +71,9 @@ class CompareConfig(Settings):
     ridge: float = 1e-2
     head_ridge: float = 1e-4
     robustness: bool = True
+    accelerator: str = "auto"
+    devices: int | str = 1
+    workers: int | None = None
 
     def __post_init__(self) -> None:
         COMPARE_STUDENTS.check(self.students)
@@ -84,6 +90,14 @@ class CompareConfig(Settings):
             check_int(getattr(self, name), name, low=low)
         if self.stride is not None:
             check_int(self.stride, "stride", low=1)
+        if self.workers is not None:
+            check_int(self.workers, "workers", low=1)
+        if not isinstance(self.accelerator, str) or not self.accelerator:
+            raise OptionError(f"accelerator: expected a Lightning accelerator name (auto, cpu, gpu, ...), "
+                              f"found {self.accelerator!r}")
+        if not (self.devices == "auto" or (isinstance(self.devices, int) and not isinstance(self.devices, bool)
+                                           and self.devices >= 1)):
+            raise OptionError(f"devices: expected a whole number >= 1 or 'auto', found {self.devices!r}")
         check_nonnegative(self.weight_decay, "weight_decay")
         if not isinstance(self.held_out, int | float) or not 0 < self.held_out < 1:
             raise OptionError(f"held_out: expected a fraction in (0, 1), found {self.held_out!r}")

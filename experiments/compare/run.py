@@ -75,13 +75,13 @@ def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: f
     return student.recipe(context, lr)
 
 
-def closed_loops(policy, experiment: ExperimentConfig, purpose: str = "test", env=None) -> dict:
+def closed_loops(policy, experiment: ExperimentConfig, purpose: str = "test", env=None, pool=None) -> dict:
     env = env or experiment.env_config()
     count = experiment.test if purpose == "test" else experiment.validation
     starts, seeds = starts_and_seeds(experiment, purpose, count)
     with torch.no_grad():
         loops = run_closed_loops(policy, starts, seeds, config=env, horizon=experiment.test_horizon,
-                                 observe="pixels", workers=experiment.workers)
+                                 observe="pixels", workers=experiment.workers, pool=pool)
     return loops.score.summary()
 
 
@@ -124,11 +124,14 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
     """The whole comparison into ``out``; returns the metrics (also in ``out/metrics.json``, after every row).
 
     Rows are ``(size, student, seed)``: a closed form once per size, a learned student once per seed, its
-    learning rate searched at the first seed (the lowest held-out error) and reused at the others. With
-    ``resume``, the rows an interrupted run of the same settings left in ``out`` are kept and only the others
-    are trained (:func:`finished_rows`); a deep Koopman model whose other controller's row was kept is trained
-    again, from the same seed.
+    learning rate searched at the first seed (the lowest held-out error) and reused at the others. The rates of
+    a search, and then the other seeds, train side by side in the run's worker processes
+    (:class:`~p2t.experiments.compare.workers.CompareWorkers`). With ``resume``, the rows an interrupted run of
+    the same settings left in ``out`` are kept and only the others are trained (:func:`finished_rows`); a deep
+    Koopman model whose other controller's row was kept is trained again, from the same seed.
     """
+    from p2t.experiments.compare.workers import CompareWorkers
+
     warnings.filterwarnings("ignore", module="pytorch_lightning")
     for name in ("pytorch_lightning", "pytorch_lightning.utilities.rank_zero", "lightning.pytorch"):
         logging.getLogger(name).setLevel(logging.WARNING)
@@ -138,61 +141,97 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
     experiment = config.experiment_config()
     env = experiment.env_config()
     path = Path("runs") / config.experiment / "data" / "train.npz"
-    if path.is_file():
-        demos = load_training_data(path, experiment)
-        if len(demos) < max(config.sizes):
-            demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
-    else:
-        demos = collect_training_data(experiment, out / "data" / "train.npz", progress=progress)
+    demos = load_training_data(path, experiment) if path.is_file() else None
+    if demos is None or len(demos) < max(config.sizes):
+        path = out / "data" / "train.npz"
+        demos = collect_training_data(experiment, path, progress=progress)
+    if max(config.sizes) > len(demos):
+        raise OptionError(f"sizes: {max(config.sizes)} demonstrations requested, the data hold {len(demos)}")
     pixels = env.observation_shape[0] * env.observation_shape[1]
-    rows, cache, chosen = [], {}, {}
-    jobs = [(size, name, seed) for size in config.sizes for name in config.students
-            for seed in (config.seeds[:1] if COMPARE_STUDENTS[name].closed_form else config.seeds)]
-    for size, name, seed in tqdm(jobs, desc="compare", unit="row", disable=not progress):
-        if size > len(demos):
-            raise OptionError(f"sizes: {size} demonstrations requested, the data hold {len(demos)}")
-        if (size, name, seed) in kept:
-            rows.append(kept[size, name, seed])
-            chosen.setdefault((size, name), rows[-1]["lr"])
-            metrics = _write(out, rows, len(jobs), config)
-            continue
-        closed = COMPARE_STUDENTS[name].closed_form
-        candidates = [None] if closed else [chosen[size, name]] if (size, name) in chosen else list(config.lrs)
-        best, by_lr, started = None, {}, time.perf_counter()
-        for lr in candidates:
-            trained = train_student(name, demos, size, config, env, lr if lr is not None else 0.0, seed, cache)
-            if not closed:
-                by_lr[str(lr)] = trained.error
-            if best is None or trained.error < best.error:  # ties keep the first rate
-                best = trained
-        chosen.setdefault((size, name), best.lr)
-        row = {"student": name, "size": size, "seed": seed, "frames_of_data": size * int(demos.estimates.shape[1]),
-               "closed_form": closed, "lr": best.lr, "error_by_lr": by_lr, "steps": None if closed else config.steps,
-               "batch_size": None if closed else config.batch_size, "step": best.step,
-               "held_out_error": best.error, "state_rmse": best.state_rmse, "command_rmse": best.command_rmse,
-               "curve": best.curve, "train_seconds": best.seconds, "search_seconds": time.perf_counter() - started,
-               "parameters": best.parameters, **best.facts,
-               "latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
-               "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3),
-               "device": device_name(), "test": closed_loops(best.policy, experiment)}
-        if config.robustness and size == max(config.sizes) and seed == config.seed:
-            row["robustness"] = {label: closed_loops(best.policy, experiment, "test",
-                                                     env.replace(image_ops=ops + tuple(env.image_ops)))
-                                 for label, ops in DISTURBANCES}
-        rows.append(row)
-        metrics = _write(out, rows, len(jobs), config)
+    seeds_of = {name: config.seeds[:1] if COMPARE_STUDENTS[name].closed_form else config.seeds
+                for name in config.students}
+    total = sum(len(seeds_of[name]) for name in config.students) * len(config.sizes)
+    rows, cache, measured = [], {}, {}
+    workers = CompareWorkers(config, path, demos, env, experiment.workers if config.workers is None else config.workers)
+    bar = tqdm(total=total, desc="compare", unit="row", disable=not progress)
+    with workers, bar:
+        for size in config.sizes:
+            for name in config.students:
+                closed = COMPARE_STUDENTS[name].closed_form
+                done = {seed: kept[size, name, seed] for seed in seeds_of[name] if (size, name, seed) in kept}
+                todo = [seed for seed in seeds_of[name] if seed not in done]
+                results = {}
+                if todo:
+                    results = train_rows(workers, name, size, todo, config, cache,
+                                         done[config.seed]["lr"] if config.seed in done else None)
+                for seed in seeds_of[name]:
+                    if seed in done:
+                        rows.append(done[seed])
+                    else:
+                        best, by_lr, seconds = results[seed]
+                        rows.append(student_row(best, by_lr, seconds, name, size, seed, closed, config, experiment, env,
+                                                demos, pixels, workers, measured))
+                    bar.update()
+                    metrics = _write(out, rows, total, config)
     return metrics
+
+
+def train_rows(workers, name: str, size: int, seeds: list[int], config: CompareConfig, cache: dict,
+               lr: float | None) -> dict:
+    """``{seed: (best Trained, held-out error by rate, seconds)}`` for student ``name`` at ``size``: a closed form
+    once; a learned student at each of ``config.lrs`` for the first seed (unless ``lr`` was chosen already), then
+    at the chosen rate for the others, every batch side by side in ``workers``."""
+    from p2t.experiments.compare.workers import TrainingJob
+
+    def run(jobs):
+        jobs = [TrainingJob(name, size, seed, rate, {k: v for k, v in cache.items() if k[1:] == (size, seed, rate)})
+                for seed, rate in jobs]
+        started = time.perf_counter()
+        outcomes = workers.train(jobs)
+        for _, added in outcomes:
+            cache.update(added)
+        return [trained for trained, _ in outcomes], (time.perf_counter() - started) / max(len(jobs), 1)
+
+    if COMPARE_STUDENTS[name].closed_form:
+        (trained,), seconds = run([(seeds[0], 0.0)])
+        return {seeds[0]: (trained, {}, seconds)}
+    results, rest = {}, list(seeds)
+    if lr is None:
+        first = rest.pop(0)
+        searched, seconds = run([(first, rate) for rate in config.lrs])
+        best = min(searched, key=lambda trained: trained.error)  # ties keep the first rate
+        results[first] = best, {str(t.lr): t.error for t in searched}, seconds * len(searched)
+        lr = best.lr
+    if rest:
+        trained, seconds = run([(seed, lr) for seed in rest])
+        results.update({seed: (t, {str(lr): t.error}, seconds) for seed, t in zip(rest, trained, strict=True)})
+    return results
+
+
+def student_row(best: Trained, by_lr: dict, seconds: float, name: str, size: int, seed: int, closed: bool,
+                config: CompareConfig, experiment: ExperimentConfig, env, demos, pixels: int, workers,
+                measured: dict) -> dict:
+    """One row of the metrics: the trained student's held-out errors, curve, costs and closed-loop scores (its
+    latency measured once per (size, student), at the first seed trained)."""
+    if (size, name) not in measured:
+        measured[size, name] = {"latency_one_ms": 1e3 * latency(best.policy, pixels, 1, 50),
+                                "latency_batch_ms": 1e3 * latency(best.policy, pixels, 1000, 3)}
+    row = {"student": name, "size": size, "seed": seed, "frames_of_data": size * int(demos.estimates.shape[1]),
+           "closed_form": closed, "lr": best.lr, "error_by_lr": by_lr, "steps": None if closed else config.steps,
+           "batch_size": None if closed else config.batch_size, "step": best.step,
+           "held_out_error": best.error, "state_rmse": best.state_rmse, "command_rmse": best.command_rmse,
+           "curve": best.curve, "train_seconds": best.seconds, "search_seconds": seconds,
+           "parameters": best.parameters, **best.facts, **measured[size, name],
+           "device": workers.describe(), "test": closed_loops(best.policy, experiment, pool=workers.pool)}
+    if config.robustness and size == max(config.sizes) and seed == config.seed:
+        row["robustness"] = {label: closed_loops(best.policy, experiment, "test",
+                                                 env.replace(image_ops=ops + tuple(env.image_ops)), pool=workers.pool)
+                             for label, ops in DISTURBANCES}
+    return row
 
 
 def experiment_env(config: CompareConfig):
     return config.experiment_config().env_config()
-
-
-def device_name() -> str:
-    """Where the learned rows train: the GPU's name, or the CPU's thread count."""
-    if torch.cuda.is_available():
-        return torch.cuda.get_device_name()
-    return f"cpu ({torch.get_num_threads()} threads)"
 
 
 def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dict:

@@ -21,6 +21,7 @@ not with this module: the ``p2t`` command line reads the registry's names to par
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,7 +42,7 @@ from p2t_torch.pixels import stack_frames
 if TYPE_CHECKING:
     import pytorch_lightning as pl
     from p2t.models import SmallCNN
-    from p2t.train.callbacks import BestStepOnHeldOut
+    from p2t.train.callbacks import BestStepOnHeldOut, HeldOutOutcome
 
 COMPARE_STUDENTS = StudentRegistry("compare")
 DEEP_KOOPMAN = {"deep-koopman": False, "deep-koopman-lqr": True}  # name: the latent LQR (else the teacher's gain)
@@ -126,25 +127,27 @@ class StudentContext:
 
         return BestStepOnHeldOut(model, error, self.config.check_every)
 
-    def fit(self, module: pl.LightningModule, data, check: BestStepOnHeldOut) -> float:
-        """Train for ``config.steps`` optimizer steps; the seconds of training, without the held-out checks."""
+    def fit(self, module: pl.LightningModule, data, check: BestStepOnHeldOut) -> tuple[HeldOutOutcome, float]:
+        """Train for ``config.steps`` optimizer steps on ``config.accelerator``/``config.devices``; the check's
+        outcome and the seconds of training, without the held-out checks."""
         import pytorch_lightning as pl
 
         trainer = pl.Trainer(max_steps=self.config.steps, max_epochs=-1, logger=False, enable_checkpointing=False,
                              enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                             limit_val_batches=0, callbacks=[check], accelerator="auto", devices=1)
+                             limit_val_batches=0, callbacks=[check], accelerator=self.config.accelerator,
+                             devices=self.config.devices)
         started = time.perf_counter()
         trainer.fit(module, data)
-        return time.perf_counter() - started - check.seconds
+        seconds = time.perf_counter() - started - check.seconds
+        outcome = check.outcome()
+        outcome.model.cpu()
+        return outcome, seconds
 
-    def trained(self, model: torch.nn.Module, build, seconds: float, lr: float, check: BestStepOnHeldOut) -> Trained:
-        """The student ``build(best model)`` at the check's best step, with the check's curve and error."""
-        step, error = check.best_step()
-        best = check.best_model()
-        details = dict(check.history[[s for s, _ in check.history].index(step)][1])
-        return Trained(build(best), seconds, count_parameters(model), lr, details.get("rmse"),
-                       details.get("command_rmse"), step, error,
-                       [[s, float(d["error"])] for s, d in check.history])
+    def trained(self, model: torch.nn.Module, build, seconds: float, lr: float, outcome: HeldOutOutcome) -> Trained:
+        """The student ``build(best model)`` at the outcome's best step, with its curve and error."""
+        return Trained(build(copy.deepcopy(outcome.model)), seconds, count_parameters(model), lr,
+                       outcome.details.get("rmse"), outcome.details.get("command_rmse"), outcome.step, outcome.error,
+                       [[step, float(details["error"])] for step, details in outcome.history])
 
 
 def count_parameters(module: torch.nn.Module) -> int:
@@ -237,10 +240,9 @@ def through_closed_form_head(context: StudentContext, lr: float, head, measureme
 
     module = ClosedFormHeadTraining(observer, ridge=config.head_ridge, lr=lr, weight_decay=config.weight_decay,
                                     max_steps=config.steps)
-    check = context.check(observer, error)
-    seconds = context.fit(module, context.windows(measurements=measurements), check)
+    outcome, seconds = context.fit(module, context.windows(measurements=measurements), context.check(observer, error))
     return context.trained(observer, lambda model: context.on_state(refit(model.double(), context.data)), seconds, lr,
-                           check)
+                           outcome)
 
 
 @COMPARE_STUDENTS.register("keypoints-sensor-filter")
@@ -270,9 +272,8 @@ def cnn_linear(context: StudentContext, lr: float) -> Trained:
 
     module = ObserverTraining(observer, ridge=config.ridge, optimizer="adamw", lr=lr, weight_decay=config.weight_decay,
                               max_steps=config.steps)
-    check = context.check(observer, error)
-    seconds = context.fit(module, context.windows(), check)
-    return context.trained(observer, context.on_state, seconds, lr, check)
+    outcome, seconds = context.fit(module, context.windows(), context.check(observer, error))
+    return context.trained(observer, context.on_state, seconds, lr, outcome)
 
 
 @COMPARE_STUDENTS.register("cloned-cnn")
@@ -292,9 +293,8 @@ def cloned_cnn(context: StudentContext, lr: float) -> Trained:
         return {"error": rms * rms, "command_rmse": rms}
 
     module = CloningTraining(policy, lr=lr, weight_decay=config.weight_decay, max_steps=config.steps)
-    check = context.check(policy, error)
-    seconds = context.fit(module, context.windows(frames=config.frames), check)
-    return context.trained(policy, lambda model: model, seconds, lr, check)
+    outcome, seconds = context.fit(module, context.windows(frames=config.frames), context.check(policy, error))
+    return context.trained(policy, lambda model: model, seconds, lr, outcome)
 
 
 def koopman_controller(name: str, context: StudentContext):
@@ -337,13 +337,11 @@ def deep_koopman(context: StudentContext, lr: float) -> Trained:
 
         stride = config.window if config.stride is None else config.stride
         module = DeepKoopmanTraining(model, lr=lr, weight_decay=config.weight_decay, max_steps=config.steps)
-        check = context.check(model, error)
         data = context.windows(window=config.window, frames=config.frames, stride=stride)
-        context.cache[key] = model, check, context.fit(module, data, check)
-    model, check, seconds = context.cache[key]
-    trained = context.trained(model, koopman_controller(context.name, context), seconds, lr, check)
-    best = check.best_model()
-    moduli = torch.linalg.eigvals(best.A.detach().double()).abs().sort(descending=True).values
+        context.cache[key] = context.fit(module, data, context.check(model, error))
+    outcome, seconds = context.cache[key]
+    trained = context.trained(outcome.model, koopman_controller(context.name, context), seconds, lr, outcome)
+    moduli = torch.linalg.eigvals(outcome.model.A.detach().double()).abs().sort(descending=True).values
     trained.facts["latent_eigenvalue_moduli"] = moduli[:6].tolist()  # against the plant's upright mode
     return trained
 

@@ -46,6 +46,27 @@ def test_later_seeds_reuse_the_first_seeds_rate(tmp_path):
     assert "| cloned-cnn | 5 |" in (tmp_path / "run" / "report.md").read_text()
 
 
+def test_trainings_side_by_side_in_workers_match_one_process(tmp_path):
+    """Two worker processes give the rows one process gives (to float tolerance: the thread counts differ), and
+    a deep Koopman model trained in a worker serves its second controller without training again."""
+    runs = {}
+    for workers in (1, 2):
+        path = tmp_path / f"settings-{workers}.yaml"
+        path.write_text(yaml.safe_dump({"students": ["sensor-filter", "deep-koopman", "deep-koopman-lqr"],
+                                        "workers": workers}))
+        out = tmp_path / f"run-{workers}"
+        assert main(["compare", "--preset", "tiny", "--out", str(out), "--config", str(path), "--quiet"]) == 0
+        runs[workers] = json.loads((out / "metrics.json").read_text())["rows"]
+    one, two = runs[1], runs[2]
+    assert [row["student"] for row in two] == ["sensor-filter", "deep-koopman", "deep-koopman-lqr"]
+    assert two[1]["train_seconds"] == two[2]["train_seconds"] and two[1]["curve"] == two[2]["curve"]
+    assert "2 processes of 1 thread" in two[1]["device"] and "threads" in one[1]["device"]
+    for mine, theirs in zip(one, two, strict=True):
+        assert mine["lr"] == theirs["lr"] and mine["error_by_lr"].keys() == theirs["error_by_lr"].keys()
+        assert theirs["held_out_error"] == pytest.approx(mine["held_out_error"], rel=1e-4)
+        assert theirs["test"]["successes"] == mine["test"]["successes"]
+
+
 def test_the_held_out_split_is_one_per_size_and_never_empty():
     inside, outside = held_out_split(10, 0.2)
     assert len(outside) == 2 and sorted(inside + outside) == list(range(10)) and held_out_split(10, 0.2) == (inside,
@@ -65,6 +86,9 @@ def test_the_held_out_split_is_one_per_size_and_never_empty():
     ({"held_out": 1.0}, "held_out: expected a fraction in (0, 1)"),
     ({"sizes": [1]}, "sizes: expected whole numbers >= 2"),
     ({"stride": 0}, "stride: expected an int >= 1"),
+    ({"workers": 0}, "workers: expected an int >= 1"),
+    ({"devices": 0}, "devices: expected a whole number >= 1 or 'auto'"),
+    ({"accelerator": ""}, "accelerator: expected a Lightning accelerator name"),
     ({"pooling": 5}, "pooling: 5 must divide the 'tiny' camera's 24x32 frames"),
     ({"epochs": 3}, "Subcommand 'compare' does not accept option 'epochs'"),
 ])

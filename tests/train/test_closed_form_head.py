@@ -1,6 +1,7 @@
 """An encoder trained through its head's closed-form solve learns to read a known state from images, and the
 soft-argmax keypoints are where the bright pixels are (pencil and paper)."""
 
+import pickle
 import warnings
 
 import pytest
@@ -88,6 +89,9 @@ def test_training_through_the_closed_form_read_out_regresses_the_position():
     after = refit_and_error(best, states, measurements, images, error)["error"]
     assert after < 0.15 < before, (before, after)  # columns: a random encoder reads the cart to > 0.15 px only
     assert [step for step, _ in check.history] == [50, 100, 150]
+    outcome = pickle.loads(pickle.dumps(check.outcome()))  # plain data, for a worker process to hand back
+    assert (outcome.step, outcome.error) == check.best_step() and outcome.details == dict(check.history)[outcome.step]
+    torch.testing.assert_close(outcome.model.state_dict(), best.state_dict())
 
 
 def refit_and_error(model, states, measurements, images, error):
