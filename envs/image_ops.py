@@ -276,6 +276,13 @@ class Pipeline:
             self._episode.append(op.reset(self._rng, shape))
             shape = op.output_shape(shape)
 
+    @property
+    def draws(self) -> list[dict]:
+        """The current episode's draws, one mapping per operation (an occlusion's ``boxes``, ...)."""
+        if self._episode is None:
+            raise OptionError("draws: no episode yet; call reset(episode, shape) first")
+        return list(self._episode)
+
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         frame = _check_frame(frame)
         if not self.ops:

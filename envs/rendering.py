@@ -89,6 +89,19 @@ class CartPoleRenderer:
         self.renderer.render(out=self._rgb)
         return cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY)  # ITU-R 601 luma, rounded
 
+    def geom_mask(self, data: mujoco.MjData, geom: str) -> np.ndarray:
+        """Where geom ``geom`` is seen in ``data``'s frame (MuJoCo's segmentation rendering): bool ``(H, W)``."""
+        index = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, geom)
+        if index < 0:
+            raise OptionError(f"geom: no geom named {geom!r} in the model")
+        self.renderer.update_scene(data, camera=self._view)
+        self.renderer.enable_segmentation_rendering()
+        try:
+            segments = self.renderer.render()
+        finally:
+            self.renderer.disable_segmentation_rendering()
+        return (segments[..., 0] == index) & (segments[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+
     def metres_per_pixel(self, data: mujoco.MjData) -> float:
         """Metres along the rail per pixel across the frame, at the cart's depth: ``2 D tan(fovy / 2) / H``.
 

@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +36,10 @@ from tqdm import tqdm
 
 from p2t_torch.errors import OptionError
 
-DISTURBANCES = (("occlusion 10%", (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
+OCCLUSION = "occlusion 10%"
+DISTURBANCES = ((OCCLUSION, (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
                 ("camera shift 2 px", (CameraShift(0, 2),)))
+EXECUTION = ("accelerator", "devices", "workers")  # settings of where a comparison runs, not of what it measures
 # The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
 # of dm-control cart-pole interaction to balance (Yarats et al. 2021).
 PIXEL_RL_FRAMES = 100_000
@@ -82,7 +82,17 @@ def closed_loops(policy, experiment: ExperimentConfig, purpose: str = "test", en
     with torch.no_grad():
         loops = run_closed_loops(policy, starts, seeds, config=env, horizon=experiment.test_horizon,
                                  observe="pixels", workers=experiment.workers, pool=pool)
-    return loops.score.summary()
+    return {**loops.score.summary(), "success_by_rollout": loops.score.success.astype(bool).tolist()}
+
+
+def occlusion_visibility(experiment: ExperimentConfig, env) -> list[float]:
+    """The fraction of the pole each test rollout's first frame shows under :data:`DISTURBANCES`' occlusion
+    (:func:`~p2t.envs.visibility.visible_pole_fractions`)."""
+    from p2t.envs.visibility import visible_pole_fractions
+
+    ops = dict(DISTURBANCES)[OCCLUSION]
+    starts, seeds = starts_and_seeds(experiment, "test", experiment.test)
+    return visible_pole_fractions(env.replace(image_ops=ops + tuple(env.image_ops)), starts, seeds).tolist()
 
 
 def latency(policy, pixels: int, batch: int, repeats: int) -> float:
@@ -102,6 +112,7 @@ def latency(policy, pixels: int, batch: int, repeats: int) -> float:
 
 def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dict]:
     """The rows an earlier run of the same ``config`` left in ``out/metrics.json``, by ``(size, student, seed)``.
+    Where it ran (:data:`EXECUTION`: a GPU, more workers) may differ: that changes no result beyond float noise.
 
     Raises:
         OptionError: when ``out`` holds a comparison with other settings (the differing ones are named).
@@ -113,7 +124,8 @@ def finished_rows(config: CompareConfig, out: Path) -> dict[tuple[int, str], dic
         raise OptionError(f"resume: {out} has metrics.json but no compare.yaml to check its settings against")
     mine = dataclasses.asdict(config)
     theirs = yaml.safe_load(saved.read_text()) or {}
-    differing = sorted(name for name in set(mine) | set(theirs) if mine.get(name) != theirs.get(name))
+    differing = sorted(name for name in (set(mine) | set(theirs)) - set(EXECUTION)
+                       if mine.get(name) != theirs.get(name))
     if differing:
         raise OptionError(f"resume: {out} holds a comparison with other settings ({', '.join(differing)}); "
                           "give another --out, or leave out --resume to start it again")
@@ -130,11 +142,9 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
     the same settings left in ``out`` are kept and only the others are trained (:func:`finished_rows`); a deep
     Koopman model whose other controller's row was kept is trained again, from the same seed.
     """
-    from p2t.experiments.compare.workers import CompareWorkers
+    from p2t.experiments.compare.workers import CompareWorkers, quiet_lightning
 
-    warnings.filterwarnings("ignore", module="pytorch_lightning")
-    for name in ("pytorch_lightning", "pytorch_lightning.utilities.rank_zero", "lightning.pytorch"):
-        logging.getLogger(name).setLevel(logging.WARNING)
+    quiet_lightning()
     out.mkdir(parents=True, exist_ok=True)
     kept = finished_rows(config, out) if resume else {}
     config.save(out / "compare.yaml")
@@ -152,6 +162,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
                 for name in config.students}
     total = sum(len(seeds_of[name]) for name in config.students) * len(config.sizes)
     rows, cache, measured = [], {}, {}
+    visibility = occlusion_visibility(experiment, env) if config.robustness else None
     workers = CompareWorkers(config, path, demos, env, experiment.workers if config.workers is None else config.workers)
     bar = tqdm(total=total, desc="compare", unit="row", disable=not progress)
     with workers, bar:
@@ -172,7 +183,7 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
                         rows.append(student_row(best, by_lr, seconds, name, size, seed, closed, config, experiment, env,
                                                 demos, pixels, workers, measured))
                     bar.update()
-                    metrics = _write(out, rows, total, config)
+                    metrics = _write(out, rows, total, config, visibility)
     return metrics
 
 
@@ -234,10 +245,12 @@ def experiment_env(config: CompareConfig):
     return config.experiment_config().env_config()
 
 
-def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig) -> dict:
-    """``out/metrics.json`` and the report, after every row: a stopped run keeps them (and resumes from them)."""
+def _write(out: Path, rows: list[dict], jobs: int, config: CompareConfig,
+           visibility: list[float] | None = None) -> dict:
+    """``out/metrics.json`` and the report, after every row: a stopped run keeps them (and resumes from them).
+    ``visibility``: the pole's visible fraction in each occluded test rollout's first frame."""
     metrics = {"rows": rows, "pixel_rl_frames": PIXEL_RL_FRAMES, "test_starts": config.test,
-               "experiment": config.experiment, "finished": len(rows) == jobs}
+               "experiment": config.experiment, "finished": len(rows) == jobs, "pole_visible": visibility}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     write_compare_report(out, metrics, config)
     return metrics
@@ -360,6 +373,7 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
                      for label in labels]
             lines.append(f"| {row['student']} | {row['test']['successes']}/{row['test']['rollouts']} | "
                          + " | ".join(cells) + " |")
+    lines += occlusion_lines(robust, metrics.get("pole_visible"))
     lines += ["", "![success against data, training curves" + (", robustness" if robust else "") +
               "](plots/compare.png)", ""]
     path = out / "report.md"
@@ -367,5 +381,26 @@ def write_compare_report(out: Path, metrics: dict, config: CompareConfig) -> Pat
     return path
 
 
-__all__ = ["COMPARE_STUDENTS", "CompareConfig", "DISTURBANCES", "finished_rows", "held_out_split", "run_compare",
-           "size_axis", "train_student", "write_compare_report"]
+def occlusion_lines(robust: list[dict], visible: list[float] | None) -> list[str]:
+    """The occluded rollouts' success split by how much of the pole their first frame shows (all, at least half,
+    less): a hidden pole leaves nothing to read, so the groups say where an observer fails for lack of pixels."""
+    from p2t.envs.visibility import VISIBILITY_GROUPS, visibility_groups
+
+    scored = [row for row in robust if "success_by_rollout" in row["robustness"].get(OCCLUSION, {})]
+    if not scored or visible is None:
+        return []
+    groups = visibility_groups(np.asarray(visible))
+    lines = ["", f"Success under {OCCLUSION} by how much of the pole the first frame shows (rollouts per group):",
+             "", "| student | " + " | ".join(f"{name} ({len(groups[name])})" for name in VISIBILITY_GROUPS) + " |",
+             "|---|" + "---|" * len(VISIBILITY_GROUPS)]
+    for row in scored:
+        success = np.asarray(row["robustness"][OCCLUSION]["success_by_rollout"], dtype=bool)
+        cells = [f"{int(success[groups[name]].sum())}/{len(groups[name])}" if len(groups[name]) else "–"
+                 for name in VISIBILITY_GROUPS]
+        lines.append(f"| {row['student']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+__all__ = ["COMPARE_STUDENTS", "DISTURBANCES", "OCCLUSION", "CompareConfig", "finished_rows", "held_out_split",
+           "occlusion_lines", "occlusion_visibility", "run_compare", "size_axis", "train_student",
+           "write_compare_report"]

@@ -10,7 +10,9 @@ this process (one device, one process).
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
+import warnings
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +37,16 @@ class TrainingJob:
 _LOADED: dict = {}  # in a worker: the settings, demonstrations and camera, loaded once by _start
 
 
+def quiet_lightning() -> None:
+    """Lightning's per-run notices (accelerator, tips, the step limit) and warnings off: a comparison starts
+    hundreds of trainers."""
+    warnings.filterwarnings("ignore", module="pytorch_lightning")
+    for name in ("pytorch_lightning", "pytorch_lightning.utilities.rank_zero", "lightning.pytorch"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
 def _start(config: CompareConfig, data: str, threads: int) -> None:
+    quiet_lightning()
     torch.set_num_threads(threads)
     experiment = config.experiment_config()
     _LOADED.update(config=config, demos=load_training_data(Path(data), experiment), env=experiment.env_config())
@@ -100,4 +111,4 @@ def training_on_gpu(config: CompareConfig) -> bool:
     return torch.cuda.is_available() and config.accelerator in ("auto", "gpu", "cuda")
 
 
-__all__ = ["CompareWorkers", "TrainingJob", "training_on_gpu"]
+__all__ = ["CompareWorkers", "TrainingJob", "quiet_lightning", "training_on_gpu"]

@@ -127,6 +127,9 @@ def test_a_resumed_comparison_keeps_the_finished_rows_and_trains_the_rest(tmp_pa
     assert resumed["rows"][:2] == first["rows"][:2]  # kept as they were, not trained again
     assert resumed["rows"][2]["lr"] == first["rows"][1]["lr"]  # the kept row's rate is reused
     assert resumed["rows"][2]["train_seconds"] != first["rows"][2]["train_seconds"]  # trained again
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "seeds": [0, 1], "workers": 1}))
+    assert main([*command, "--resume"]) == 0  # where it runs is not what it measures
+    assert json.loads((out / "metrics.json").read_text())["rows"] == resumed["rows"]
     path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "seeds": [0, 1], "steps": 2}))
     capsys.readouterr()
     assert main([*command, "--resume"]) == 2
@@ -176,6 +179,32 @@ def test_the_report_gives_the_spread_over_seeds_and_draws_robustness_bars(tmp_pa
     assert "| cnn | 3 | 50 ± 41 (0–100) | 3 |" in (tmp_path / "plain" / "report.md").read_text()
     assert "1.00 mm, 0.057°" in (tmp_path / "plain" / "report.md").read_text()
     assert widths[1] > 1.4 * widths[0]  # a third panel: the bars
+
+
+def test_the_occluded_rollouts_are_split_by_how_much_of_the_pole_stays_in_view(tmp_path):
+    from p2t.experiments.compare.run import DISTURBANCES, OCCLUSION, write_compare_report
+
+    scores = {label: {"successes": 2, "rollouts": 4, "success_rate": 0.5, "error_median": 0.1}
+              for label, _ in DISTURBANCES}
+    scores[OCCLUSION]["success_by_rollout"] = [True, False, True, False]
+    metrics = {"rows": [_row(robustness=scores)], "pixel_rl_frames": 1, "test_starts": 4, "experiment": "tiny",
+               "finished": True, "pole_visible": [1.0, 1.0, 0.6, 0.2]}
+    report = write_compare_report(tmp_path, metrics, CompareConfig.preset("tiny")).read_text()
+    assert "| student | all of the pole (2) | at least half (1) | less than half (1) |" in report
+    assert "| linear | 1/2 | 1/1 | 0/1 |" in report
+    metrics["pole_visible"] = None  # an older run: no split, no error
+    assert "all of the pole" not in write_compare_report(tmp_path, metrics, CompareConfig.preset("tiny")).read_text()
+
+
+def test_a_run_with_disturbances_records_each_occluded_rollout_and_the_pole_in_view(tmp_path):
+    path, out = tmp_path / "settings.yaml", tmp_path / "run"
+    path.write_text(yaml.safe_dump({"students": ["sensor-filter"], "robustness": True, "workers": 1}))
+    assert main(["compare", "--preset", "tiny", "--out", str(out), "--config", str(path), "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert len(metrics["pole_visible"]) == 2 and all(0 <= v <= 1 for v in metrics["pole_visible"])
+    occluded = metrics["rows"][0]["robustness"]["occlusion 10%"]
+    assert len(occluded["success_by_rollout"]) == 2 and sum(occluded["success_by_rollout"]) == occluded["successes"]
+    assert "by how much of the pole the first frame shows" in (out / "report.md").read_text()
 
 
 def test_the_success_panel_puts_data_sizes_on_a_log_axis_when_they_span_4x():
