@@ -135,14 +135,49 @@ class TeacherRecipe(Protocol):
     def build(self, config: PixelCartPoleConfig, seed: int = 0) -> nn.Module: ...
 
 
+class DitheredLQG(LQGPolicy):
+    """The LQG teacher with white noise of standard deviation ``excitation`` (N) added to every command, seeded
+    by ``seed`` at every reset: ``u_k = clip(-K x̂_k + σ e_k)``, ``e_k ~ N(0, 1)``. The noisy, clipped command is
+    what the filter predicts with and what a demonstration records, so the commands are no longer a fixed
+    linear function of the estimates and an input matrix ``B`` can be identified from the data."""
+
+    def __init__(self, filter, gain: torch.Tensor, limit: float | None = None, *, excitation: float, seed: int = 0):
+        super().__init__(filter, gain, limit)
+        self.excitation, self.seed = float(check_number(excitation, "excitation", low=0.0)), int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+
+    def reset(self, initial_estimate: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
+        self.generator.manual_seed(self.seed)
+        return super().reset(initial_estimate, cov)
+
+    def _control(self) -> torch.Tensor:
+        u = -self.filter.mean @ self.K.mT
+        u = u + self.excitation * torch.randn(u.shape, generator=self.generator, dtype=torch.float64).to(u)
+        if self.limit is not None:
+            u = u.clamp(-self.limit, self.limit)
+        self.last_control = u
+        return u
+
+
 @dataclass(frozen=True)
 class LQGRecipe:
-    """How a collection worker builds the stabilisation teacher, :func:`lqg_teacher`, at the config's rate."""
+    """How a collection worker builds the stabilisation teacher, :func:`lqg_teacher`, at the config's rate;
+    with ``excitation > 0`` (N), the dithered teacher (:class:`DitheredLQG`, seeded by the trajectory's seed)."""
 
-    identity = "lqg_teacher()"
+    excitation: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_number(self.excitation, "excitation", low=0.0)
+
+    @property
+    def identity(self) -> str:
+        return "lqg_teacher()" if self.excitation == 0 else f"lqg_teacher(excitation={self.excitation:g})"
 
     def build(self, config: PixelCartPoleConfig, seed: int = 0) -> LQGPolicy:
-        return lqg_teacher(dt=config.dt, substeps=config.substeps)
+        teacher = lqg_teacher(dt=config.dt, substeps=config.substeps)
+        if self.excitation == 0:
+            return teacher
+        return DitheredLQG(teacher.filter, teacher.K, teacher.limit, excitation=self.excitation, seed=seed)
 
 
 @dataclass(frozen=True)

@@ -315,14 +315,17 @@ class KeypointCNN(ImageEncoder):
 
     so ``p' = 2 keypoints`` features that move continuously with what they track (a cart, a pole's tip), to
     well below a pixel: the spatial detail that global pooling throws away. ``τ_j`` are learned.
-    ``downsample``: area-average the frame by this factor first (4x fewer operations at 2)."""
+    ``downsample``: area-average the frame by this factor first (4x fewer operations at 2). ``features``: a
+    learned linear map of the keypoints to that many outputs (``p' = features``; a deep Koopman latent), as the
+    deep spatial autoencoder's (Finn et al. 2016)."""
 
     kind = "keypoints"
 
     def __init__(self, *, height: int, width: int, frames: int = 1, keypoints: int = 16, channels: int = 16,
-                 downsample: int = 1):
+                 downsample: int = 1, features: int | None = None):
         super().__init__(height=height, width=width, frames=frames)
         self.keypoints = check_int(keypoints, "keypoints", low=1)
+        self.features = None if features is None else check_int(features, "features", low=1)
         self.channels = check_int(channels, "channels", low=1)
         self.downsample = check_int(downsample, "downsample", low=1)
         if min(self.height, self.width) < 6 * self.downsample:
@@ -337,15 +340,18 @@ class KeypointCNN(ImageEncoder):
         columns = (-(-self.width // self.downsample) + 1) // 2
         grid_v, grid_u = torch.meshgrid(torch.linspace(-1, 1, rows), torch.linspace(-1, 1, columns), indexing="ij")
         self.register_buffer("grid", torch.stack([grid_u.flatten(), grid_v.flatten()], dim=1), persistent=False)
-        self.output_dim = 2 * self.keypoints
+        self.project = None if self.features is None else nn.Linear(2 * self.keypoints, self.features)
+        self.output_dim = 2 * self.keypoints if self.features is None else self.features
 
     def spec(self) -> dict[str, Any]:
-        return {**super().spec(), "keypoints": self.keypoints, "channels": self.channels, "downsample": self.downsample}
+        spec = {**super().spec(), "keypoints": self.keypoints, "channels": self.channels, "downsample": self.downsample}
+        return spec if self.features is None else {**spec, "features": self.features}
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         maps = self.body(images).flatten(2)  # (B, K, h w)
         weights = torch.softmax(maps * torch.exp(-self.log_temperature).unsqueeze(-1), dim=-1)
-        return (weights @ self.grid.to(weights)).flatten(1)  # (B, K, 2) -> (B, 2K), (u, v) per keypoint
+        points = (weights @ self.grid.to(weights)).flatten(1)  # (B, K, 2) -> (B, 2K), (u, v) per keypoint
+        return points if self.project is None else self.project(points)
 
 
 @register_encoder

@@ -60,6 +60,9 @@ class ExperimentConfig(Settings):
             pixels up to ``translate`` either way (frames shifted, ``x`` moved by the camera's metres per pixel:
             the plant does not depend on ``x``), ``2 translate + 1`` times the samples; 0, the default, is off.
             The clean look only.
+        excitation: the standard deviation (N) of white noise the teacher adds to its commands while it
+            demonstrates (:class:`~p2t.envs.teachers.DitheredLQG`), so that an input matrix can be identified
+            from the demonstrations; 0, the default, is the paper's undithered teacher.
     """
 
     PRESETS: ClassVar[str] = "sweep"
@@ -83,6 +86,7 @@ class ExperimentConfig(Settings):
     noise_std: float = 0.0
     mirror: bool = False
     translate: int = 0
+    excitation: float = 0.0
 
     def __post_init__(self) -> None:
         """Every value's type and range, checked when a config is made or read: one line naming the key."""
@@ -107,6 +111,7 @@ class ExperimentConfig(Settings):
             raise OptionError(f"selection: unknown option {self.selection!r}; expected one of {list(SELECTIONS)}")
         check_number(self.sparsity_margin, "sparsity_margin", low=0.0)
         check_number(self.noise_std, "noise_std", low=0.0)
+        check_number(self.excitation, "excitation", low=0.0)
         if self.sparsity_margin > 1.0:
             raise OptionError(f"sparsity_margin: expected a fraction in [0, 1], found {self.sparsity_margin!r}")
         for name in ("robustness", "mirror"):

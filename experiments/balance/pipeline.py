@@ -21,7 +21,7 @@ from p2t.envs.collect import collect
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
-from p2t.envs.teachers import lqg_teacher
+from p2t.envs.teachers import LQGRecipe, lqg_teacher
 from p2t.experiments.balance.config import ExperimentConfig
 
 from p2t_torch import LinearObserver, certify
@@ -56,11 +56,20 @@ def collect_training_data(config: ExperimentConfig, path: Path, progress: bool =
     count = max(config.sizes)
     starts, seeds = starts_and_seeds(config, "train", count)
     return collect(path, starts, seeds, horizon=config.horizon, config=config.env_config(), workers=config.workers,
-                   progress=progress)
+                   progress=progress, teacher=LQGRecipe(config.excitation))
 
 
 def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
+    """The demonstrations at ``path``, checked against ``config``'s camera and teacher.
+
+    Raises:
+        DatasetError: when their frames have another size, or another teacher made them (dithered or not).
+    """
     demos = Demonstrations.load(path)
+    made_by = (demos.config or {}).get("teacher", LQGRecipe().identity)
+    if made_by != LQGRecipe(config.excitation).identity:
+        raise DatasetError(f"data: {path} was demonstrated by {made_by}; this run's teacher is "
+                           f"{LQGRecipe(config.excitation).identity}")
     env = config.env_config()
     if demos.images.shape[2:] != env.observation_shape:
         raise DatasetError(f"data: {path} holds {demos.images.shape[2]}x{demos.images.shape[3]} images; this run's "

@@ -41,6 +41,8 @@ class CompareConfig(Settings):
             the heads solved per batch and refitted after training.
         robustness: success under :data:`~p2t.experiments.compare.run.DISTURBANCES` at the largest size (first
             seed).
+        excitation: the teacher's dither (N) while it demonstrates (the experiment's ``excitation``: an input
+            matrix becomes identifiable; 0, the default, is the paper's undithered teacher).
         accelerator, devices: where Lightning trains the learned rows (``auto``: a GPU where there is one).
         workers: processes of one thread each that train side by side and run the closed loops (``None``: the
             experiment's ``workers``); a GPU run trains in one process.
@@ -71,6 +73,7 @@ class CompareConfig(Settings):
     ridge: float = 1e-2
     head_ridge: float = 1e-4
     robustness: bool = True
+    excitation: float = 0.0
     accelerator: str = "auto"
     devices: int | str = 1
     workers: int | None = None
@@ -99,6 +102,7 @@ class CompareConfig(Settings):
                                            and self.devices >= 1)):
             raise OptionError(f"devices: expected a whole number >= 1 or 'auto', found {self.devices!r}")
         check_nonnegative(self.weight_decay, "weight_decay")
+        check_nonnegative(self.excitation, "excitation")
         if not isinstance(self.held_out, int | float) or not 0 < self.held_out < 1:
             raise OptionError(f"held_out: expected a fraction in (0, 1), found {self.held_out!r}")
         height, width = self.experiment_config().env_config().observation_shape
@@ -116,6 +120,8 @@ class CompareConfig(Settings):
         base = ExperimentConfig.preset(self.experiment)
         base.sizes = sorted(set(base.sizes) | set(self.sizes))
         base.test = self.test
+        base.excitation = self.excitation
+        base.__post_init__()
         return base
 
 

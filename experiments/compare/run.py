@@ -34,7 +34,7 @@ from p2t.experiments.compare.config import CompareConfig
 from p2t.experiments.compare.students import COMPARE_STUDENTS, StudentContext, Trained
 from tqdm import tqdm
 
-from p2t_torch.errors import OptionError
+from p2t_torch.errors import DatasetError, OptionError
 
 OCCLUSION = "occlusion 10%"
 DISTURBANCES = ((OCCLUSION, (Occlusion(0.10),)), ("pixel noise σ=10", (PixelNoise(10.0),)),
@@ -151,7 +151,10 @@ def run_compare(config: CompareConfig, out: Path, progress: bool = True, resume:
     experiment = config.experiment_config()
     env = experiment.env_config()
     path = Path("runs") / config.experiment / "data" / "train.npz"
-    demos = load_training_data(path, experiment) if path.is_file() else None
+    try:  # the sweep's demonstrations, when the same camera and teacher made enough of them
+        demos = load_training_data(path, experiment) if path.is_file() else None
+    except DatasetError:
+        demos = None
     if demos is None or len(demos) < max(config.sizes):
         path = out / "data" / "train.npz"
         demos = collect_training_data(experiment, path, progress=progress)

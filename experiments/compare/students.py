@@ -12,7 +12,8 @@ trained through the paper observer's closed-form head); ``cnn-linear`` (a small 
 end to end); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (a CNN
 encoder to a latent that holds the state, free linear latent dynamics, multi-step prediction and linearity
 losses; in closed loop a Kalman filter in the latent model with the teacher's gain on its state) and
-``deep-koopman-lqr`` (the same filter, LQR designed in the learned latent model).
+``deep-koopman-lqr`` (the same filter, LQR designed in the learned latent model); ``keypoints-deep-koopman``
+(the same model and controller on a spatial-softmax encoder of the frame stack, the deep spatial autoencoder's).
 
 A recipe takes a :class:`StudentContext` (the data, the settings, the camera, the teacher's gain) and a
 learning rate, and returns a :class:`Trained`. Lightning and the neural models are imported when a recipe runs,
@@ -45,7 +46,9 @@ if TYPE_CHECKING:
     from p2t.train.callbacks import BestStepOnHeldOut, HeldOutOutcome
 
 COMPARE_STUDENTS = StudentRegistry("compare")
-DEEP_KOOPMAN = {"deep-koopman": False, "deep-koopman-lqr": True}  # name: the latent LQR (else the teacher's gain)
+# name: (the latent LQR, else the teacher's gain on the latent's state part; the encoder)
+DEEP_KOOPMAN = {"deep-koopman": (False, "cnn"), "deep-koopman-lqr": (True, "cnn"),
+                "keypoints-deep-koopman": (False, "keypoints")}
 LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
 
 
@@ -103,12 +106,13 @@ class StudentContext:
         return SmallCNN(height=height, width=width, frames=self.config.frames if frames is None else frames,
                         features=self.config.features if features is None else features)
 
-    def keypoint_cnn(self):
+    def keypoint_cnn(self, frames: int = 1, features: int | None = None):
+        """The spatial-softmax CNN on ``frames`` frames (its keypoints, or ``features`` linear maps of them)."""
         from p2t.models import KeypointCNN
 
         height, width = self.image_shape
-        return KeypointCNN(height=height, width=width, keypoints=self.config.keypoints,
-                           downsample=self.config.downsample)
+        return KeypointCNN(height=height, width=width, frames=frames, keypoints=self.config.keypoints,
+                           downsample=self.config.downsample, features=features)
 
     def windows(self, window: int = 1, frames: int = 1, stride: int = 1, measurements: bool = False):
         """The held-in demonstrations in batches of windows (a ``DemonstrationsDataModule``)."""
@@ -240,9 +244,16 @@ def through_closed_form_head(context: StudentContext, lr: float, head, measureme
 
     module = ClosedFormHeadTraining(observer, ridge=config.head_ridge, lr=lr, weight_decay=config.weight_decay,
                                     max_steps=config.steps)
+    def final(model):  # the head refitted in float64 on every demonstration's features (encoded as trained)
+        states, inputs, images = arrays(context.data)
+        features = model.features(images).double()
+        model = model.double()
+        model.observer.fit(states, inputs, features, ridge=config.head_ridge, **options(context.data))
+        model.record_fit_report(model.observer.fit_report)
+        return context.on_state(model)
+
     outcome, seconds = context.fit(module, context.windows(measurements=measurements), context.check(observer, error))
-    return context.trained(observer, lambda model: context.on_state(refit(model.double(), context.data)), seconds, lr,
-                           outcome)
+    return context.trained(observer, final, seconds, lr, outcome)
 
 
 @COMPARE_STUDENTS.register("keypoints-sensor-filter")
@@ -307,7 +318,7 @@ def koopman_controller(name: str, context: StudentContext):
 
     def build(model):
         model = model.double()
-        if DEEP_KOOPMAN[name]:
+        if DEEP_KOOPMAN[name][0]:
             q, r = LQR_WEIGHTS
             gain = model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]]))
         else:
@@ -318,16 +329,18 @@ def koopman_controller(name: str, context: StudentContext):
 
 
 def deep_koopman(context: StudentContext, lr: float) -> Trained:
-    """One deep Koopman model per (size, seed, rate), shared by its two controllers (trained once)."""
+    """One deep Koopman model per (encoder, size, seed, rate), shared by its controllers (trained once)."""
     from p2t.models.baselines import DeepKoopman
     from p2t.train.baselines import DeepKoopmanTraining
 
     config = context.config
-    key = ("deep-koopman", context.size, context.seed, lr)
+    encoder = DEEP_KOOPMAN[context.name][1]
+    key = (f"deep-koopman {encoder}", context.size, context.seed, lr)
     held_stacks = stack_frames(torch.from_numpy(context.held.observation_codes()), config.frames)
     held_states = torch.from_numpy(context.held.estimates)
     if key not in context.cache:
-        model = DeepKoopman(context.cnn())
+        model = DeepKoopman(context.cnn() if encoder == "cnn" else
+                            context.keypoint_cnn(frames=config.frames, features=config.features))
 
         def error(model) -> dict:  # the decoded encoding against the teacher's estimate, per state
             frames = held_stacks.reshape(-1, held_stacks.shape[-1]).float() / 255.0

@@ -11,6 +11,7 @@ from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 
 from p2t_torch import LinearObserver
+from p2t_torch.errors import OptionError
 
 CONFIG = PixelCartPoleConfig(height=16, width=20)
 
@@ -223,3 +224,26 @@ def test_a_finished_collection_is_reused_only_for_the_same_settings(tmp_path):
     assert ran == [0, 1]  # another seed: collected again (parts are only reused by a resume)
     collect(path, starts, seeds, horizon=7, config=CONFIG, progress=False, worker=counting)
     assert ran == [0, 1, 0, 1]
+
+
+def test_a_dithered_teacher_excites_the_commands_so_the_input_matrix_is_identifiable(tmp_path):
+    """Undithered, the commands are ``-K x̂`` exactly (no regression can separate ``B`` from ``A``); dithered, their
+    residual from ``-K x̂`` has the excitation's spread, the filter predicted with the noisy command, and the pole
+    still stays up. Each trajectory's dither is seeded by its seed: a recollection repeats it."""
+    from p2t.envs.teachers import LQGRecipe, lqg_teacher
+
+    starts, seeds = _starts(3)
+    plain = collect(tmp_path / "plain.npz", starts, seeds, horizon=90, config=CONFIG, progress=False)
+    dithered = collect(tmp_path / "dithered.npz", starts, seeds, horizon=90, config=CONFIG, progress=False,
+                       teacher=LQGRecipe(excitation=1.0))
+    gain = lqg_teacher(dt=CONFIG.dt, substeps=CONFIG.substeps).K.numpy()
+    for demos, spread in ((plain, (0.0, 1e-9)), (dithered, (0.8, 1.2))):
+        residual = demos.commanded[..., 0] - np.clip(-(demos.estimates[:, :-1] @ gain.T)[..., 0], -10, 10)
+        assert spread[0] <= residual.std() <= spread[1]
+    assert np.abs(dithered.true_states[:, -1, 1]).max() < math.radians(10)
+    assert dithered.config["teacher"] == "lqg_teacher(excitation=1)" and plain.config["teacher"] == "lqg_teacher()"
+    again = collect(tmp_path / "again.npz", starts, seeds, horizon=90, config=CONFIG, progress=False,
+                    teacher=LQGRecipe(excitation=1.0))
+    np.testing.assert_array_equal(again.commanded, dithered.commanded)
+    with pytest.raises(OptionError, match="excitation: expected a finite number >= 0"):
+        LQGRecipe(excitation=-1.0)

@@ -148,3 +148,16 @@ def test_the_report_says_which_copies_the_fits_saw():
         "; every fit on the demonstrations and their mirrors and copies moved along the rail by up to ±2 px")
     assert augmentation_note(ExperimentConfig(translate=1), fits="both fits") == (
         "; both fits on the demonstrations and copies moved along the rail by up to ±1 px")
+
+
+def test_demonstrations_of_another_teacher_are_refused(tmp_path):
+    from p2t.experiments.balance.pipeline import load_training_data
+
+    demos = fake_demos()
+    demos.config = {"teacher": "lqg_teacher(excitation=1)"}
+    demos.save(tmp_path / "train.npz")
+    env = PixelCartPoleConfig(height=4, width=5, image_ops=()).to_dict()
+    assert len(load_training_data(tmp_path / "train.npz", ExperimentConfig(env=env, excitation=1.0))) == 3
+    with pytest.raises(DatasetError, match=r"demonstrated by lqg_teacher\(excitation=1\); this run's teacher is "
+                                           r"lqg_teacher\(\)"):
+        load_training_data(tmp_path / "train.npz", ExperimentConfig(env=env))

@@ -72,6 +72,7 @@ def test_a_frame_of_one_grey_level_thresholds_to_zero():
     (lambda: SmallCNN(height=40, width=50, frames=3, features=7), 7),
     (lambda: ResNet18Encoder(height=40, width=50, frames=2, features=5), 5),
     (lambda: KeypointCNN(height=40, width=50, frames=2, keypoints=6, downsample=2), 12),
+    (lambda: KeypointCNN(height=40, width=50, frames=2, keypoints=6, features=9), 9),
 ])
 def test_output_sizes_are_known_before_any_data_and_specs_rebuild(make, size):
     encoder = make()
