@@ -173,12 +173,16 @@ class DeepKoopman(nn.Module):
         radius: ``None`` (the default): ``A`` is free, so the latent model can hold the plant's unstable upright
             mode and the cart's integrator; a number ``r > 0``: ``||A||_2 <= r`` by construction
             (``A = r W / max(||W||_2, r)``; ``r < 1`` makes the latent dynamics stable whatever the weights).
-        state_in_latent: the latent's first ``n`` components are the state (``D = [I 0]``, fixed; needs
-            ``r >= n``), as pykoop lifts the state first; ``False``: a learned linear decoder ``D``.
+        state_in_latent: the latent's first ``n`` components are the state in units of ``state_scale``
+            (``D = [diag(σ) 0]``, fixed; needs ``r >= n``), as pykoop lifts the state first; ``False``: a learned
+            linear decoder ``D``.
+        state_scale: ``σ (n,)``, positive: each state's scale (its spread in the demonstrations, say). The losses
+            measure state errors in these units, so a state of small range (an angle of a few degrees) weighs
+            as much as one of large range (a velocity), and the latent's state part is of order one. Default: ones.
     """
 
     def __init__(self, encoder: ImageEncoder, *, state_dim: int = 4, input_dim: int = 1, bilinear: bool = False,
-                 radius: float | None = None, state_in_latent: bool = True):
+                 radius: float | None = None, state_in_latent: bool = True, state_scale: torch.Tensor | None = None):
         super().__init__()
         if not isinstance(encoder, ImageEncoder):
             raise OptionError(f"encoder: expected an ImageEncoder (models.encoders), found {type(encoder).__name__}")
@@ -196,10 +200,14 @@ class DeepKoopman(nn.Module):
         self.raw_dynamics = nn.Parameter(torch.eye(r) * (1.0 if self.radius is None else 0.9 * min(self.radius, 1.0)))
         self.B = nn.Parameter(torch.zeros(r, self.input_dim))
         self.C = nn.Parameter(torch.zeros(self.input_dim if bilinear else 0, r, r))
+        scale = torch.ones(self.state_dim) if state_scale is None else torch.as_tensor(state_scale).float()
+        if scale.shape != (self.state_dim,) or not torch.isfinite(scale).all() or (scale <= 0).any():
+            raise OptionError(f"state_scale: expected {self.state_dim} positive numbers, found {scale.tolist()}")
+        self.register_buffer("state_scale", scale.clone())
         self.decoder = nn.Linear(r, self.state_dim, bias=False)
         if state_in_latent:
             with torch.no_grad():
-                self.decoder.weight.copy_(torch.eye(self.state_dim, r))
+                self.decoder.weight.copy_(torch.eye(self.state_dim, r) * scale[:, None])
             self.decoder.weight.requires_grad_(False)
 
     @property
@@ -227,17 +235,19 @@ class DeepKoopman(nn.Module):
     def losses(self, stacks: torch.Tensor, inputs: torch.Tensor, states: torch.Tensor) -> dict[str, torch.Tensor]:
         """Mean losses on windows: ``stacks (b, k+1, C H W)`` intensities, ``inputs (b, k, m)``, ``states (b, k+1, n)``.
 
-        ``reconstruction``: ``||D z_t - x̂_t||^2``; ``prediction``: ``||D z̃_t - x̂_t||^2`` along the latent rollout
-        ``z̃_0 = z_0, z̃_{t+1} = A z̃_t + B u_t``; ``linearity``: ``||z̃_t - z_t||^2`` (``t >= 1``).
+        ``reconstruction``: ``||(D z_t - x̂_t) / σ||^2``; ``prediction``: ``||(D z̃_t - x̂_t) / σ||^2`` along the latent
+        rollout ``z̃_0 = z_0, z̃_{t+1} = A z̃_t + B u_t``; ``linearity``: ``||z̃_t - z_t||^2`` (``t >= 1``); ``σ``: the
+        state scale.
         """
         latents = self.encode(stacks)
-        reconstruction = (self.decoder(latents) - states).square().sum(-1).mean()
+        scale = self.state_scale.to(latents)
+        reconstruction = ((self.decoder(latents) - states) / scale).square().sum(-1).mean()
         rolled, predicted = latents[:, 0], []
         for t in range(inputs.shape[1]):
             rolled = self.predict(rolled, inputs[:, t])
             predicted.append(rolled)
         predicted = torch.stack(predicted, dim=1)
-        prediction = (self.decoder(predicted) - states[:, 1:]).square().sum(-1).mean()
+        prediction = ((self.decoder(predicted) - states[:, 1:]) / scale).square().sum(-1).mean()
         linearity = (predicted - latents[:, 1:]).square().sum(-1).mean()
         return {"reconstruction": reconstruction, "prediction": prediction, "linearity": linearity}
 
@@ -332,7 +342,7 @@ class LatentFilterPolicy(FrameStackPolicy):
 
         ẑ⁻ = A ẑ_{k-1} + B u_{k-1} (+ Σ_i u_i C_i ẑ_{k-1}),    ẑ_k = ẑ⁻ + M (E(stack_k) - ẑ⁻),
 
-    starting from ``ẑ = E(stack)`` at the first frame. ``reset(x̂_0)`` returns ``-K_z [x̂_0; 0]`` (with the state in
+    starting from ``ẑ = E(stack)`` at the first frame. ``reset(x̂_0)`` returns ``-K_z [x̂_0 / σ; 0]`` (with the state in
     the latent; zero torques otherwise). The model's matrices are copied at construction.
 
     Args:
@@ -359,6 +369,7 @@ class LatentFilterPolicy(FrameStackPolicy):
         self.register_buffer("C", model.C.detach().to(like).clone())
         self.state_dim, self.latent_dim = model.state_dim, r
         self.state_in_latent = model.state_in_latent
+        self.register_buffer("state_scale", model.state_scale.detach().to(like).clone())
         self.register_buffer("latent", like.new_zeros(0, r), persistent=False)
         self.register_buffer("last_u", like.new_zeros(0, model.input_dim), persistent=False)
 
@@ -369,7 +380,7 @@ class LatentFilterPolicy(FrameStackPolicy):
         batch = initial_estimate.shape[0]
         start = initial_estimate.new_zeros(batch, self.latent_dim).to(self.K.dtype)
         if self.state_in_latent:
-            start[:, :self.state_dim] = initial_estimate.to(self.K.dtype)
+            start[:, :self.state_dim] = initial_estimate.to(self.K.dtype) / self.state_scale
         self.last_u = (-start @ self.K.t()).clamp(-self.limit, self.limit)
         return self.last_u.to(initial_estimate.dtype)
 

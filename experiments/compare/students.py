@@ -12,8 +12,7 @@ trained through the paper observer's closed-form head); ``cnn-linear`` (a small 
 end to end); ``cloned-cnn`` (the last frames → the torque, behaviour cloning); ``deep-koopman`` (a CNN
 encoder to a latent that holds the state, free linear latent dynamics, multi-step prediction and linearity
 losses; in closed loop a Kalman filter in the latent model with the teacher's gain on its state) and
-``deep-koopman-lqr`` (the same filter, LQR designed in the learned latent model); ``keypoints-deep-koopman``
-(the same model and controller on a spatial-softmax encoder of the frame stack, the deep spatial autoencoder's).
+``deep-koopman-lqr`` (the same filter, LQR designed in the learned latent model).
 
 A recipe takes a :class:`StudentContext` (the data, the settings, the camera, the teacher's gain) and a
 learning rate, and returns a :class:`Trained`. Lightning and the neural models are imported when a recipe runs,
@@ -46,9 +45,7 @@ if TYPE_CHECKING:
     from p2t.train.callbacks import BestStepOnHeldOut, HeldOutOutcome
 
 COMPARE_STUDENTS = StudentRegistry("compare")
-# name: (the latent LQR, else the teacher's gain on the latent's state part; the encoder)
-DEEP_KOOPMAN = {"deep-koopman": (False, "cnn"), "deep-koopman-lqr": (True, "cnn"),
-                "keypoints-deep-koopman": (False, "keypoints")}
+DEEP_KOOPMAN = {"deep-koopman": False, "deep-koopman-lqr": True}  # name: the latent LQR (else the teacher's gain)
 LQR_WEIGHTS = ((50.0, 100.0, 1.0, 1.0), 0.1)  # the teacher's Q and R, for the latent LQR's cost D^T Q D
 
 
@@ -317,30 +314,29 @@ def koopman_controller(name: str, context: StudentContext):
     inputs = torch.from_numpy(context.train.commanded)
 
     def build(model):
+        filter_gain = latent_filter_gain(model, stacks, inputs)  # the latents as trained (float32), then float64
         model = model.double()
-        if DEEP_KOOPMAN[name][0]:
+        if DEEP_KOOPMAN[name]:
             q, r = LQR_WEIGHTS
             gain = model.latent_lqr_gain(torch.diag(torch.tensor(q)), torch.tensor([[r]]))
         else:
             gain = context.gain.to(torch.float64) @ model.decoder.weight.detach()
-        return LatentFilterPolicy(model, gain, latent_filter_gain(model, stacks, inputs), limit=FORCE_LIMIT)
+        return LatentFilterPolicy(model, gain, filter_gain, limit=FORCE_LIMIT)
 
     return build
 
 
 def deep_koopman(context: StudentContext, lr: float) -> Trained:
-    """One deep Koopman model per (encoder, size, seed, rate), shared by its controllers (trained once)."""
+    """One deep Koopman model per (size, seed, rate), shared by its two controllers (trained once)."""
     from p2t.models.baselines import DeepKoopman
     from p2t.train.baselines import DeepKoopmanTraining
 
     config = context.config
-    encoder = DEEP_KOOPMAN[context.name][1]
-    key = (f"deep-koopman {encoder}", context.size, context.seed, lr)
+    key = ("deep-koopman", context.size, context.seed, lr)
     held_stacks = stack_frames(torch.from_numpy(context.held.observation_codes()), config.frames)
     held_states = torch.from_numpy(context.held.estimates)
     if key not in context.cache:
-        model = DeepKoopman(context.cnn() if encoder == "cnn" else
-                            context.keypoint_cnn(frames=config.frames, features=config.features))
+        model = DeepKoopman(context.cnn())
 
         def error(model) -> dict:  # the decoded encoding against the teacher's estimate, per state
             frames = held_stacks.reshape(-1, held_stacks.shape[-1]).float() / 255.0

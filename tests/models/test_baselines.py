@@ -117,6 +117,20 @@ def test_the_latent_dynamics_are_free_by_default_and_the_state_is_the_latents_he
     assert not model.decoder.weight.requires_grad
 
 
+def test_a_state_scale_measures_the_losses_in_its_units_and_scales_the_latents_state_part():
+    scale = torch.tensor([0.1, 2.0], dtype=torch.float64)
+    model = DeepKoopman(FlattenEncoder(height=1, width=3), state_dim=2, input_dim=1, state_scale=scale).double()
+    torch.testing.assert_close(model.decoder.weight, torch.tensor([[0.1, 0, 0], [0, 2.0, 0]], dtype=torch.float64))
+    stacks = torch.tensor([[[0.5, -1.0, 0.2], [0.3, 0.4, 0.1]]], dtype=torch.float64)  # the latents themselves
+    states = torch.tensor([[[0.06, -1.5], [0.0, 1.0]]], dtype=torch.float64)
+    losses = model.losses(stacks, torch.zeros(1, 1, 1, dtype=torch.float64), states)
+    by_hand = (((0.05 - 0.06) / 0.1) ** 2 + ((-2.0 + 1.5) / 2.0) ** 2 + ((0.03 - 0.0) / 0.1) ** 2
+               + ((0.8 - 1.0) / 2.0) ** 2) / 2
+    assert float(losses["reconstruction"]) == pytest.approx(by_hand)
+    with pytest.raises(OptionError, match="state_scale: expected 2 positive numbers"):
+        DeepKoopman(FlattenEncoder(height=1, width=3), state_dim=2, state_scale=torch.tensor([1.0, 0.0]))
+
+
 def test_the_latent_filter_gain_is_python_controls_dlqe_on_the_residuals():
     model, a = _known_latent_model()
     generator = torch.Generator().manual_seed(0)
