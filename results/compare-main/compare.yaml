@@ -7,7 +7,6 @@ students:
 - pooled-linear
 - sensor-filter
 - keypoints-sensor-filter
-- keypoints-linear
 - cnn-linear
 - cloned-cnn
 - deep-koopman
@@ -39,3 +38,6 @@ test: 30
 ridge: 0.01
 head_ridge: 0.0001
 robustness: false
+accelerator: auto
+devices: 1
+workers: null
