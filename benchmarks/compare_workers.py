@@ -1,11 +1,11 @@
 """A comparison's trainings one after the other on all threads, against side by side in one-thread workers.
 
-`p2t compare --preset main` restricted to a few learned students (default: the keypoint CNN through the sensor
-read-out and behaviour cloning, seeds 0-2: a five-rate search and two seeds each, then the closed loops), run
-twice in one go on the same demonstrations: ``workers: 1`` (every training in this process on every thread,
-the closed loops in freshly spawned processes) and ``workers: 2`` (the run's two one-thread worker processes,
-reused for every training and closed loop). Wall-clock of each and their ratio; the rows' non-timing values
-must agree (to float tolerance: the thread counts differ).
+`p2t compare --preset main` restricted to a few learned students (default: behaviour cloning at seeds 0 and 1:
+a five-rate search and one more seed, then the closed loops), run twice in one go on the same demonstrations:
+``workers: 1`` (every training in this process on every thread, the closed loops in freshly spawned
+processes) and ``workers: 2`` (the run's two one-thread worker processes, reused for every training and
+closed loop). Wall-clock of each and their ratio; the rows' non-timing values must agree (to float
+tolerance: the thread counts differ).
 
 Run: ``python benchmarks/compare_workers.py``; writes its table into ``BENCHMARKS.md``.
 """
@@ -44,8 +44,8 @@ def run(students: list[str], seeds: list[int], workers: int, folder: Path) -> tu
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--students", nargs="+", default=["keypoints-sensor-filter", "cloned-cnn"])
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--students", nargs="+", default=["cloned-cnn"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         serial, one = run(args.students, args.seeds, 1, Path(folder))

@@ -162,7 +162,10 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
 def _evaluate_chunk(job: tuple) -> ClosedLoop:
     policy, starts, seeds, config, options = job
     torch.set_num_threads(1)
-    return run_closed_loop(policy, starts, seeds, config=config, **options)
+    # The caller's no_grad does not reach a worker process; without it a policy with trainable weights and a
+    # recurrent state (a latent filter) chains every step into one autograd graph (measured: 15 GB in 40 s).
+    with torch.no_grad():
+        return run_closed_loop(policy, starts, seeds, config=config, **options)
 
 
 def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,

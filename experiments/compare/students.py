@@ -314,7 +314,7 @@ def koopman_controller(name: str, context: StudentContext):
     inputs = torch.from_numpy(context.train.commanded)
 
     def build(model):
-        filter_gain = latent_filter_gain(model, stacks, inputs)  # the latents as trained (float32), then float64
+        filter_gain = latent_filter_gain(model, stacks, inputs, batch_size=256)  # the latents as trained (float32)
         model = model.double()
         if DEEP_KOOPMAN[name]:
             q, r = LQR_WEIGHTS
@@ -339,8 +339,8 @@ def deep_koopman(context: StudentContext, lr: float) -> Trained:
         model = DeepKoopman(context.cnn())
 
         def error(model) -> dict:  # the decoded encoding against the teacher's estimate, per state
-            frames = held_stacks.reshape(-1, held_stacks.shape[-1]).float() / 255.0
-            decoded = torch.cat([model.decoder(model.encode(chunk)) for chunk in frames.split(1024)])
+            codes = held_stacks.reshape(-1, held_stacks.shape[-1])  # uint8, made intensities a chunk at a time
+            decoded = torch.cat([model.decoder(model.encode(chunk.float() / 255.0)) for chunk in codes.split(256)])
             rmse = (decoded.double() - held_states.reshape(-1, 4)).square().mean(0).sqrt().tolist()
             return {"error": float(np.square(rmse).sum()), "rmse": rmse}
 

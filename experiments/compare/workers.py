@@ -10,6 +10,9 @@ this process (one device, one process).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import gc
 import logging
 import multiprocessing
 import warnings
@@ -57,9 +60,22 @@ def _train(job: TrainingJob):
     from p2t.experiments.compare.run import train_student
 
     cache = dict(job.cache)
-    trained = train_student(job.name, _LOADED["demos"], job.size, _LOADED["config"], _LOADED["env"], job.lr,
-                            job.seed, cache)
+    try:
+        trained = train_student(job.name, _LOADED["demos"], job.size, _LOADED["config"], _LOADED["env"], job.lr,
+                                job.seed, cache)
+    finally:
+        release_memory()
     return trained, cache
+
+
+def release_memory() -> None:
+    """Collect and hand back to the system what a training left: its trainer, module, data module and checks
+    form reference cycles that hold the training's copies of the demonstrations (about 1 GB at 150) until
+    Python's cyclic collector runs, and glibc keeps freed heap (measured without it: one process grew from 4 to
+    11 GB over five deep Koopman trainings at 150 demonstrations)."""
+    gc.collect()
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 class CompareWorkers:
@@ -85,8 +101,11 @@ class CompareWorkers:
             results = []
             for job in jobs:
                 cache = dict(job.cache)
-                results.append((train_student(job.name, self.demos, job.size, self.config, self.env, job.lr, job.seed,
-                                              cache), cache))
+                try:
+                    results.append((train_student(job.name, self.demos, job.size, self.config, self.env, job.lr,
+                                                  job.seed, cache), cache))
+                finally:
+                    release_memory()
             return results
         return list(self.pool.map(_train, jobs))
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 from p2t.envs.closed_loop import run_closed_loop
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.envs.teachers import lqg_teacher
@@ -43,3 +44,27 @@ def test_two_workers_give_the_same_rollouts():
     # equal up to rounding: the batched filter's matrix products round differently for other batch sizes
     np.testing.assert_allclose(one.states, two.states, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(one.score.success, two.score.success)
+
+
+class GradientProbe(torch.nn.Module):
+    """A policy with a trainable weight that pushes 1 N while autograd is recording, and 0 N otherwise."""
+
+    def __init__(self):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1, dtype=torch.float64))
+
+    def reset(self, initial_estimate):
+        return self.step(initial_estimate)
+
+    def step(self, observation):
+        push = 1.0 if torch.is_grad_enabled() else 0.0
+        return (push + 0.0 * self.weight).expand(observation.shape[0], 1)
+
+
+def test_worker_processes_run_the_policy_without_autograd():
+    from p2t.envs.closed_loop import run_closed_loops
+
+    starts = np.array([[0.1, 0.05, 0.0, 0.0], [-0.1, -0.05, 0.02, 0.0]])
+    loops = run_closed_loops(GradientProbe(), starts, [1, 2], config=CONFIG, horizon=31, observe="encoders",
+                             workers=2)
+    assert loops.forces.shape == (2, 30) and not loops.forces.any()  # a recorded graph would grow every step
