@@ -20,7 +20,6 @@ import numpy as np
 import torch
 import yaml
 from p2t.envs.closed_loop import run_closed_loops
-from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.image_ops import CameraShift, Occlusion, PixelNoise
 from p2t.envs.teachers import lqg_teacher
 from p2t.experiments.balance.config import ExperimentConfig
@@ -28,10 +27,9 @@ from p2t.experiments.balance.pipeline import (
     collect_training_data,
     load_training_data,
     starts_and_seeds,
-    teacher_gain,
 )
 from p2t.experiments.compare.config import CompareConfig
-from p2t.experiments.compare.students import COMPARE_STUDENTS, StudentContext, Trained
+from p2t.experiments.compare.students import COMPARE_STUDENTS, Trained, held_out_split, train_student
 from tqdm import tqdm
 
 from p2t_torch.errors import DatasetError, OptionError
@@ -43,36 +41,6 @@ EXECUTION = ("accelerator", "devices", "workers")  # settings of where a compari
 # The pixel-RL reference (a literature figure, not run here): DrQ-v2 needs on the order of 100,000 frames
 # of dm-control cart-pole interaction to balance (Yarats et al. 2021).
 PIXEL_RL_FRAMES = 100_000
-
-
-def held_out_split(size: int, fraction: float) -> tuple[list[int], list[int]]:
-    """``(held-in, held-out)`` indices of ``size`` demonstrations: ``max(1, round(fraction size))`` held out, drawn
-    by a permutation seeded by ``size`` alone, so every student and seed at a size sees the same split."""
-    held = max(1, round(fraction * size))
-    if held >= size:
-        raise OptionError(f"held_out: holding out {held} of {size} demonstrations leaves none to learn from")
-    order = np.random.default_rng(1000 + size).permutation(size)
-    return sorted(order[held:].tolist()), sorted(order[:held].tolist())
-
-
-def train_student(name: str, demos, size: int, config: CompareConfig, env, lr: float, seed: int | None = None,
-                  cache: dict | None = None) -> Trained:
-    """Train student ``name`` (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`) on the first ``size``
-    demonstrations at learning rate ``lr`` and ``seed`` (default: the first of ``config.seeds``).
-
-    ``cache`` is shared by the recipes of one run (each deep Koopman model's two controllers share a model)."""
-    student = COMPARE_STUDENTS[name]
-    seed = config.seed if seed is None else seed
-    torch.manual_seed(seed)
-    data = demos.select(range(size))
-    inside, outside = held_out_split(size, config.held_out)
-    train = data.select(np.asarray(inside))
-    if config.mirror:
-        train = Demonstrations.concatenate([train, train.mirrored()])
-    context = StudentContext(name=name, size=size, seed=seed, data=data, train=train,
-                             held=data.select(np.asarray(outside)), config=config, env=env, gain=teacher_gain(env),
-                             cache={} if cache is None else cache)
-    return student.recipe(context, lr)
 
 
 def closed_loops(policy, experiment: ExperimentConfig, purpose: str = "test", env=None, pool=None) -> dict:

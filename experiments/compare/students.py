@@ -32,11 +32,12 @@ import torch
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.envs.teachers import lqg_teacher
-from p2t.experiments.balance.pipeline import FORCE_LIMIT
+from p2t.experiments.balance.pipeline import FORCE_LIMIT, teacher_gain
 from p2t.experiments.students import StudentRegistry
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, SensorFilterObserver
 from p2t_torch.diagnostics import one_step_errors
+from p2t_torch.errors import OptionError
 from p2t_torch.pixels import stack_frames
 
 if TYPE_CHECKING:
@@ -149,6 +150,36 @@ class StudentContext:
         return Trained(build(copy.deepcopy(outcome.model)), seconds, count_parameters(model), lr,
                        outcome.details.get("rmse"), outcome.details.get("command_rmse"), outcome.step, outcome.error,
                        [[step, float(details["error"])] for step, details in outcome.history])
+
+
+def held_out_split(size: int, fraction: float) -> tuple[list[int], list[int]]:
+    """``(held-in, held-out)`` indices of ``size`` demonstrations: ``max(1, round(fraction size))`` held out, drawn
+    by a permutation seeded by ``size`` alone, so every student and seed at a size sees the same split."""
+    held = max(1, round(fraction * size))
+    if held >= size:
+        raise OptionError(f"held_out: holding out {held} of {size} demonstrations leaves none to learn from")
+    order = np.random.default_rng(1000 + size).permutation(size)
+    return sorted(order[held:].tolist()), sorted(order[:held].tolist())
+
+
+def train_student(name: str, demos, size: int, config: Any, env, lr: float, seed: int | None = None,
+                  cache: dict | None = None) -> Trained:
+    """Train student ``name`` (:data:`~p2t.experiments.compare.students.COMPARE_STUDENTS`) on the first ``size``
+    demonstrations at learning rate ``lr`` and ``seed`` (default: the first of ``config.seeds``).
+
+    ``cache`` is shared by the recipes of one run (each deep Koopman model's two controllers share a model)."""
+    student = COMPARE_STUDENTS[name]
+    seed = config.seed if seed is None else seed
+    torch.manual_seed(seed)
+    data = demos.select(range(size))
+    inside, outside = held_out_split(size, config.held_out)
+    train = data.select(np.asarray(inside))
+    if config.mirror:
+        train = Demonstrations.concatenate([train, train.mirrored()])
+    context = StudentContext(name=name, size=size, seed=seed, data=data, train=train,
+                             held=data.select(np.asarray(outside)), config=config, env=env, gain=teacher_gain(env),
+                             cache={} if cache is None else cache)
+    return student.recipe(context, lr)
 
 
 def count_parameters(module: torch.nn.Module) -> int:
@@ -359,4 +390,5 @@ for _name in DEEP_KOOPMAN:
     COMPARE_STUDENTS.register(_name)(deep_koopman)
 
 
-__all__ = ["COMPARE_STUDENTS", "DEEP_KOOPMAN", "StudentContext", "Trained", "closed_form", "count_parameters"]
+__all__ = ["COMPARE_STUDENTS", "DEEP_KOOPMAN", "StudentContext", "Trained", "closed_form", "count_parameters",
+           "held_out_split", "train_student"]

@@ -57,7 +57,7 @@ def _start(config: CompareConfig, data: str, threads: int) -> None:
 
 def _train(job: TrainingJob):
     """``(Trained, cache)`` of ``job`` in a worker (the ``cache`` entries the recipe added, for the parent)."""
-    from p2t.experiments.compare.run import train_student
+    from p2t.experiments.compare.students import train_student
 
     cache = dict(job.cache)
     try:
@@ -96,7 +96,7 @@ class CompareWorkers:
 
     def train(self, jobs: list[TrainingJob]) -> list[tuple]:
         if self.pool is None or len(jobs) < 2:
-            from p2t.experiments.compare.run import train_student
+            from p2t.experiments.compare.students import train_student
 
             results = []
             for job in jobs:

@@ -7,6 +7,7 @@ students:
 - sensor-filter
 - keypoints-sensor-filter
 - deep-koopman
+- deep-koopman-lqr
 seeds:
 - 0
 steps: 250
@@ -32,3 +33,7 @@ test: 100
 ridge: 0.01
 head_ridge: 0.0001
 robustness: true
+excitation: 0.0
+accelerator: auto
+devices: 1
+workers: null
