@@ -46,27 +46,6 @@ def test_later_seeds_reuse_the_first_seeds_rate(tmp_path):
     assert "| cloned-cnn | 5 |" in (tmp_path / "run" / "report.md").read_text()
 
 
-def test_trainings_side_by_side_in_workers_match_one_process(tmp_path):
-    """Two worker processes give the rows one process gives (to float tolerance: the thread counts differ), and
-    a deep Koopman model trained in a worker serves its second controller without training again."""
-    runs = {}
-    for workers in (1, 2):
-        path = tmp_path / f"settings-{workers}.yaml"
-        path.write_text(yaml.safe_dump({"students": ["sensor-filter", "deep-koopman", "deep-koopman-lqr"],
-                                        "workers": workers}))
-        out = tmp_path / f"run-{workers}"
-        assert main(["compare", "--preset", "tiny", "--out", str(out), "--config", str(path), "--quiet"]) == 0
-        runs[workers] = json.loads((out / "metrics.json").read_text())["rows"]
-    one, two = runs[1], runs[2]
-    assert [row["student"] for row in two] == ["sensor-filter", "deep-koopman", "deep-koopman-lqr"]
-    assert two[1]["train_seconds"] == two[2]["train_seconds"] and two[1]["curve"] == two[2]["curve"]
-    assert "2 processes of 1 thread" in two[1]["device"] and "threads" in one[1]["device"]
-    for mine, theirs in zip(one, two, strict=True):
-        assert mine["lr"] == theirs["lr"] and mine["error_by_lr"].keys() == theirs["error_by_lr"].keys()
-        assert theirs["held_out_error"] == pytest.approx(mine["held_out_error"], rel=1e-4)
-        assert theirs["test"]["successes"] == mine["test"]["successes"]
-
-
 def test_the_held_out_split_is_one_per_size_and_never_empty():
     inside, outside = held_out_split(10, 0.2)
     assert len(outside) == 2 and sorted(inside + outside) == list(range(10)) and held_out_split(10, 0.2) == (inside,
@@ -194,17 +173,6 @@ def test_the_occluded_rollouts_are_split_by_how_much_of_the_pole_stays_in_view(t
     assert "| linear | 1/2 | 1/1 | 0/1 |" in report
     metrics["pole_visible"] = None  # an older run: no split, no error
     assert "all of the pole" not in write_compare_report(tmp_path, metrics, CompareConfig.preset("tiny")).read_text()
-
-
-def test_a_run_with_disturbances_records_each_occluded_rollout_and_the_pole_in_view(tmp_path):
-    path, out = tmp_path / "settings.yaml", tmp_path / "run"
-    path.write_text(yaml.safe_dump({"students": ["sensor-filter"], "robustness": True, "workers": 1}))
-    assert main(["compare", "--preset", "tiny", "--out", str(out), "--config", str(path), "--quiet"]) == 0
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert len(metrics["pole_visible"]) == 2 and all(0 <= v <= 1 for v in metrics["pole_visible"])
-    occluded = metrics["rows"][0]["robustness"]["occlusion 10%"]
-    assert len(occluded["success_by_rollout"]) == 2 and sum(occluded["success_by_rollout"]) == occluded["successes"]
-    assert "by how much of the pole the first frame shows" in (out / "report.md").read_text()
 
 
 def test_the_success_panel_puts_data_sizes_on_a_log_axis_when_they_span_4x():

@@ -1,4 +1,4 @@
-# CI: one size, a few steps, two rates, a few rollouts.
+# CI: one size, a few steps, two rates, a few rollouts, in this process (no worker processes to spawn).
 out: runs/compare-tiny
 experiment: tiny
 sizes:
@@ -16,3 +16,4 @@ downsample: 1
 window: 4
 test: 2
 robustness: false
+workers: 1
