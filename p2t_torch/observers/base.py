@@ -136,6 +136,17 @@ class Observer(nn.Module):
         What a Gauss-Newton preconditioner of the squared loss needs (``p2t.train.preconditioning``)."""
         return None
 
+    def dynamics_gains(self) -> list[nn.Parameter]:
+        """The dynamics blocks that an ``l1_dynamics`` / ``ridge_dynamics`` weighs in gradient training (the Koopman
+        observer's ``A, B, C, d``, as its closed form); none by default (their weights are then refused)."""
+        return []
+
+    def constrained_head(self) -> tuple[int, int | None] | None:
+        """Where the spectral-norm ball sits in :meth:`linear_head`: ``(i, j)`` with the ball on ``θ_i - θ_j K``
+        (``j = None``: on ``θ_i`` alone), so that a proximal step can project onto it exactly; ``None`` (default)
+        when the ball is not a block of the head."""
+        return None
+
     def pixel_gains(self) -> list[nn.Parameter]:
         """The pixel gains ``L`` that L1 and ridge terms weigh: by default those of the observers this one wraps
         (its child modules), none for a plain observer without one."""

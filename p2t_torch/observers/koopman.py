@@ -1,10 +1,14 @@
 """The bilinear Koopman observer of the paper's nonlinear extension, as an ``nn.Module``.
 
-    z_k = φ(x̂_k),   z_{k+1} = A z_k + B u_k + Σ_i u_k^i C_i z_k + L y_{k+1} + d,   x̂_{k+1} = G z_{k+1}
+    z_k = φ(x̂_k),   x̂_{k+1} = G (A_z z_k + B_z u_k + Σ_i u_k^i C_{z,i} z_k + L_z y_{k+1} + d_z)
 
-re-lifting the estimate at every step, as the authors' code does. The fit regresses ``φ(x̂_{k+1})`` on
-``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` with the block regression of :mod:`p2t_torch.regression`
-(the same solvers and certified stopping rule as the linear observer).
+re-lifting the estimate at every step, as the authors' code does. Since only ``G z_{k+1}``, the state rows
+of the lifted update, is ever kept, the observer holds those rows alone: ``A = G A_z (n, z)``,
+``B = G B_z (n, m)``, ``C_i = G C_{z,i} (n, z)``, ``L = G L_z (n, p)``, ``d = G d_z (n,)``, and fits them by
+regressing ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]``. The lifted rows the authors also fit
+(44 of 48 for their lifting) never reach the output; each target row is its own regression (the penalties
+are separable), so the state rows fitted alone are exactly the state rows of the every-row fit, at a
+``n / z`` share of its cost.
 """
 
 from __future__ import annotations
@@ -16,22 +20,25 @@ from p2t_torch.errors import OptionError
 from p2t_torch.lifting import Lifting, lifting_from_spec
 from p2t_torch.observers.base import Observer, Regression, register_observer
 from p2t_torch.regression import Penalised, RegressionProblem, Regressors
-from p2t_torch.validation import check_nonnegative
+from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
+
+DYNAMICS_BLOCKS = ("lifted", "inputs", "bilinear", "offset")
 
 
 @register_observer("koopman")
 class KoopmanObserver(Observer):
-    """A Luenberger observer in a lifted space, bilinear in the control.
+    """A Luenberger observer in a lifted space, bilinear in the control, holding the rows that act.
 
-    Parameters (registered, starting at zero so it runs and trains right after construction):
-    ``A (z, z)``, ``B (z, m)``, ``C (m, z, z)`` (empty when ``bilinear=False`` or ``m = 0``),
-    ``L (z, p)``, ``d (z,)``; the lifting's ``G = [I 0] (n, z)`` unlifts.
+    Parameters (registered, starting at zero so it runs and trains right after construction), ``n`` the
+    state, ``z`` the lifting's width, ``m`` the controls: ``A (n, z)``, ``B (n, m)``, ``C (n, m z)`` (the
+    bilinear gains side by side, ``C[:, i z:(i+1) z] = C_i``; empty when ``bilinear=False`` or ``m = 0``),
+    ``L (n, p)``, ``d (n,)``. Parameter count: ``n (z + m + m z + p + 1)``.
 
     Args:
         lifting: a :class:`~p2t_torch.lifting.Lifting` that holds the state first (``StateLifting(n) + ...``).
         obs_dim: ``p``, pixels per image (flattened row-major).
         input_dim: ``m``; 0 for the folded form (the teacher's feedback inside ``A``).
-        bilinear: whether to learn the ``u_i C_i z`` terms.
+        bilinear: whether to learn the ``u_i C_i φ(x)`` terms.
     """
 
     def __init__(self, *, lifting: Lifting, obs_dim: int, input_dim: int = 0, bilinear: bool = True):
@@ -45,12 +52,13 @@ class KoopmanObserver(Observer):
         self.lifting = lifting
         self.lifted_dim = z = lifting.output_dim
         self.bilinear = bilinear
-        bilinear_inputs = input_dim if bilinear else 0
-        self.A = nn.Parameter(torch.zeros(z, z))
-        self.B = nn.Parameter(torch.zeros(z, input_dim))
-        self.C = nn.Parameter(torch.zeros(bilinear_inputs, z, z))
-        self.L = nn.Parameter(torch.zeros(z, obs_dim))
-        self.d = nn.Parameter(torch.zeros(z))
+        n = self.state_dim
+        self.bilinear_inputs = input_dim if bilinear else 0
+        self.A = nn.Parameter(torch.zeros(n, z))
+        self.B = nn.Parameter(torch.zeros(n, input_dim))
+        self.C = nn.Parameter(torch.zeros(n, self.bilinear_inputs * z))
+        self.L = nn.Parameter(torch.zeros(n, obs_dim))
+        self.d = nn.Parameter(torch.zeros(n))
 
     def spec(self) -> dict:
         return {"kind": self.kind, "lifting": self.lifting.spec(), "obs_dim": self.obs_dim,
@@ -60,35 +68,86 @@ class KoopmanObserver(Observer):
     def build(cls, **fields) -> KoopmanObserver:
         return cls(**{**fields, "lifting": lifting_from_spec(fields["lifting"])})
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Reads observers saved with every lifted row (``A (z, z)``, ``C (m, z, z)``, ...): their state rows are
+        the whole of what they ran."""
+        n, z = self.state_dim, self.lifted_dim
+        for name in ("A", "B", "L", "d"):
+            value = state_dict.get(prefix + name)
+            if value is not None and value.ndim >= 1 and value.shape[0] == z != n:
+                state_dict[prefix + name] = value[:n]
+        value = state_dict.get(prefix + "C")
+        if value is not None and value.ndim == 3:  # (m, z, z) -> its state rows side by side, (n, m z)
+            state_dict[prefix + "C"] = value[:, :n].permute(1, 0, 2).reshape(n, -1)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def bilinear_gains(self) -> torch.Tensor:
+        """``C_i`` stacked, shape ``(m', n, z)`` (``m' = 0`` without bilinear terms), detached."""
+        return self.C.detach().reshape(self.state_dim, self.bilinear_inputs, self.lifted_dim).permute(1, 0, 2)
+
     @torch.jit.export
     def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
-        """``G (A φ(x) + B u + Σ_i u_i C_i φ(x) + L y + d)`` on checked inputs."""
+        """``A φ(x) + B u + Σ_i u_i C_i φ(x) + L y + d`` on checked inputs."""
         z = self.lifting(x)
-        z_next = z @ self.A.t() + y_next @ self.L.t() + self.d
+        x_next = z @ self.A.t() + y_next @ self.L.t() + self.d
         if self.input_dim > 0:
-            z_next = z_next + u @ self.B.t()
-            if self.C.shape[0] > 0:
-                z_next = z_next + torch.einsum("bi,ijk,bk->bj", u, self.C, z)
-        return z_next[:, :self.state_dim]
+            x_next = x_next + u @ self.B.t()
+            if self.bilinear_inputs > 0:
+                x_next = x_next + (u.unsqueeze(2) * z.unsqueeze(1)).reshape(z.shape[0], -1) @ self.C.t()
+        return x_next
+
+    def linear_head(self) -> list[nn.Parameter]:
+        """``[A, B, C, L, d]``: ``advance = [φ(x), u, u ⊗ φ(x), y, 1] @ [A B C L d]ᵀ`` (empty blocks dropped)."""
+        return [block for block in (self.A, self.B, self.C, self.L, self.d) if block.numel() > 0]
+
+    def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+        """``[φ(x), u, u ⊗ φ(x), y, 1]`` in :meth:`linear_head`'s order, shape ``(B, z + m + m' z + p + 1)``."""
+        z = self.lifting(x)
+        parts = [z]
+        if self.input_dim > 0:
+            parts.append(u)
+            if self.bilinear_inputs > 0:
+                parts.append((u.unsqueeze(2) * z.unsqueeze(1)).reshape(z.shape[0], -1))
+        return torch.cat([*parts, y_next, x.new_ones(x.shape[0], 1)], dim=1)
+
+    def dynamics_gains(self) -> list[nn.Parameter]:
+        """The dynamics blocks ``[A, B, C, d]`` that the authors' ``l1_dynamics`` weighs (empty ones dropped)."""
+        return [block for block in (self.A, self.B, self.C, self.d) if block.numel() > 0]
+
+    def goal_jacobian(self, gain: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """``J = ∂x̂_{k+1}/∂x̂_k (n, n)`` of the running map at ``goal`` with ``u = -K (x̂ - goal)`` (zero there)::
+
+            J = A Φ'(x*) - B K - Σ_i C_i φ(x*) K_i
+
+        ``Φ'`` the lifting's Jacobian ``(z, n)``; linear in the parameters. Without a gain (or folded), ``A Φ'(x*)``.
+        ``goal``: ``x* (n,)``, default 0 (upright at the origin). Detached, in the parameters' dtype.
+        """
+        like = self.A.detach()
+        goal = like.new_zeros(self.state_dim) if goal is None else check_floating(
+            check_finite(check_shape(goal, (self.state_dim,), "goal"), "goal"), "goal").to(like)
+        lifted = self.lifting(goal.unsqueeze(0))[0].detach()
+        derivative = torch.autograd.functional.jacobian(lambda x: self.lifting(x.unsqueeze(0))[0], goal)
+        jacobian = like @ derivative.to(like)
+        if gain is not None:
+            gain = self._check_feedback_gain(gain).to(like)
+            jacobian = jacobian - self.B.detach() @ gain
+            for i, gains in enumerate(self.bilinear_gains()):
+                jacobian = jacobian - (gains @ lifted).unsqueeze(1) * gain[i].unsqueeze(0)
+        return jacobian
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
-        """The lifted dynamics ``A - B K G (z, z)`` with ``u = -K x̂ = -K G z`` (``A`` when folded or without a
-        gain); the bilinear terms are second order in ``(u, z)`` and left out: this is the linearisation at
-        ``z = 0`` of the policy's own dynamics, detached."""
-        dynamics = self.A.detach()
-        if gain is not None:
-            gain = self._check_feedback_gain(gain)
-            unlift = self.lifting.unlift_matrix().to(dynamics)
-            dynamics = dynamics - self.B.detach() @ gain.to(dynamics) @ unlift
-        return dynamics
+        """The Jacobian of the policy's own step at the goal ``x̂ = 0``, ``u = 0`` (:meth:`goal_jacobian`),
+        shape ``(n, n)``: what ``certify`` judges (the local stability of the estimate the policy holds)."""
+        return self.goal_jacobian(gain)
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, ridge_dynamics: float = 0.0,
             solver: str = "auto", **solver_options) -> KoopmanObserver:
-        """Regress ``φ(x̂_{k+1})`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` over every step of every trajectory.
+        """Regress ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` over every step of every trajectory.
 
         Minimises the plain sum of squares ``+ l1 ||L||_1 + ridge ||L||_F^2 + l1_dynamics ||[A B C d]||_1
-        + ridge_dynamics ||[A B C]||_F^2`` (the authors use ``l1 = 2e-3`` and ``l1_dynamics = 1e-3``). With
+        + ridge_dynamics ||[A B C]||_F^2`` (the authors use ``l1 = 2e-3`` and ``l1_dynamics = 1e-3``) over the
+        state rows, the rows that run (their regression of ``φ(x̂_{k+1})`` has the same state rows). With
         both dynamics weights 0 the dynamics blocks are free. Shrinking the dynamics makes the estimate lean
         on the pixels: on swing-up demonstrations, which all follow one reference, free dynamics learn that
         path and the observer trusts its prediction over the camera once the closed loop leaves it.
@@ -107,16 +166,16 @@ class KoopmanObserver(Observer):
                                    l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics)
 
     def load_solution(self, coefficients: dict, pixel_gain: torch.Tensor, context: dict) -> torch.Tensor:
-        """``A, B, C, L, d`` from the blocks ``lifted``, ``inputs``, ``bilinear`` (``C_i`` = columns ``i z ..``),
-        ``offset`` and the pixel gain (absent blocks are zero); returns the lifted ``A``."""
-        z = self.lifted_dim
-        empty = {"inputs": (z, self.input_dim), "bilinear": (z, self.C.shape[0] * z)}
-        coefficients = {**{name: pixel_gain.new_zeros(shape) for name, shape in empty.items()}, **coefficients}
-        bilinear = coefficients["bilinear"].reshape(z, self.C.shape[0], z).permute(1, 0, 2)
+        """``A, B, C, L, d`` from the blocks ``lifted``, ``inputs``, ``bilinear``, ``offset`` and the pixel gain
+        (absent blocks are zero); returns the goal Jacobian without feedback, ``A Φ'(0)``."""
+        n = self.state_dim
+        shapes = {"lifted": self.A.shape, "inputs": self.B.shape, "bilinear": self.C.shape}
+        coefficients = {**{name: pixel_gain.new_zeros(shape) for name, shape in shapes.items()}, **coefficients}
+        offset = coefficients.get("offset", pixel_gain.new_zeros(n, 1))
         for parameter, value in ((self.A, coefficients["lifted"]), (self.B, coefficients["inputs"]),
-                                 (self.C, bilinear), (self.L, pixel_gain), (self.d, coefficients["offset"][:, 0])):
+                                 (self.C, coefficients["bilinear"]), (self.L, pixel_gain), (self.d, offset[:, 0])):
             parameter.copy_(value.to(parameter))
-        return coefficients["lifted"]
+        return self.goal_jacobian().to(pixel_gain)
 
     def pixel_gains(self) -> list[nn.Parameter]:
         return [self.L]
@@ -124,20 +183,23 @@ class KoopmanObserver(Observer):
     def regression(self, states, inputs, observations, *, l1=0.0, l1_dynamics=0.0, ridge=0.0,
                    ridge_dynamics=0.0) -> Regression:
         """Blocks ``lifted`` (``φ(x̂_k)``), ``inputs``, ``bilinear`` (``u ⊗ φ(x̂_k)``), ``offset`` and the pixels,
-        targets ``φ(x̂_{k+1})``; the dynamics blocks penalised by ``l1_dynamics`` / ``ridge_dynamics``."""
+        targets ``x̂_{k+1}``; the dynamics blocks penalised by ``l1_dynamics`` / ``ridge_dynamics``."""
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
         ridge = check_nonnegative(ridge, "ridge")
         ridge_dynamics = check_nonnegative(ridge_dynamics, "ridge_dynamics")
+        if l1_dynamics > 0 and l1 == 0:
+            raise OptionError("l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too (the iterative "
+                              "solvers certify only problems with L1 on every penalised block)")
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         work = dict(dtype=torch.float64, device=observations.device)
-        lifted = self.lifting(states.to(**work))  # (B, T, z)
+        states = states.to(**work)
         samples = batch * (horizon - 1)
-        z_now = lifted[:, :-1].reshape(samples, -1)
+        z_now = self.lifting(states[:, :-1]).reshape(samples, -1)
         u_now = inputs.reshape(samples, -1).to(**work) if inputs is not None else z_now.new_zeros(samples, 0)
         products = (u_now.unsqueeze(2) * z_now.unsqueeze(1)).reshape(samples, -1)  # [u_1 z, u_2 z, ...]
-        if self.C.shape[0] == 0:
+        if self.bilinear_inputs == 0:
             products = z_now.new_zeros(samples, 0)
         ones = z_now.new_ones(samples, 1)
         dynamics = [("lifted", z_now), ("inputs", u_now), ("bilinear", products), ("offset", ones)]
@@ -146,14 +208,11 @@ class KoopmanObserver(Observer):
             blocks = []
             penalised = [Penalised(name, values, l1=l1_dynamics, ridge=0.0 if name == "offset" else ridge_dynamics)
                          for name, values in dynamics]
-            if l1 == 0:
-                raise OptionError("l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too (the iterative "
-                                  "solvers certify only problems with L1 on every penalised block)")
         elif ridge_dynamics > 0:  # ridge on A, B, C; the offset stays free
             blocks = [Regressors(name, values) for name, values in dynamics if name == "offset"]
             penalised = [Penalised(name, values, ridge=ridge_dynamics) for name, values in dynamics if name != "offset"]
         else:
             blocks, penalised = [Regressors(name, values) for name, values in dynamics], []
-        problem = RegressionProblem(targets=lifted[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
+        problem = RegressionProblem(targets=states[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
                                     penalised=penalised)
         return Regression(problem, kept)

@@ -56,6 +56,10 @@ class LinearObserver(Observer):
         """``[A, B, L, d]``: ``advance = [x, u, y, 1] @ [A B L d]ᵀ``."""
         return [self.A, self.B, self.L, self.d]
 
+    def constrained_head(self) -> tuple[int, int | None]:
+        """The ball is on ``A - B K``: blocks 0 and 1 of the head (``A`` alone when folded)."""
+        return (0, 1 if self.input_dim > 0 else None)
+
     def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
         """``[x, u, y, 1]``, shape ``(B, n + m + p + 1)`` (``u`` absent when folded), on checked inputs."""
         parts = [x, u, y_next] if self.input_dim > 0 else [x, y_next]

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from p2t_torch import KoopmanObserver
+from p2t_torch import KoopmanObserver, OutputFeedbackPolicy
+from p2t_torch.certify import certify, certify_dynamics
 from p2t_torch.errors import NonFiniteError, OptionError, ShapeError
 from p2t_torch.lifting import ChebyshevLifting, FourierLifting, StateLifting
 
@@ -30,7 +31,8 @@ def test_the_closed_form_recovers_a_known_bilinear_system():
     states, inputs, images, (a, b, c, gain_l, d) = _known_bilinear_data()
     observer = KoopmanObserver(lifting=StateLifting(3), obs_dim=12, input_dim=2).double()
     observer.fit(states, inputs, images)
-    for fitted, true in ((observer.A, a), (observer.B, b), (observer.C, c), (observer.L, gain_l), (observer.d, d)):
+    for fitted, true in ((observer.A, a), (observer.B, b), (observer.bilinear_gains(), c), (observer.L, gain_l),
+                         (observer.d, d)):
         torch.testing.assert_close(fitted.detach(), true, rtol=1e-9, atol=1e-9)
     # Its rollout reproduces the data, through the forward pass the policy uses.
     torch.testing.assert_close(observer.rollout(states[:, 0], inputs, images), states, rtol=1e-8, atol=1e-8)
@@ -58,12 +60,13 @@ def test_the_closed_form_equals_least_squares_on_the_explicit_design():
     weights = np.concatenate([np.zeros(z.shape[-1] * 2 + 1), np.full(8, 0.1), [0.0]])  # ridge on L only
     augmented = np.vstack([design, np.diag(np.sqrt(weights))])
     rhs = np.vstack([z_next, np.zeros((design.shape[1], z.shape[-1]))])
-    theta = np.linalg.lstsq(augmented, rhs, rcond=None)[0].T
+    theta = np.linalg.lstsq(augmented, rhs, rcond=None)[0].T[:2]  # every lifted row; the observer keeps the state's
     zd = lifting.output_dim
     np.testing.assert_allclose(observer.A.detach().numpy(), theta[:, :zd], rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(observer.B.detach().numpy()[:, 0], theta[:, zd], rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(observer.C.detach().numpy()[0], theta[:, zd + 1:2 * zd + 1], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(observer.C.detach().numpy(), theta[:, zd + 1:2 * zd + 1], rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(observer.L.detach().numpy(), theta[:, 2 * zd + 1:2 * zd + 9], rtol=1e-7, atol=1e-9)
+    assert observer.A.shape == (2, zd) and sum(p.numel() for p in observer.parameters()) == 2 * (2 * zd + 1 + 8 + 1)
 
 
 def test_the_l1_fit_on_every_block_agrees_with_cvxpy():
@@ -77,14 +80,39 @@ def test_the_l1_fit_on_every_block_agrees_with_cvxpy():
     assert admm.fit_report.solver == "admm" and admm.fit_report.converged
 
 
-def test_unfolded_internal_dynamics_is_a_minus_b_k_g():
-    states, inputs, images, _ = _known_bilinear_data()
-    lifting = StateLifting(3) + ChebyshevLifting(orders=[2], ranges=[(-5.0, 5.0)], components=[0])
-    observer = KoopmanObserver(lifting=lifting, obs_dim=12, input_dim=2).double().fit(states, inputs, images)
-    gain = torch.ones(2, 3, **f64)
-    expected = observer.A.detach() - observer.B.detach() @ gain @ lifting.G
-    torch.testing.assert_close(observer.internal_dynamics(gain), expected)
-    assert observer.internal_dynamics(gain).shape == (4, 4)
+def test_internal_dynamics_is_the_jacobian_of_the_policys_step_at_the_goal():
+    states, inputs, images, _ = _known_bilinear_data(n=4, m=1, p=12)
+    lifting = (StateLifting(4) + FourierLifting(orders=[1, 2], periods=[4.0, 6.0], components=[0, 1])
+               + ChebyshevLifting(orders=[2, 3], ranges=[(-5.0, 5.0)], components=[2]))
+    observer = KoopmanObserver(lifting=lifting, obs_dim=12, input_dim=1).double().fit(states, inputs, images, ridge=0.1)
+    gain = torch.tensor([[-1.0, 20.0, -2.0, 3.0]], **f64)
+    policy = OutputFeedbackPolicy(observer, gain, limit=10.0)
+    image = images[:1, 3]
+    step = lambda x: policy.observer.advance(x[None], policy._torque(x[None]), image)[0]  # noqa: E731
+    expected = torch.autograd.functional.jacobian(step, torch.zeros(4, **f64))
+    assert float((expected - torch.eye(4, **f64)).abs().max()) > 0.1  # not a trivial map
+    torch.testing.assert_close(observer.internal_dynamics(gain), expected, rtol=0, atol=1e-10)
+    torch.testing.assert_close(certify_dynamics(expected).spectral_radius, certify(observer, gain).spectral_radius)
+    # Without the feedback: the lifted dynamics' state rows times the lifting's derivative at 0.
+    free = lambda x: observer.advance(x[None], torch.zeros(1, 1, **f64), image)[0]  # noqa: E731
+    unfed = torch.autograd.functional.jacobian(free, torch.zeros(4, **f64))
+    torch.testing.assert_close(observer.internal_dynamics(), unfed, rtol=0, atol=1e-10)
+
+
+def test_an_observer_saved_with_every_lifted_row_loads_its_state_rows():
+    lifting, states, inputs, images = _lifted_problem()
+    observer = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double().fit(states, inputs, images, ridge=0.1)
+    z = lifting.output_dim
+    g = torch.Generator().manual_seed(3)
+    old = {"A": torch.cat([observer.A.detach(), torch.randn(z - 2, z, generator=g, **f64)]),
+           "B": torch.cat([observer.B.detach(), torch.randn(z - 2, 1, generator=g, **f64)]),
+           "C": torch.cat([observer.C.detach(), torch.randn(z - 2, z, generator=g, **f64)]).unsqueeze(0),
+           "L": torch.cat([observer.L.detach(), torch.randn(z - 2, 8, generator=g, **f64)]),
+           "d": torch.cat([observer.d.detach(), torch.randn(z - 2, generator=g, **f64)])}
+    loaded = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    loaded.load_state_dict({**old, **{f"lifting.{k}": v for k, v in observer.lifting.state_dict().items()}})
+    torch.testing.assert_close(loaded.rollout(states[:, 0], inputs, images),
+                               observer.rollout(states[:, 0], inputs, images))
 
 
 def test_bad_input_is_refused_by_name():
