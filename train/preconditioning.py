@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+from p2t.train.proximal import MetricProxState, ProximalTerm, metric_prox
 from torch import nn
 
 from p2t_torch.errors import OptionError
@@ -46,11 +47,21 @@ class SketchedPreconditioner:
     def rank(self) -> int:
         return int(self.eigenvalues.numel())
 
+    def metric(self) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """``(U, p, p_t)`` with ``P = U diag(p) Uᵀ + p_t (I - UUᵀ)``: the floored curvatures :meth:`apply` inverts."""
+        eigenvalues = self.eigenvalues
+        floor = self._floor()
+        return (self.basis, (eigenvalues + self.damping).clamp(min=floor),
+                max(float(eigenvalues[-1]) + self.damping, floor))
+
+    def _floor(self) -> float:
+        return max(TAIL_MARGIN * self.tail, float(self.eigenvalues[0]) * 1e-12, 1e-300) + self.damping
+
     def apply(self, gradient: torch.Tensor) -> torch.Tensor:
         """``P⁻¹`` applied to the rows of ``gradient (n, m)`` (the head's gradient), same shape."""
         basis = self.basis.to(gradient)
         eigenvalues = self.eigenvalues.to(gradient)
-        floor = max(TAIL_MARGIN * self.tail, float(eigenvalues[0]) * 1e-12, 1e-300) + self.damping
+        floor = self._floor()
         inverse = 1.0 / (eigenvalues + self.damping).clamp(min=floor)
         tail = 1.0 / max(float(eigenvalues[-1]) + self.damping, floor)
         projected = gradient @ basis
@@ -93,19 +104,65 @@ def sketched_preconditioner(multiply: Callable[[torch.Tensor], torch.Tensor], si
     return SketchedPreconditioner(range_basis @ rotation, eigenvalues, damping, tail)
 
 
+@dataclass(frozen=True)
+class FeedbackCoordinates:
+    """Coordinates ``θ' = θ R⁻¹`` in which the block ``states`` holds ``M = A - B K`` (``B`` the block ``inputs``,
+    ``K (k, n)`` the gain): the columns of ``A`` become ``A - B K``, the regressors of ``B`` become ``u + K x``.
+    The ball ``||M||_2 <= r`` is then a constraint on one block, projected exactly."""
+
+    states: slice
+    inputs: slice
+    gain: torch.Tensor
+
+    def to_feedback(self, theta: torch.Tensor) -> torch.Tensor:
+        """``θ (n, m) ↦ θ'``: ``A ↦ A - B K``."""
+        result = theta.clone()
+        result[:, self.states] -= theta[:, self.inputs] @ self.gain.to(theta)
+        return result
+
+    def from_feedback(self, theta: torch.Tensor) -> torch.Tensor:
+        """``θ' ↦ θ``: ``M ↦ M + B K``."""
+        result = theta.clone()
+        result[:, self.states] += theta[:, self.inputs] @ self.gain.to(theta)
+        return result
+
+    def gradient(self, gradient: torch.Tensor) -> torch.Tensor:
+        """``∇θ' = ∇θ Rᵀ``: ``∇B ↦ ∇B + ∇A Kᵀ``."""
+        result = gradient.clone()
+        result[:, self.inputs] += gradient[:, self.states] @ self.gain.to(gradient).t()
+        return result
+
+    def regressors(self, values: torch.Tensor) -> torch.Tensor:
+        """``w' = R w`` for regressors ``(N, m)``: ``u ↦ u + K x``."""
+        result = values.clone()
+        result[:, self.inputs] += values[:, self.states] @ self.gain.to(values).t()
+        return result
+
+
 class PreconditionedGradientDescent(torch.optim.Optimizer):
-    """``θ ← θ - lr P⁻¹ ∇θ / 2`` (heavy-ball ``momentum`` optional) on the blocks of one linear head.
+    """The (proximal) Gauss-Newton step on the blocks of one linear head, heavy-ball ``momentum`` optional::
+
+        x₀ = θ - lr P⁻¹ ∇θ / 2 + momentum (θ - θ_prev),     θ⁺ = prox^Q_h(x₀),  Q = (2 / lr) P
+
+    ``h`` (``proximal``, :class:`~p2t.train.proximal.ProximalTerm`): L1 weights per column and an optional ball,
+    the prox solved in the metric ``Q`` (:func:`~p2t.train.proximal.metric_prox`); without it ``θ⁺ = x₀``.
+    With ``feedback`` the step runs in the coordinates where the ball's block is ``A - B K``
+    (:class:`FeedbackCoordinates`; the preconditioner must then be the sketch of the shifted regressors).
 
     ``params`` are the head's blocks in column order (``Observer.linear_head()``), each ``(n, m_i)`` or
     ``(n,)`` (the offset, one column); :attr:`preconditioner` is set (and refreshed) by the trainer before
     the first step. Without one the step is refused.
     """
 
-    def __init__(self, params, lr: float = 1.0, momentum: float = 0.0):
+    def __init__(self, params, lr: float = 1.0, momentum: float = 0.0, proximal: ProximalTerm | None = None,
+                 feedback: FeedbackCoordinates | None = None, inner_tol: float = 1e-7, inner_max_iter: int = 500):
         super().__init__(params, {"lr": lr, "momentum": momentum})
         if len(self.param_groups) != 1:
             raise OptionError("params: one group, the linear head's blocks in column order")
         self.preconditioner: SketchedPreconditioner | None = None
+        self.proximal, self.feedback = proximal, feedback
+        self.inner_tol, self.inner_max_iter = inner_tol, inner_max_iter
+        self.prox_state = MetricProxState()
 
     @staticmethod
     def _columns(parameter: torch.Tensor) -> torch.Tensor:
@@ -122,19 +179,27 @@ class PreconditionedGradientDescent(torch.optim.Optimizer):
                               "at the start of each epoch)")
         group = self.param_groups[0]
         blocks = group["params"]
+        theta = torch.cat([self._columns(p) for p in blocks], dim=1)
         gradient = torch.cat([self._columns(p.grad if p.grad is not None else torch.zeros_like(p)) for p in blocks],
                              dim=1)
-        direction = self.preconditioner.apply(gradient) / 2
-        if group["momentum"] > 0:
-            state = self.state[blocks[0]]
-            buffer = state.get("momentum_buffer")
-            buffer = direction.clone() if buffer is None else buffer.mul_(group["momentum"]).add_(direction)
-            state["momentum_buffer"] = buffer
-            direction = buffer
+        if self.feedback is not None:
+            theta, gradient = self.feedback.to_feedback(theta), self.feedback.gradient(gradient)
+        point = theta - group["lr"] * self.preconditioner.apply(gradient) / 2
+        state = self.state[blocks[0]]
+        if group["momentum"] > 0 and "previous" in state:
+            point = point + group["momentum"] * (theta - state["previous"])
+        state["previous"] = theta
+        if self.proximal is not None:
+            basis, curvatures, tail = self.preconditioner.metric()
+            scale = 2.0 / group["lr"]
+            point = metric_prox(point, basis, scale * curvatures, scale * tail, self.proximal, self.prox_state,
+                                tol=self.inner_tol, max_iter=self.inner_max_iter)
+        if self.feedback is not None:
+            point = self.feedback.from_feedback(point)
         start = 0
         for parameter in blocks:
             width = self._columns(parameter).shape[1]
-            parameter.add_(direction[:, start:start + width].reshape(parameter.shape), alpha=-group["lr"])
+            parameter.copy_(point[:, start:start + width].reshape(parameter.shape))
             start += width
         return loss
 
@@ -148,5 +213,5 @@ def head_blocks(observer: nn.Module) -> list[nn.Parameter]:
     return head
 
 
-__all__ = ["PreconditionedGradientDescent", "SketchedPreconditioner", "gaussian_sketch", "head_blocks",
-           "sketched_preconditioner"]
+__all__ = ["FeedbackCoordinates", "PreconditionedGradientDescent", "SketchedPreconditioner", "gaussian_sketch",
+           "head_blocks", "sketched_preconditioner"]

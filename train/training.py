@@ -26,11 +26,13 @@ import pytorch_lightning as pl
 import torch
 from p2t.train.optimisation import adamw_cosine
 from p2t.train.preconditioning import (
+    FeedbackCoordinates,
     PreconditionedGradientDescent,
     SketchedPreconditioner,
     head_blocks,
     sketched_preconditioner,
 )
+from p2t.train.proximal import ProximalTerm
 from torch import nn
 
 from p2t_torch.errors import OptionError
@@ -63,7 +65,8 @@ class ObserverTraining(pl.LightningModule):
         num_samples: ``N``; ``None``: the data module's number of training transitions.
     """
 
-    def __init__(self, observer: Observer, *, l1: float = 0.0, ridge: float = 0.0, max_norm: float | None = None,
+    def __init__(self, observer: Observer, *, l1: float = 0.0, ridge: float = 0.0, l1_dynamics: float = 0.0,
+                 ridge_dynamics: float = 0.0, max_norm: float | None = None,
                  gain: torch.Tensor | list[list[float]] | str | None = None,
                  weight: torch.Tensor | list[list[float]] | None = None, rollout: bool = False,
                  optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
@@ -78,6 +81,17 @@ class ObserverTraining(pl.LightningModule):
         self.gains = observer.pixel_gains()
         if (self.l1 > 0 or self.ridge > 0) and not self.gains:
             raise OptionError(f"l1: {type(observer).__name__} has no pixel gain L to penalise")
+        self.l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
+        self.ridge_dynamics = check_nonnegative(ridge_dynamics, "ridge_dynamics")
+        dynamics = observer.dynamics_gains()
+        if (self.l1_dynamics > 0 or self.ridge_dynamics > 0) and not dynamics:
+            raise OptionError(f"l1_dynamics: {type(observer).__name__} declares no dynamics blocks to penalise "
+                              "(dynamics_gains())")
+        # (block, l1, ridge) of every penalised block: the closed form's weights (the offset takes no ridge).
+        offset = getattr(observer, "d", None)
+        self.penalties = [(gain, self.l1, self.ridge) for gain in self.gains] + [
+            (block, self.l1_dynamics, 0.0 if block is offset else self.ridge_dynamics) for block in dynamics]
+        self.penalties = [entry for entry in self.penalties if entry[1] > 0 or entry[2] > 0]
         self.max_norm = None if max_norm is None else check_number(max_norm, "max_norm", low=0.0, strict=True)
         self.projected = None
         if isinstance(gain, str) and gain != "teacher":
@@ -95,16 +109,13 @@ class ObserverTraining(pl.LightningModule):
             raise OptionError(f"rollout: expected True or False, found {rollout!r}")
         self.rollout = rollout
         self.optimizer_name = check_choice(optimizer, OPTIMIZERS, "optimizer")
-        if self.optimizer_name == "lbfgs" and (self.l1 > 0 or self.max_norm is not None):
+        if self.optimizer_name == "lbfgs" and (self.l1 > 0 or self.l1_dynamics > 0 or self.max_norm is not None):
             raise OptionError("optimizer: 'lbfgs' is for smooth objectives (l1 = 0, no max_norm); its line search "
                               "cannot take a proximal step or a projection: use 'sgd' or 'adam'")
         self.rank = check_int(rank, "rank", low=1)
         self.damping = check_nonnegative(damping, "damping")
         self.sketch_seconds: float | None = None  # the Gauss-Newton sketch's share of the wall-clock
         if self.optimizer_name == "gauss-newton":
-            if self.l1 > 0:
-                raise OptionError("optimizer: 'gauss-newton' takes smooth objectives (l1 = 0): its step is not "
-                                  "diagonal, so the L1 proximal step is not exact; use 'sgd' or 'adam'")
             head = head_blocks(observer)
             others = [name for name, parameter in observer.named_parameters()
                       if parameter.requires_grad and not any(parameter is block for block in head)]
@@ -176,16 +187,19 @@ class ObserverTraining(pl.LightningModule):
         return (predicted - states[:, 1:].reshape(-1, n)).square().sum(), size * steps
 
     def ridge_term(self) -> torch.Tensor:
-        return sum((gain.square().sum() for gain in self.gains), self.observer.parameter_like().new_zeros(()))
+        """``Σ_b ridge_b ||θ_b||_F^2`` over the penalised blocks (differentiable)."""
+        return sum((ridge * block.square().sum() for block, _, ridge in self.penalties if ridge > 0),
+                   self.observer.parameter_like().new_zeros(()))
 
     def l1_term(self) -> float:
-        return float(sum(gain.detach().abs().sum() for gain in self.gains)) if self.gains else 0.0
+        """``Σ_b l1_b ||θ_b||_1`` (not differentiated: the proximal steps take it)."""
+        return float(sum(l1 * float(block.detach().abs().sum()) for block, l1, _ in self.penalties if l1 > 0))
 
     def training_step(self, batch, batch_index):
         total, count = self.squared_errors(batch)
-        loss = total / count + self.ridge * self.ridge_term() / self.samples
+        loss = total / count + self.ridge_term() / self.samples
         # The closed form's objective, estimated from this batch: N * mean + penalties.
-        penalties = self.ridge * self.ridge_term().detach() + self.l1 * self.l1_term()
+        penalties = self.ridge_term().detach() + self.l1_term()
         objective = self.samples * total.detach() / count + penalties
         self.log("train_loss", loss.detach(), prog_bar=True, on_epoch=True, batch_size=count)
         self.log("train_objective", objective, on_step=False, on_epoch=True, batch_size=count)
@@ -219,7 +233,9 @@ class ObserverTraining(pl.LightningModule):
         elif self.optimizer_name == "adamw":
             return adamw_cosine(self.parameters(), lr=self.lr, weight_decay=self.weight_decay, max_steps=self.max_steps)
         elif self.optimizer_name == "gauss-newton":
-            optimizer = PreconditionedGradientDescent(head_blocks(self.observer), lr=self.lr, momentum=self.momentum)
+            optimizer = PreconditionedGradientDescent(
+                head_blocks(self.observer), lr=self.lr, momentum=self.momentum, proximal=self.proximal_term(),
+                feedback=self.feedback_coordinates())
         else:
             optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
         if self.lr_decay == 1.0:
@@ -236,16 +252,62 @@ class ObserverTraining(pl.LightningModule):
             optimizer.preconditioner = self.gauss_newton_sketch()
             self.sketch_seconds = time.perf_counter() - started
 
+    def head_columns(self) -> list[tuple[nn.Parameter, slice]]:
+        """Each block of the linear head and its columns in ``θ = [θ_1 ... θ_j]``."""
+        columns, start = [], 0
+        for block in head_blocks(self.observer):
+            width = 1 if block.ndim == 1 else block.shape[1]
+            columns.append((block, slice(start, start + width)))
+            start += width
+        return columns
+
+    def column_weights(self, kind: str) -> torch.Tensor:
+        """The ``l1`` or ``ridge`` weight of every column of the head, ``(m,)`` (the plain-sum objective's)."""
+        columns = self.head_columns()
+        like = self.observer.parameter_like()
+        weights = torch.zeros(columns[-1][1].stop, dtype=like.dtype, device=like.device)
+        for block, l1, ridge in self.penalties:
+            for head_block, where in columns:
+                if head_block is block:
+                    weights[where] = l1 if kind == "l1" else ridge
+        return weights
+
+    def exact_ball(self) -> tuple[int, int | None] | None:
+        """The head blocks of the ball when the Gauss-Newton prox can take it exactly (``P = I``), else ``None``."""
+        if self.max_norm is None or self.constraint[1] is not None:
+            return None
+        return self.observer.constrained_head()
+
+    def proximal_term(self) -> ProximalTerm | None:
+        """``h`` of the Gauss-Newton step (loss units: the weights over ``N``): L1 per column, and the ball where
+        it is exact; ``None`` for a smooth objective."""
+        l1 = self.column_weights("l1") / self.samples
+        ball = self.exact_ball()
+        if not bool((l1 > 0).any()) and ball is None:
+            return None
+        where = None if ball is None else self.head_columns()[ball[0]][1]
+        return ProximalTerm(l1=l1, ball=where, radius=self.max_norm or 1.0)
+
+    def feedback_coordinates(self) -> FeedbackCoordinates | None:
+        """The coordinates where the ball's block is ``A - B K`` (an exact ball with feedback and a gain)."""
+        ball = self.exact_ball()
+        gain = self.constraint[0]
+        if ball is None or ball[1] is None or gain is None:
+            return None
+        columns = self.head_columns()
+        return FeedbackCoordinates(columns[ball[0]][1], columns[ball[1]][1], gain.to(self.observer.parameter_like()))
+
     @torch.no_grad()
     def gauss_newton_product(self, vectors: torch.Tensor) -> torch.Tensor:
-        """``H V`` for ``V (m, s)``, ``H = (1/b) Σ w wᵀ + (ridge/N) D``, by one pass over the training loader.
+        """``H V`` for ``V (m, s)``, ``H = (1/b) Σ w wᵀ + D/N``, by one pass over the training loader.
 
         ``w`` the head's regressors of every one-step transition the loader serves (each window's, once per
-        occurrence, as the loss counts them), ``D`` the mask of ``L``'s columns; summed over the processes
-        under DDP, so every rank gets the same product.
+        occurrence, as the loss counts them; in the ball's feedback coordinates when the step runs in them),
+        ``D`` the diagonal of each column's ridge weight; summed over the processes under DDP, so every rank
+        gets the same product.
         """
-        head = head_blocks(self.observer)
         like = self.observer.parameter_like()
+        feedback = self.feedback_coordinates()
         product = torch.zeros_like(vectors)
         count = torch.zeros((), dtype=vectors.dtype, device=vectors.device)
         for batch in self.trainer.train_dataloader:
@@ -257,15 +319,15 @@ class ObserverTraining(pl.LightningModule):
                         else inputs.to(like.device, like.dtype).reshape(size * steps, -1))
             images = as_intensities(batch["images"][:, 1:].reshape(size * steps, -1).to(like.device), like.dtype)
             regressors = self.observer.regressors(now, controls, images).to(vectors)
+            if feedback is not None:
+                regressors = feedback.regressors(regressors)
             product += regressors.t() @ (regressors @ vectors)
             count += regressors.shape[0]
         product = self.trainer.strategy.reduce(product, reduce_op="sum")
         product = product / self.trainer.strategy.reduce(count, reduce_op="sum")
-        if self.ridge > 0:
-            mask = torch.cat([torch.full((1 if block.ndim == 1 else block.shape[1],),
-                                         float(any(block is gain for gain in self.gains)), dtype=vectors.dtype,
-                                         device=vectors.device) for block in head])
-            product = product + (self.ridge / self.samples) * mask[:, None] * vectors
+        ridge = self.column_weights("ridge").to(vectors)
+        if bool((ridge > 0).any()):
+            product = product + (ridge / self.samples)[:, None] * vectors
         return product
 
     def gauss_newton_sketch(self) -> SketchedPreconditioner:
@@ -281,12 +343,14 @@ class ObserverTraining(pl.LightningModule):
 
     @torch.no_grad()
     def proximal_and_projection(self, optimizer) -> None:
-        """Soft-threshold every ``L`` by the step's L1 weight (in the optimiser's metric), then project."""
-        if self.l1 > 0:
-            for gain in self.gains:
-                threshold = self.l1 / self.samples * self._step_size(optimizer, gain)
-                gain.copy_(gain.sign() * (gain.abs() - threshold).clamp(min=0.0))
-        if self.projected is not None:
+        """Soft-threshold every penalised block by the step's L1 weight (in the optimiser's metric), then project.
+        The Gauss-Newton step has taken both already (its prox), except a Lyapunov-weighted ball: projected here."""
+        if self.optimizer_name != "gauss-newton":
+            for block, l1, _ in self.penalties:
+                if l1 > 0:
+                    threshold = l1 / self.samples * self._step_size(optimizer, block)
+                    block.copy_(block.sign() * (block.abs() - threshold).clamp(min=0.0))
+        if self.projected is not None and (self.optimizer_name != "gauss-newton" or self.exact_ball() is None):
             self.projected.project_(self.max_norm, *self.constraint)
 
     @staticmethod
@@ -309,7 +373,7 @@ def full_objective(module: ObserverTraining, states: torch.Tensor, inputs: torch
     with torch.no_grad():
         batch = {"states": states, "images": images, **({} if inputs is None else {"inputs": inputs})}
         total, _ = module.squared_errors(batch, rollout=False)
-        return float(total) + module.ridge * float(module.ridge_term()) + module.l1 * module.l1_term()
+        return float(total) + float(module.ridge_term()) + module.l1_term()
 
 
 __all__ = ["OPTIMIZERS", "ObserverTraining", "full_objective"]

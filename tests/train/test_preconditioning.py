@@ -3,18 +3,20 @@ estimate against the spectrum it bounds, and training with it reaching the ridge
 
 import warnings
 
+import numpy as np
 import pytest
 import pytorch_lightning as pl
 import torch
 from p2t.models import EncodedObserver, FlattenEncoder, SmallCNN
 from p2t.train.datamodule import EpochBatches, TrajectoryWindows
 from p2t.train.preconditioning import PreconditionedGradientDescent, SketchedPreconditioner, sketched_preconditioner
+from p2t.train.proximal import MetricProxState, ProximalTerm, metric_prox
 from p2t.train.training import ObserverTraining, full_objective
 from torch.utils.data import DataLoader
 
-from p2t_torch import KoopmanObserver, LinearObserver
+from p2t_torch import KoopmanObserver, LinearObserver, SensorFilterObserver
 from p2t_torch.errors import OptionError
-from p2t_torch.lifting import StateLifting
+from p2t_torch.lifting import ChebyshevLifting, StateLifting
 from p2t_torch.linalg import spectral_norm
 
 from .test_training import PIXELS, B, T, _full_batch, _problem, _trainer, assert_ddp_equals_one_process
@@ -135,13 +137,14 @@ def test_resume_and_ddp_rebuild_the_same_preconditioner(tmp_path):
 
 def test_what_gauss_newton_cannot_train_is_refused_by_name():
     observer = LinearObserver(state_dim=4, obs_dim=12, input_dim=1)
-    with pytest.raises(OptionError, match="optimizer: 'gauss-newton' takes smooth objectives"):
-        ObserverTraining(observer, l1=0.1, optimizer="gauss-newton")
     with pytest.raises(OptionError, match="rank: "):
         ObserverTraining(observer, optimizer="gauss-newton", rank=0)
-    koopman = KoopmanObserver(lifting=StateLifting(state_dim=4), obs_dim=12, input_dim=1)
+    with pytest.raises(OptionError, match="l1_dynamics: LinearObserver declares no dynamics blocks"):
+        ObserverTraining(observer, l1=0.1, l1_dynamics=0.1, optimizer="gauss-newton")
+    sensor = SensorFilterObserver(A=0.5 * torch.eye(4), B=torch.ones(4, 1), C=torch.eye(2, 4), process_cov=torch.eye(4),
+                                  obs_dim=12)
     with pytest.raises(OptionError, match="optimizer: 'gauss-newton' needs an observer linear in its parameters"):
-        ObserverTraining(koopman, optimizer="gauss-newton")
+        ObserverTraining(sensor, optimizer="gauss-newton")
     cnn = EncodedObserver(SmallCNN(height=8, width=8, features=3), LinearObserver(state_dim=4, obs_dim=3, input_dim=1))
     with pytest.raises(OptionError, match=r"linear head only; 8 other trainable parameters \(encoder\."):
         ObserverTraining(cnn, optimizer="gauss-newton")
@@ -167,3 +170,73 @@ def test_with_the_ball_every_step_is_projected_and_lands_near_admm():
     reached = full_objective(module, states, inputs, images)
     assert 0 <= reached - closed.fit_report.objective <= 1e-2 * closed.fit_report.objective
     assert float(spectral_norm(module.observer.internal_dynamics(gain))) <= 0.05 + 1e-12
+
+
+def test_the_metric_prox_agrees_with_cvxpy():
+    """The inner problem alone: argmin_w ½ tr((w - x₀) Q (w - x₀)ᵀ) + Σ l1_c |w_c| + ι(||w[:, :3]||_2 <= r)."""
+    import cvxpy as cp
+
+    generator = torch.Generator().manual_seed(4)
+    m, r = 9, 4
+    basis = torch.linalg.qr(torch.randn(m, r, generator=generator, dtype=torch.float64)).Q
+    curvatures = torch.tensor([300.0, 20.0, 1.0, 0.05], dtype=torch.float64)
+    tail = 0.2
+    point = torch.randn(3, m, generator=generator, dtype=torch.float64)
+    l1 = torch.cat([torch.zeros(4, dtype=torch.float64), torch.full((5,), 0.3, dtype=torch.float64)])
+    term = ProximalTerm(l1=l1, ball=slice(0, 3), radius=0.5)
+    found = metric_prox(point, basis, curvatures, tail, term, MetricProxState(), tol=1e-10, max_iter=20000)
+    metric = basis @ torch.diag(curvatures - tail) @ basis.t() + tail * torch.eye(m, dtype=torch.float64)
+    w = cp.Variable((3, m))
+    root = torch.linalg.cholesky(metric).numpy()
+    loss = 0.5 * cp.sum_squares((w - point.numpy()) @ root) + cp.sum(cp.abs(w) @ l1.numpy())
+    cp.Problem(cp.Minimize(loss), [cp.sigma_max(w[:, :3]) <= 0.5]).solve(solver="CLARABEL")
+    reached = 0.5 * torch.trace((found - point) @ metric @ (found - point).t()) + (found.abs() @ l1).sum()
+    assert float(reached) <= loss.value * (1 + 1e-9)  # no worse than cvxpy's optimum
+    np.testing.assert_allclose(found.numpy(), w.value, atol=1e-4)  # (flat along the 0.05 curvature)
+    assert float(torch.linalg.matrix_norm(found[:, :3], ord=2)) <= 0.5 + 1e-12
+    assert int((found[:, 3:] == 0).sum()) == int((np.abs(w.value[:, 3:]) < 1e-6).sum()) > 0
+
+
+class _Steps(pl.Callback):
+    def __init__(self, gain):
+        self.gain, self.norms, self.zeros = gain, [], []
+
+    def on_train_batch_end(self, trainer, module, outputs, batch, batch_index):
+        self.norms.append(float(spectral_norm(module.observer.internal_dynamics(self.gain))))
+        self.zeros.append(int((module.observer.L == 0).sum()))
+
+
+@pytest.mark.parametrize("constrained", [False, True])
+def test_the_proximal_gauss_newton_step_reaches_admm_with_l1_and_the_ball(constrained):
+    states, inputs, images = _problem()
+    gain = torch.tensor([[0.3, -0.5, 0.2, 0.1]], dtype=torch.float64)
+    options = dict(l1=2.0, ridge=0.1, **(dict(max_norm=0.05, gain=gain) if constrained else {}))
+    closed = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double()
+    closed.fit(states, inputs, images, **options, solver="admm", tol=1e-10, max_iter=100_000)
+    module = ObserverTraining(LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double(), **options,
+                              optimizer="gauss-newton", rank=12, lr=1.0, momentum=0.6, num_samples=B * (T - 1))
+    steps = _Steps(gain)
+    _trainer(40, [steps]).fit(module, _full_batch(states, inputs, images))  # a sketch of rank 12 of 36
+    reached = full_objective(module, states, inputs, images)
+    assert abs(reached - closed.fit_report.objective) <= 1e-6 * closed.fit_report.objective
+    assert min(steps.zeros) > 0 and (module.observer.L != 0).eq(closed.L != 0).all()  # exact zeros, the same support
+    if constrained:  # every step inside the ball, which is active (0.077 unconstrained)
+        assert max(steps.norms) <= 0.05 + 1e-12 and steps.norms[-1] == pytest.approx(0.05, rel=1e-9)
+
+
+def test_the_koopman_observer_trains_with_the_authors_l1_on_every_block():
+    generator = torch.Generator().manual_seed(5)
+    lifting = StateLifting(2) + ChebyshevLifting(orders=[2, 3], ranges=[(-3.0, 3.0), (-3.0, 3.0)], components=[0, 1])
+    states = torch.randn(5, 25, 2, generator=generator, dtype=torch.float64)
+    inputs = torch.randn(5, 24, 1, generator=generator, dtype=torch.float64)
+    images = torch.rand(5, 25, 8, generator=generator, dtype=torch.float64)
+    options = dict(l1=2e-2, l1_dynamics=3.0, ridge=1e-3, ridge_dynamics=1e-3)
+    closed = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    closed.fit(states, inputs, images, **options, tol=1e-12, max_iter=100_000)
+    module = ObserverTraining(KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double(), **options,
+                              optimizer="gauss-newton", rank=16, lr=1.0, momentum=0.6, num_samples=5 * 24)
+    _trainer(40).fit(module, DataLoader(TrajectoryWindows(states, inputs, images), batch_size=5 * 24))
+    reached = full_objective(module, states, inputs, images)
+    assert abs(reached - closed.fit_report.objective) <= 1e-6 * closed.fit_report.objective
+    zeros = lambda observer: int(sum((block == 0).sum() for block in observer.dynamics_gains()))  # noqa: E731
+    assert zeros(module.observer) == zeros(closed) > 0  # L1 on the dynamics, exactly
