@@ -125,24 +125,31 @@ class ReducedProblem:
         self._block_kernels: list | None = None
 
     def sample_kernel(self) -> torch.Tensor:
-        """``Π Y Y^T Π (N, N)``, formed on first use and kept: every ``ρ`` of ADMM factorises it again."""
+        """``Π Y Y^T Π (N, N)``, formed on first use and kept: every ``ρ`` of ADMM factorises it again. It is the
+        sum of the blocks' kernels (:meth:`block_kernels`), which the eigenbasis path reuses."""
         if self._sample_kernel is None:
-            self._sample_kernel = projected_kernel(self.problem.penalised_gram(outer=True), self.basis)
+            kernels = [kernel for _, kernel in self.block_kernels()]
+            self._sample_kernel = kernels[0] if len(kernels) == 1 else sum(kernels)
         return self._sample_kernel
 
-    def scaled_sample_kernel(self, tau: torch.Tensor) -> torch.Tensor:
-        """``Π Y D^{-1} Y^T Π (N, N)`` for per-column ``D = diag(tau)``, constant on each penalised block:
-        the blocks' own kernels ``Π Y_b Y_b^T Π`` are formed once and summed with weights ``1 / tau_b``."""
+    def block_kernels(self) -> list[tuple[slice, torch.Tensor]]:
+        """Each penalised block's columns and its kernel ``Π Y_b Y_b^T Π (N, N)``, pixels last (their exact Gram
+        from the codes), formed once."""
         if self._block_kernels is None:
             slices = self.problem.penalised_slices()
             self._block_kernels = []
             for columns, _ in slices[:-1]:
                 block = self.pixels[:, columns]
                 self._block_kernels.append((columns, projected_kernel(block @ block.mT, self.basis)))
-            pixel_columns = slices[-1][0]  # the pixels: their exact Gram from the codes
+            pixel_columns = slices[-1][0]
             self._block_kernels.append((pixel_columns, projected_kernel(self.problem.pixels.gram(outer=True),
                                                                         self.basis)))
-        return sum(kernel / float(tau[columns][0]) for columns, kernel in self._block_kernels)
+        return self._block_kernels
+
+    def scaled_sample_kernel(self, tau: torch.Tensor) -> torch.Tensor:
+        """``Π Y D^{-1} Y^T Π (N, N)`` for per-column ``D = diag(tau)``, constant on each penalised block:
+        the blocks' kernels (:meth:`block_kernels`) summed with weights ``1 / tau_b``."""
+        return sum(kernel / float(tau[columns][0]) for columns, kernel in self.block_kernels())
 
     def pixels_sq_sum(self) -> float:
         """``||Y||_F^2``, from the Gram's trace when there is one (no pass over ``Y``)."""
