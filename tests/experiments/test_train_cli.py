@@ -108,3 +108,18 @@ def test_the_shipped_configs_parse(name, tmp_path):
                       args=["--config", str(CONFIGS / name), "--trainer.default_root_dir", str(tmp_path)],
                       parser_kwargs={"exit_on_error": False})
     assert cli.model.observer.obs_dim == 20000
+
+
+def test_the_koopman_config_holds_the_swing_ups_authors_lifting(tmp_path):
+    from p2t.experiments.gradient.cli import ObserverCLI
+    from p2t.experiments.swingup.config import SWING_UP_RANGES
+    from p2t.train.datamodule import DemonstrationsDataModule
+    from p2t.train.training import ObserverTraining
+
+    from p2t_torch.lifting import authors_lifting
+
+    cli = ObserverCLI(ObserverTraining, DemonstrationsDataModule, run=False,
+                      args=["--config", str(CONFIGS / "koopman-gauss-newton.yaml"),
+                            "--trainer.default_root_dir", str(tmp_path)], parser_kwargs={"exit_on_error": False})
+    assert cli.model.observer.lifting.spec() == authors_lifting(SWING_UP_RANGES).spec()
+    assert (cli.model.l1, cli.model.l1_dynamics, cli.model.optimizer_name) == (2e-3, 1e-3, "gauss-newton")
