@@ -193,3 +193,16 @@ def test_a_policy_on_an_observer_never_fitted_exports(name, tmp_path):
     loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")))
     torch.testing.assert_close(loaded.reset(torch.ones(2, 4, dtype=torch.float64)),
                                policy.reset(torch.ones(2, 4, dtype=torch.float64)))
+
+
+@pytest.mark.parametrize("name", OBSERVER_FACTORIES)
+def test_internal_dynamics_is_the_jacobian_of_the_policys_own_step_at_the_goal(name):
+    """What ``certify`` judges, for every observer: ``∂x̂_{k+1}/∂x̂_k`` of the policy's step at ``x̂ = 0``."""
+    observer = _fitted(name)
+    gain = None if observer.folded else torch.tensor([[-1.0, 20.0, -2.0, 3.0]], dtype=torch.float64)
+    policy = OutputFeedbackPolicy(observer, torch.zeros(1, 4, dtype=torch.float64) if gain is None else gain,
+                                  limit=10.0)
+    image = _inputs(observer, dtype=torch.float64)[2][:1, 2]
+    step = lambda x: policy.observer.advance(x[None], policy._torque(x[None]), image)[0]  # noqa: E731
+    expected = torch.autograd.functional.jacobian(step, torch.zeros(4, dtype=torch.float64))
+    torch.testing.assert_close(observer.internal_dynamics(gain).to(expected), expected, rtol=0, atol=1e-10)
