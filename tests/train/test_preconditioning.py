@@ -240,3 +240,17 @@ def test_the_koopman_observer_trains_with_the_authors_l1_on_every_block():
     assert abs(reached - closed.fit_report.objective) <= 1e-6 * closed.fit_report.objective
     zeros = lambda observer: int(sum((block == 0).sum() for block in observer.dynamics_gains()))  # noqa: E731
     assert zeros(module.observer) == zeros(closed) > 0  # L1 on the dynamics, exactly
+
+
+def test_the_proximal_gauss_newton_step_descends_on_minibatches():
+    states, inputs, images = _problem()
+    closed = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double()
+    closed.fit(states, inputs, images, l1=2.0, ridge=0.1, solver="admm", tol=1e-10, max_iter=100_000)
+    module = ObserverTraining(LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double(), l1=2.0, ridge=0.1,
+                              optimizer="gauss-newton", lr=1.0, lr_decay=0.8, rank=16, num_samples=B * (T - 1))
+    loader = DataLoader(TrajectoryWindows(states, inputs, images), batch_size=None,
+                        sampler=EpochBatches(B * (T - 1), 36, seed=3))  # 4 steps an epoch
+    _trainer(20).fit(module, loader)
+    reached = full_objective(module, states, inputs, images)
+    assert abs(reached - closed.fit_report.objective) <= 2e-3 * closed.fit_report.objective
+    assert int((module.observer.L == 0).sum()) > 0
