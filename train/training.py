@@ -15,7 +15,12 @@ Lyapunov-weighted, the observer's ``project_``), so every checkpoint satisfies t
 
 ``optimizer="gauss-newton"`` preconditions the linear head's gradient with a rank-``r`` sketch of the
 Gauss-Newton matrix, built from five passes over the training data at the start of training
-(:mod:`p2t.train.preconditioning`): ``lr = 1`` is the Newton step on what the sketch holds.
+(:mod:`p2t.train.preconditioning`): ``lr = 1`` is the Newton step on what the sketch holds. With L1 (on ``L``,
+and by ``l1_dynamics`` on a Koopman observer's ``A, B, C, d``, as its closed form) or the unweighted ball
+its step is the proximal Newton step, the scaled proximal subproblem solved in the sketched metric
+(:mod:`p2t.train.proximal`): every iterate exactly sparse and feasible, and the fixed point the optimum of
+the closed form's own objective. A Lyapunov-weighted ball is projected after that step instead (lands near
+the constrained optimum, not at it).
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ class ObserverTraining(pl.LightningModule):
     Args:
         observer: any :class:`~p2t_torch.observers.Observer` (trained in place).
         l1, ridge: the closed form's weights on ``L`` (the plain-sum objective's, not rescaled).
+        l1_dynamics, ridge_dynamics: the same on the observer's dynamics blocks (``dynamics_gains()``: the
+            Koopman observer's ``A, B, C, d``; no ridge on ``d``), as its closed form takes them.
         max_norm: radius of ``||P^{1/2}(A - B K)P^{-1/2}||_2 <= max_norm`` (``None``: unconstrained);
             gain: the teacher's ``K (m, n)``; weight: ``P (n, n)`` or ``None`` for ``I``.
         rollout: the multi-step loss over each window (else one step per transition, teacher forced).
@@ -57,10 +64,10 @@ class ObserverTraining(pl.LightningModule):
             (smooth objectives only, best with full batches: 20 iterations with a strong-Wolfe line search per step,
             ``lr = 1``), or
             ``"gauss-newton"``: gradient descent on the observer's linear head preconditioned by a sketch of the
-            Gauss-Newton matrix (``lr = 1`` the Gauss-Newton step, with ``momentum``; smooth objectives, the
-            head's parameters only; with ``max_norm`` the Euclidean projection after its step lands near, not
-            at, the constrained optimum). lr: its learning rate, multiplied by ``lr_decay`` after every epoch
-            (1: constant).
+            Gauss-Newton matrix (``lr = 1`` the Gauss-Newton step, with heavy-ball ``momentum``; the head's
+            parameters only); L1 and the unweighted ball are taken in its metric (the proximal Newton step),
+            a weighted ball by projection after it. lr: its learning rate, multiplied by ``lr_decay`` after
+            every epoch (1: constant).
         rank: the sketch's rank ``r`` (``"gauss-newton"`` only); damping: ``μ`` added to its eigenvalues.
         num_samples: ``N``; ``None``: the data module's number of training transitions.
     """
