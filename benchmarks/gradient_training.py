@@ -7,12 +7,14 @@ starts of the ``paper`` preset (scored as the sweep). Needs ``runs/main/data/tra
 after the other, on 2 threads; the closed loops use 2 worker processes.
 
     python benchmarks/gradient_training.py [--quick]
+    python benchmarks/gradient_training.py --l1   # L1 and the ball: proximal Gauss-Newton against ADMM
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
 import warnings
@@ -38,9 +40,13 @@ from p2t.train.training import ObserverTraining, full_objective  # noqa: E402
 
 from benchmarks.markdown import publish  # noqa: E402
 from p2t_torch import LinearObserver, OutputFeedbackPolicy  # noqa: E402
+from p2t_torch.linalg import spectral_norm  # noqa: E402
 
 SECTION = "## Gradient training against the closed form (`benchmarks/gradient_training.py`)"
+L1_SECTION = "## Gradient descent with L1 and the ball against ADMM (`benchmarks/gradient_training.py --l1`)"
 RIDGE = 1e-2
+L1 = 1e-4  # the sparsest candidate within 5% of the best on the main sweep's validation
+MAX_NORM = 1.0  # the paper's ||A - B K||_2 <= 1
 
 
 def closed_loop_success(observer, env, test: int) -> tuple[int, float]:
@@ -57,7 +63,8 @@ def train(observer, demos, *, epochs, **options):
     """Train on every trajectory (no split: the closed form's data); returns the module and the seconds."""
     batch_size = options.pop("batch_size")
     window = options.pop("window", 1)
-    module = ObserverTraining(observer, ridge=RIDGE, rollout=window > 1, **options)
+    options.setdefault("ridge", RIDGE)
+    module = ObserverTraining(observer, rollout=window > 1, **options)
     data = DemonstrationsDataModule(demonstrations=demos, validation=0, batch_size=batch_size, window=window)
     trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                          enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
@@ -66,9 +73,60 @@ def train(observer, demos, *, epochs, **options):
     return module, time.perf_counter() - started, data.num_train_samples
 
 
+def l1_rows(demos, env, test: int, scale: float) -> list[str]:
+    """ADMM (``tol`` 1e-3, the default, and 1e-6) against the proximal Gauss-Newton step, with L1 and with L1 + ball."""
+    states = torch.from_numpy(demos.estimates)
+    inputs = torch.from_numpy(demos.commanded)
+    images = torch.from_numpy(demos.observation_codes())
+    pixels = images.shape[-1]
+    gain = teacher_gain(env).double()
+    rows = []
+    for label, options in (("L1", dict(l1=L1, ridge=RIDGE)),
+                           (f"L1 + ‖A - BK‖₂ ≤ {MAX_NORM:g}", dict(l1=L1, ridge=RIDGE, max_norm=MAX_NORM, gain=gain))):
+        reference = None
+        for tol in (1e-6, 1e-3):  # the tight one: the reference optimum (its closed loop: the default one's)
+            observer = LinearObserver(state_dim=4, obs_dim=pixels, input_dim=1).double()
+            started = time.perf_counter()
+            observer.fit(states, inputs, images, **options, solver="admm", tol=tol, max_iter=20_000)
+            seconds = time.perf_counter() - started
+            report = observer.fit_report
+            reference = report.objective if reference is None else min(reference, report.objective)
+            successes, median = closed_loop_success(observer, env, test) if tol == 1e-3 else ("–", math.nan)
+            certified = report.gap / report.objective
+            rows.append([f"{label}: ADMM, tol {tol:g} ({report.iterations} steps, gap {certified:.1e})",
+                         "–", f"{seconds:.1f}", report.objective, successes, median,
+                         f"{float(spectral_norm(observer.internal_dynamics(gain))):.3f}",
+                         f"{int((observer.L != 0).sum()):,}"])
+            print(rows[-1], flush=True)
+        runs = [(512, 30, 0.6, True), (2048, 3, 0.0, True)] if "max_norm" not in options else [(2048, 3, 0.0, True)]
+        for rank, epochs, momentum, loop in runs:
+            epochs = max(1, round(epochs * scale)) if rank == 512 else epochs
+            module, seconds, _ = train(LinearObserver(state_dim=4, obs_dim=pixels, input_dim=1).double(), demos,
+                                       epochs=epochs, optimizer="gauss-newton", rank=rank, lr=1.0, momentum=momentum,
+                                       batch_size=None, **options)
+            reached = full_objective(module, states, inputs, images)
+            successes, median = closed_loop_success(module.observer, env, test) if loop else ("–", math.nan)
+            inner = module.optimizers(use_pl_optimizer=False).prox_state.iterations
+            live = len(module.live) if module.live is not None else pixels + 6
+            rows.append([f"{label}: proximal Gauss-Newton (full batch, rank {rank} of {live:,} live columns, lr 1, "
+                         f"momentum {momentum:g}); its sketch {module.sketch_seconds:.1f} s, inner steps "
+                         f"{inner[0]} then {sum(inner[1:]) / max(len(inner) - 1, 1):.0f} a step",
+                         str(epochs), f"{seconds:.1f}", reached, successes, median,
+                         f"{float(spectral_norm(module.observer.internal_dynamics(gain))):.3f}",
+                         f"{int((module.observer.L != 0).sum()):,}"])
+            print(rows[-1], flush=True)
+        for row in rows[-(2 + len(runs)):]:
+            row.insert(4, f"{(row[3] - reference) / reference:.1e}")
+            row[3] = f"{row[3]:.6g}"
+    cells = [[*(str(cell) for cell in row[:5]), str(row[5]) if row[5] == "–" else f"{row[5]}/{test}",
+              f"{row[6]:.3f}", row[7], row[8]] for row in rows]
+    return ["| " + " | ".join(row) + " |" for row in cells]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="few epochs and 10 test starts (a smoke run)")
+    parser.add_argument("--l1", action="store_true", help="only the L1 and ball rows (their own section)")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     logging.getLogger("pytorch_lightning").setLevel(logging.WARNING)
@@ -79,6 +137,19 @@ def main() -> None:
     env = config.env_config()
     test = 10 if args.quick else 100
     scale = 0.1 if args.quick else 1.0
+    if args.l1:
+        rows = l1_rows(demos, env, test, scale)
+        lines = [f"`python benchmarks/gradient_training.py --l1{' --quick' if args.quick else ''}` on 2 threads: the "
+                 f"main job's {len(demos)} stabilisation demonstrations (unfolded form, ridge {RIDGE:g} and L1 {L1:g} "
+                 f"on `L`; the ball `‖A - B K‖₂ ≤ {MAX_NORM:g}` with the teacher's `K`), every student from zero "
+                 "parameters "
+                 "on all of them. *gap*: the objective relative to the best ADMM optimum of its problem (tol 1e-6). "
+                 "Success on "
+                 f"the `paper` preset's {test} test starts, scored as the sweep.", "",
+                 "| fit | epochs | seconds | objective | gap | success | error median | ‖A - BK‖₂ | non-zero gains |",
+                 "|---|---|---|---|---|---|---|---|---|", *rows]
+        publish(L1_SECTION, lines)
+        return
     states = torch.from_numpy(demos.estimates)
     inputs = torch.from_numpy(demos.commanded)
     images = torch.from_numpy(demos.observation_codes())

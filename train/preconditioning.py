@@ -155,7 +155,7 @@ class PreconditionedGradientDescent(torch.optim.Optimizer):
     """
 
     def __init__(self, params, lr: float = 1.0, momentum: float = 0.0, proximal: ProximalTerm | None = None,
-                 feedback: FeedbackCoordinates | None = None, inner_tol: float = 1e-7, inner_max_iter: int = 500):
+                 feedback: FeedbackCoordinates | None = None, inner_tol: float = 1e-6, inner_max_iter: int = 500):
         super().__init__(params, {"lr": lr, "momentum": momentum})
         if len(self.param_groups) != 1:
             raise OptionError("params: one group, the linear head's blocks in column order")
@@ -163,6 +163,40 @@ class PreconditionedGradientDescent(torch.optim.Optimizer):
         self.proximal, self.feedback = proximal, feedback
         self.inner_tol, self.inner_max_iter = inner_tol, inner_max_iter
         self.prox_state = MetricProxState()
+        self.columns: torch.Tensor | None = None  # the live columns the preconditioner holds (None: all)
+        self._restricted: tuple | None = None
+
+    def restrict(self, columns: torch.Tensor | None) -> None:
+        """Step only ``columns`` (sorted indices of the head's columns, with the ball's blocks among them); the
+        preconditioner then holds those. The others keep their values: their regressors are zero on every
+        training sample, so the loss does not depend on them."""
+        self.columns, self._restricted = columns, None
+        self.prox_state = MetricProxState()
+
+    def _terms(self) -> tuple[ProximalTerm | None, FeedbackCoordinates | None]:
+        """The proximal term and feedback coordinates on the live columns."""
+        if self.columns is None:
+            return self.proximal, self.feedback
+        if self._restricted is None:
+            position = torch.full((int(self.columns.max()) + 1,), -1, dtype=torch.long)
+            position[self.columns.cpu()] = torch.arange(len(self.columns))
+
+            def moved(where: slice) -> slice:
+                start, stop = int(position[where.start]), int(position[where.stop - 1]) + 1
+                if start < 0 or stop - start != where.stop - where.start:
+                    raise OptionError("columns: the ball's blocks must be live columns")
+                return slice(start, stop)
+
+            proximal = feedback = None
+            if self.proximal is not None:
+                term = self.proximal
+                proximal = ProximalTerm(term.l1[self.columns.to(term.l1.device)],
+                                        None if term.ball is None else moved(term.ball), term.radius)
+            if self.feedback is not None:
+                feedback = FeedbackCoordinates(moved(self.feedback.states), moved(self.feedback.inputs),
+                                               self.feedback.gain)
+            self._restricted = (proximal, feedback)
+        return self._restricted
 
     @staticmethod
     def _columns(parameter: torch.Tensor) -> torch.Tensor:
@@ -179,23 +213,31 @@ class PreconditionedGradientDescent(torch.optim.Optimizer):
                               "at the start of each epoch)")
         group = self.param_groups[0]
         blocks = group["params"]
-        theta = torch.cat([self._columns(p) for p in blocks], dim=1)
+        whole = torch.cat([self._columns(p) for p in blocks], dim=1)
         gradient = torch.cat([self._columns(p.grad if p.grad is not None else torch.zeros_like(p)) for p in blocks],
                              dim=1)
-        if self.feedback is not None:
-            theta, gradient = self.feedback.to_feedback(theta), self.feedback.gradient(gradient)
+        theta = whole
+        if self.columns is not None:
+            theta, gradient = whole[:, self.columns], gradient[:, self.columns]
+        proximal, feedback = self._terms()
+        if feedback is not None:
+            theta, gradient = feedback.to_feedback(theta), feedback.gradient(gradient)
         point = theta - group["lr"] * self.preconditioner.apply(gradient) / 2
         state = self.state[blocks[0]]
         if group["momentum"] > 0 and "previous" in state:
             point = point + group["momentum"] * (theta - state["previous"])
         state["previous"] = theta
-        if self.proximal is not None:
+        if proximal is not None:
             basis, curvatures, tail = self.preconditioner.metric()
             scale = 2.0 / group["lr"]
-            point = metric_prox(point, basis, scale * curvatures, scale * tail, self.proximal, self.prox_state,
+            point = metric_prox(point, basis, scale * curvatures, scale * tail, proximal, self.prox_state,
                                 tol=self.inner_tol, max_iter=self.inner_max_iter)
-        if self.feedback is not None:
-            point = self.feedback.from_feedback(point)
+        if feedback is not None:
+            point = feedback.from_feedback(point)
+        if self.columns is not None:
+            whole = whole.clone()
+            whole[:, self.columns] = point
+            point = whole
         start = 0
         for parameter in blocks:
             width = self._columns(parameter).shape[1]

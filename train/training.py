@@ -122,6 +122,7 @@ class ObserverTraining(pl.LightningModule):
         self.rank = check_int(rank, "rank", low=1)
         self.damping = check_nonnegative(damping, "damping")
         self.sketch_seconds: float | None = None  # the Gauss-Newton sketch's share of the wall-clock
+        self.live: torch.Tensor | None = None  # the head's columns the Gauss-Newton step holds (None: all)
         if self.optimizer_name == "gauss-newton":
             head = head_blocks(observer)
             others = [name for name, parameter in observer.named_parameters()
@@ -256,8 +257,52 @@ class ObserverTraining(pl.LightningModule):
         optimizer = self.optimizers(use_pl_optimizer=False)
         if optimizer.preconditioner is None:  # once per run (and after a resume): the head's regressors are fixed
             started = time.perf_counter()
+            self.live = self.live_columns()
+            optimizer.restrict(self.live)
             optimizer.preconditioner = self.gauss_newton_sketch()
             self.sketch_seconds = time.perf_counter() - started
+
+    @torch.no_grad()
+    def live_columns(self) -> torch.Tensor | None:
+        """The head's columns whose regressor is non-zero on some training sample (one pass; ``None``: all of them).
+
+        The loss does not depend on the others (a pixel that stays black), so the Gauss-Newton step leaves them
+        out of its sketch and its prox; where they are penalised their optimum is 0, and they are set to it. The
+        ball's blocks are always kept."""
+        like = self.observer.parameter_like()
+        columns = self.head_columns()
+        magnitude = torch.zeros(columns[-1][1].stop, dtype=like.dtype, device=like.device)
+        for regressors in self._training_regressors():
+            magnitude += regressors.abs().sum(0)
+        magnitude = self.trainer.strategy.reduce(magnitude, reduce_op="sum")
+        live = magnitude > 0
+        ball = self.exact_ball()
+        for index in () if ball is None else [i for i in ball if i is not None]:
+            live[columns[index][1]] = True
+        if bool(live.all()):
+            return None
+        penalised = (self.column_weights("l1") > 0) | (self.column_weights("ridge") > 0)
+        dead = ~live & penalised
+        for block, where in columns:
+            view = block.view(block.shape[0], -1)
+            view[:, dead[where]] = 0.0
+        return live.nonzero().squeeze(1)
+
+    def _training_regressors(self):
+        """The head's regressors ``(b, m)`` of each training batch (one-step transitions, as the loss counts them),
+        in the ball's feedback coordinates when the step runs in them."""
+        like = self.observer.parameter_like()
+        feedback = self.feedback_coordinates()
+        for batch in self.trainer.train_dataloader:
+            states = batch["states"].to(like.device, like.dtype)
+            inputs = batch.get("inputs")
+            size, steps, n = states.shape[0], states.shape[1] - 1, states.shape[2]
+            now = states[:, :-1].reshape(-1, n)
+            controls = (now.new_zeros(now.shape[0], 0) if inputs is None
+                        else inputs.to(like.device, like.dtype).reshape(size * steps, -1))
+            images = as_intensities(batch["images"][:, 1:].reshape(size * steps, -1).to(like.device), like.dtype)
+            regressors = self.observer.regressors(now, controls, images)
+            yield regressors if feedback is None else feedback.regressors(regressors)
 
     def head_columns(self) -> list[tuple[nn.Parameter, slice]]:
         """Each block of the linear head and its columns in ``θ = [θ_1 ... θ_j]``."""
@@ -306,33 +351,25 @@ class ObserverTraining(pl.LightningModule):
 
     @torch.no_grad()
     def gauss_newton_product(self, vectors: torch.Tensor) -> torch.Tensor:
-        """``H V`` for ``V (m, s)``, ``H = (1/b) Σ w wᵀ + D/N``, by one pass over the training loader.
+        """``H V`` for ``V (m', s)``, ``H = (1/b) Σ w wᵀ + D/N`` on the live columns (:meth:`live_columns`), by one
+        pass over the training loader.
 
         ``w`` the head's regressors of every one-step transition the loader serves (each window's, once per
         occurrence, as the loss counts them; in the ball's feedback coordinates when the step runs in them),
         ``D`` the diagonal of each column's ridge weight; summed over the processes under DDP, so every rank
         gets the same product.
         """
-        like = self.observer.parameter_like()
-        feedback = self.feedback_coordinates()
+        live = self.live
         product = torch.zeros_like(vectors)
         count = torch.zeros((), dtype=vectors.dtype, device=vectors.device)
-        for batch in self.trainer.train_dataloader:
-            states = batch["states"].to(like.device, like.dtype)
-            inputs = batch.get("inputs")
-            size, steps, n = states.shape[0], states.shape[1] - 1, states.shape[2]
-            now = states[:, :-1].reshape(-1, n)
-            controls = (now.new_zeros(now.shape[0], 0) if inputs is None
-                        else inputs.to(like.device, like.dtype).reshape(size * steps, -1))
-            images = as_intensities(batch["images"][:, 1:].reshape(size * steps, -1).to(like.device), like.dtype)
-            regressors = self.observer.regressors(now, controls, images).to(vectors)
-            if feedback is not None:
-                regressors = feedback.regressors(regressors)
+        for regressors in self._training_regressors():
+            regressors = (regressors if live is None else regressors[:, live]).to(vectors)
             product += regressors.t() @ (regressors @ vectors)
             count += regressors.shape[0]
         product = self.trainer.strategy.reduce(product, reduce_op="sum")
         product = product / self.trainer.strategy.reduce(count, reduce_op="sum")
         ridge = self.column_weights("ridge").to(vectors)
+        ridge = ridge if live is None else ridge[live]
         if bool((ridge > 0).any()):
             product = product + (ridge / self.samples)[:, None] * vectors
         return product
@@ -340,7 +377,8 @@ class ObserverTraining(pl.LightningModule):
     def gauss_newton_sketch(self) -> SketchedPreconditioner:
         """The rank-``r`` preconditioner of ``H`` (:meth:`gauss_newton_product`): five passes over the data
         (:func:`~p2t.train.preconditioning.sketched_preconditioner`)."""
-        columns = sum(1 if block.ndim == 1 else block.shape[1] for block in head_blocks(self.observer))
+        live = self.live
+        columns = self.head_columns()[-1][1].stop if live is None else len(live)
         return sketched_preconditioner(self.gauss_newton_product, columns, self.rank, damping=self.damping,
                                        device=self.observer.parameter_like().device)
 
