@@ -254,3 +254,22 @@ def test_the_proximal_gauss_newton_step_descends_on_minibatches():
     reached = full_objective(module, states, inputs, images)
     assert abs(reached - closed.fit_report.objective) <= 2e-3 * closed.fit_report.objective
     assert int((module.observer.L == 0).sum()) > 0
+
+
+def test_columns_that_stay_black_are_left_out_of_the_step_and_set_to_their_optimum():
+    states, inputs, images = _problem()
+    images = images.clone()
+    images[..., :5] = 0.0  # five pixels that never light: the loss does not depend on their gains
+    closed = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double()
+    closed.fit(states, inputs, images, l1=2.0, ridge=0.1, solver="admm", tol=1e-10, max_iter=100_000)
+    observer = LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double()
+    with torch.no_grad():
+        observer.L.fill_(0.3)
+    module = ObserverTraining(observer, l1=2.0, ridge=0.1, optimizer="gauss-newton", rank=64, lr=1.0,
+                              num_samples=B * (T - 1))
+    _trainer(3).fit(module, _full_batch(states, inputs, images))
+    head_width = 4 + 1 + PIXELS + 1
+    assert module.live.tolist() == [*range(5), *range(10, head_width)]  # [A, B] then the lit pixels and d
+    assert bool((observer.L[:, :5] == 0).all())
+    reached = full_objective(module, states, inputs, images)
+    assert abs(reached - closed.fit_report.objective) <= 1e-9 * closed.fit_report.objective
