@@ -362,6 +362,33 @@ class Observer(nn.Module):
         gain = check_floating(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain")
         return check_finite(gain, "gain")
 
+    def _check_constraint(self, max_norm, gain, weight) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """The checked ``(gain, weight)`` of a constraint (numpy arrays become tensors)."""
+        if max_norm is None:
+            if gain is not None and self.folded:
+                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+            if weight is not None:
+                raise OptionError("weight: only used with max_norm; set max_norm as well")
+            return (None if gain is None else check_shape(gain, (self.input_dim, self.state_dim), "gain")), None
+        if not isinstance(max_norm, int | float) or not max_norm > 0 or max_norm == float("inf"):
+            raise OptionError(f"max_norm: expected a finite number > 0, found {max_norm!r}")
+        if self.folded:
+            if gain is not None:
+                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
+        elif gain is None:
+            raise OptionError(f"max_norm: constraining A - B K needs the teacher's gain K of shape "
+                              f"({self.input_dim}, {self.state_dim}); pass gain=K")
+        if gain is not None:
+            gain = check_finite(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain")
+        if weight is not None:
+            weight = check_shape(weight, (self.state_dim, self.state_dim), "weight")
+            check_finite(weight, "weight")
+            if not torch.allclose(weight, weight.mT):
+                raise OptionError("weight: expected a symmetric positive-definite matrix, found an asymmetric one")
+            if float(torch.linalg.eigvalsh(weight.double()).min()) <= 0:
+                raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
+        return gain, weight
+
     def _check_observations(self, observations: torch.Tensor, name: str) -> tuple[int, int]:
         check_shape(observations, (None, None, self.obs_dim), name)
         check_pixel_values(observations, name)

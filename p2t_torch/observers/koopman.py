@@ -18,8 +18,9 @@ from torch import nn
 
 from p2t_torch.errors import OptionError
 from p2t_torch.lifting import Lifting, lifting_from_spec
+from p2t_torch.linalg import project_spectral_ball, spd_power
 from p2t_torch.observers.base import Observer, Regression, register_observer
-from p2t_torch.regression import Penalised, RegressionProblem, Regressors
+from p2t_torch.regression import BallConstraint, Penalised, RegressionProblem, Regressors
 from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
 
 DYNAMICS_BLOCKS = ("lifted", "inputs", "bilinear", "offset")
@@ -40,6 +41,8 @@ class KoopmanObserver(Observer):
         input_dim: ``m``; 0 for the folded form (the teacher's feedback inside ``A``).
         bilinear: whether to learn the ``u_i C_i φ(x)`` terms.
     """
+
+    takes_stability_constraint = True
 
     def __init__(self, *, lifting: Lifting, obs_dim: int, input_dim: int = 0, bilinear: bool = True):
         if not isinstance(lifting, Lifting):
@@ -114,26 +117,58 @@ class KoopmanObserver(Observer):
         """The dynamics blocks ``[A, B, C, d]`` that the authors' ``l1_dynamics`` weighs (empty ones dropped)."""
         return [block for block in (self.A, self.B, self.C, self.d) if block.numel() > 0]
 
+    def jacobian_maps(self, gain: torch.Tensor | None = None, goal: torch.Tensor | None = None
+                      ) -> dict[str, torch.Tensor]:
+        """``J = Σ_b θ_b E_b`` over the head's blocks, ``A = [A_x A_f]`` split into its state and feature columns:
+        ``E_x = I``, ``E_f = Φ_f'(x*) (z - n, n)``, ``E_B = -K``, ``E_C = -[φ(x*) K_1; ...] (m z, n)`` (rows
+        ``i z + j``: ``-φ_j(x*) K_i``). Linear in the parameters: ``||J||_2 <= r`` is a convex constraint. Float64.
+
+        ``goal``: ``x* (n,)``, default 0; ``gain``: ``K (m, n)``, or ``None`` (no feedback: ``E_B, E_C`` absent).
+        """
+        n, z = self.state_dim, self.lifted_dim
+        work = dict(dtype=torch.float64, device=self.A.device)
+        goal = torch.zeros(n, **work) if goal is None else check_floating(
+            check_finite(check_shape(goal, (n,), "goal"), "goal"), "goal").to(**work)
+        lift = lambda x: self.lifting(x.unsqueeze(0).to(self.A.dtype))[0].to(torch.float64)  # noqa: E731
+        maps = {"states": torch.eye(n, **work), "features": torch.autograd.functional.jacobian(lift, goal)[n:]}
+        if gain is not None:
+            gain = self._check_feedback_gain(gain).to(**work)
+            maps["inputs"] = -gain
+            if self.bilinear_inputs > 0:
+                lifted = lift(goal).detach()
+                maps["bilinear"] = -(gain.unsqueeze(1) * lifted.view(1, z, 1)).reshape(self.bilinear_inputs * z, n)
+        return maps
+
     def goal_jacobian(self, gain: torch.Tensor | None = None, goal: torch.Tensor | None = None) -> torch.Tensor:
         """``J = ∂x̂_{k+1}/∂x̂_k (n, n)`` of the running map at ``goal`` with ``u = -K (x̂ - goal)`` (zero there)::
 
             J = A Φ'(x*) - B K - Σ_i C_i φ(x*) K_i
 
-        ``Φ'`` the lifting's Jacobian ``(z, n)``; linear in the parameters. Without a gain (or folded), ``A Φ'(x*)``.
-        ``goal``: ``x* (n,)``, default 0 (upright at the origin). Detached, in the parameters' dtype.
+        ``Φ'`` the lifting's Jacobian ``(z, n)`` (:meth:`jacobian_maps`). Without a gain (or folded), ``A Φ'(x*)``.
+        Detached, in the parameters' dtype.
         """
-        like = self.A.detach()
-        goal = like.new_zeros(self.state_dim) if goal is None else check_floating(
-            check_finite(check_shape(goal, (self.state_dim,), "goal"), "goal"), "goal").to(like)
-        lifted = self.lifting(goal.unsqueeze(0))[0].detach()
-        derivative = torch.autograd.functional.jacobian(lambda x: self.lifting(x.unsqueeze(0))[0], goal)
-        jacobian = like @ derivative.to(like)
-        if gain is not None:
-            gain = self._check_feedback_gain(gain).to(like)
-            jacobian = jacobian - self.B.detach() @ gain
-            for i, gains in enumerate(self.bilinear_gains()):
-                jacobian = jacobian - (gains @ lifted).unsqueeze(1) * gain[i].unsqueeze(0)
-        return jacobian
+        maps = self.jacobian_maps(gain, goal)
+        n = self.state_dim
+        blocks = {"states": self.A[:, :n], "features": self.A[:, n:], "inputs": self.B, "bilinear": self.C}
+        jacobian = sum(blocks[name].detach().to(torch.float64) @ value for name, value in maps.items())
+        return jacobian.to(self.A.dtype)
+
+    @torch.no_grad()
+    def project_(self, max_norm: float, gain: torch.Tensor | None = None,
+                 weight: torch.Tensor | None = None) -> KoopmanObserver:
+        """Project in place onto ``||P^{1/2} J P^{-1/2}||_2 <= max_norm`` (for projected gradient) by moving the
+        state columns of ``A`` alone: ``A_x ← A_x + (Π(J) - J)``, ``Π`` the clip of the weighted singular values."""
+        gain, weight = self._check_constraint(max_norm, gain, weight)
+        jacobian = self.goal_jacobian(gain).to(torch.float64)
+        eye = torch.eye(self.state_dim, dtype=torch.float64, device=self.A.device)
+        weight = weight.to(jacobian) if weight is not None else eye
+        sqrt_w, inv_sqrt_w = spd_power(weight, 0.5), spd_power(weight, -0.5)
+        projected = inv_sqrt_w @ project_spectral_ball(sqrt_w @ jacobian @ inv_sqrt_w, float(max_norm)) @ sqrt_w
+        self.A[:, :self.state_dim] += (projected - jacobian).to(self.A)
+        return self
+
+    def projection(self) -> KoopmanObserver:
+        return self
 
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
         """The Jacobian of the policy's own step at the goal ``x̂ = 0``, ``u = 0`` (:meth:`goal_jacobian`),
@@ -142,6 +177,7 @@ class KoopmanObserver(Observer):
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, ridge_dynamics: float = 0.0,
+            max_norm: float | None = None, gain: torch.Tensor | None = None, weight: torch.Tensor | None = None,
             solver: str = "auto", **solver_options) -> KoopmanObserver:
         """Regress ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` over every step of every trajectory.
 
@@ -158,32 +194,43 @@ class KoopmanObserver(Observer):
             inputs: its controls ``u_1..u_{T-1}``, shape ``(B, T-1, m)``; ``None`` iff ``input_dim = 0``.
             observations: images ``y_1..y_T`` flattened, shape ``(B, T, p)`` (``uint8`` codes or intensities).
             l1, ridge: the pixel gain's weights. l1_dynamics: the L1 weight on ``A, B, C, d``.
+            max_norm: radius of ``||P^{1/2} J P^{-1/2}||_2 <= max_norm`` on the goal Jacobian ``J`` (the policy's
+                own dynamics at ``x̂ = 0``, :meth:`goal_jacobian`, linear in the parameters); with free dynamics
+                blocks (no ``l1_dynamics`` / ``ridge_dynamics``). gain: the teacher's ``K (m, n)`` (needed when
+                ``m > 0``); weight: ``P (n, n)``, default ``I``.
             solver: as for :meth:`LinearObserver.fit <p2t_torch.LinearObserver.fit>` (``"auto"``: the closed
                 form without any L1, else ADMM).
             **solver_options: ``tol``, ``max_iter``, ... of that solver.
         """
         return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
-                                   l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics)
+                                   l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics,
+                                   max_norm=max_norm, gain=gain, weight=weight)
 
     def load_solution(self, coefficients: dict, pixel_gain: torch.Tensor, context: dict) -> torch.Tensor:
         """``A, B, C, L, d`` from the blocks ``lifted``, ``inputs``, ``bilinear``, ``offset`` and the pixel gain
         (absent blocks are zero); returns the goal Jacobian without feedback, ``A Φ'(0)``."""
         n = self.state_dim
+        if "states" in coefficients:  # the constrained fit splits A into its state and feature columns
+            coefficients = {**coefficients, "lifted": torch.cat([coefficients["states"], coefficients["features"]],
+                                                                dim=1)}
         shapes = {"lifted": self.A.shape, "inputs": self.B.shape, "bilinear": self.C.shape}
         coefficients = {**{name: pixel_gain.new_zeros(shape) for name, shape in shapes.items()}, **coefficients}
         offset = coefficients.get("offset", pixel_gain.new_zeros(n, 1))
         for parameter, value in ((self.A, coefficients["lifted"]), (self.B, coefficients["inputs"]),
                                  (self.C, coefficients["bilinear"]), (self.L, pixel_gain), (self.d, offset[:, 0])):
             parameter.copy_(value.to(parameter))
-        return self.goal_jacobian().to(pixel_gain)
+        return self.goal_jacobian(context.get("gain")).to(pixel_gain)
 
     def pixel_gains(self) -> list[nn.Parameter]:
         return [self.L]
 
     def regression(self, states, inputs, observations, *, l1=0.0, l1_dynamics=0.0, ridge=0.0,
-                   ridge_dynamics=0.0) -> Regression:
+                   ridge_dynamics=0.0, max_norm=None, gain=None, weight=None) -> Regression:
         """Blocks ``lifted`` (``φ(x̂_k)``), ``inputs``, ``bilinear`` (``u ⊗ φ(x̂_k)``), ``offset`` and the pixels,
-        targets ``x̂_{k+1}``; the dynamics blocks penalised by ``l1_dynamics`` / ``ridge_dynamics``."""
+        targets ``x̂_{k+1}``; the dynamics blocks penalised by ``l1_dynamics`` / ``ridge_dynamics``. With
+        ``max_norm`` the block ``lifted`` is split into ``states`` (``x̂_k``) and ``features``, and the ball is on
+        ``states`` less the feedback of the others (:meth:`jacobian_maps`: ``J = θ_x - Σ_b θ_b K_b``,
+        ``K_b = -E_b``)."""
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         l1 = check_nonnegative(l1, "l1")
         l1_dynamics = check_nonnegative(l1_dynamics, "l1_dynamics")
@@ -192,6 +239,10 @@ class KoopmanObserver(Observer):
         if l1_dynamics > 0 and l1 == 0:
             raise OptionError("l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too (the iterative "
                               "solvers certify only problems with L1 on every penalised block)")
+        gain, weight = self._check_constraint(max_norm, gain, weight)
+        if max_norm is not None and (l1_dynamics > 0 or ridge_dynamics > 0):
+            raise OptionError("max_norm: the ball on the goal Jacobian takes free dynamics blocks (l1_dynamics = 0, "
+                              "ridge_dynamics = 0): the solvers constrain free blocks")
         pixels, kept = self._pixel_block(observations, l1=l1, ridge=ridge)
         work = dict(dtype=torch.float64, device=observations.device)
         states = states.to(**work)
@@ -213,6 +264,16 @@ class KoopmanObserver(Observer):
             penalised = [Penalised(name, values, ridge=ridge_dynamics) for name, values in dynamics if name != "offset"]
         else:
             blocks, penalised = [Regressors(name, values) for name, values in dynamics], []
+        constraint = None
+        if max_norm is not None:
+            n = self.state_dim
+            blocks = [Regressors("states", z_now[:, :n]), Regressors("features", z_now[:, n:]),
+                      *(block for block in blocks if block.name != "lifted")]
+            maps = self.jacobian_maps(gain)
+            constraint = BallConstraint(block="states", radius=float(max_norm),
+                                        weight=weight.to(**work) if weight is not None else None,
+                                        feedback={name: -value.to(**work) for name, value in maps.items()
+                                                  if name != "states" and value.shape[0] > 0})
         problem = RegressionProblem(targets=states[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
-                                    penalised=penalised)
-        return Regression(problem, kept)
+                                    penalised=penalised, constraint=constraint)
+        return Regression(problem, kept, {"gain": None if gain is None else gain.to(**work), "max_norm": max_norm})

@@ -5,14 +5,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from p2t_torch.errors import OptionError
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
 )
 from p2t_torch.observers.base import Observer, Regression, register_observer
 from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors
-from p2t_torch.validation import check_finite, check_nonnegative, check_shape
+from p2t_torch.validation import check_nonnegative
 
 
 @register_observer("linear")
@@ -144,35 +143,6 @@ class LinearObserver(Observer):
         scaled = project_spectral_ball(sqrt_w @ (self.A - gain_term) @ inv_sqrt_w, float(max_norm))
         self.A.copy_(inv_sqrt_w @ scaled @ sqrt_w + gain_term)
         return self
-
-    # -- input checks ---------------------------------------------------------------------------
-
-    def _check_constraint(self, max_norm, gain, weight) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """The checked ``(gain, weight)`` of a constraint (numpy arrays become tensors)."""
-        if max_norm is None:
-            if gain is not None and self.folded:
-                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-            if weight is not None:
-                raise OptionError("weight: only used with max_norm; set max_norm as well")
-            return (None if gain is None else check_shape(gain, (self.input_dim, self.state_dim), "gain")), None
-        if not isinstance(max_norm, int | float) or not max_norm > 0 or max_norm == float("inf"):
-            raise OptionError(f"max_norm: expected a finite number > 0, found {max_norm!r}")
-        if self.folded:
-            if gain is not None:
-                raise OptionError("gain: the folded observer (input_dim=0) already holds A - B K; pass no gain")
-        elif gain is None:
-            raise OptionError(f"max_norm: constraining A - B K needs the teacher's gain K of shape "
-                              f"({self.input_dim}, {self.state_dim}); pass gain=K")
-        if gain is not None:
-            gain = check_finite(check_shape(gain, (self.input_dim, self.state_dim), "gain"), "gain")
-        if weight is not None:
-            weight = check_shape(weight, (self.state_dim, self.state_dim), "weight")
-            check_finite(weight, "weight")
-            if not torch.allclose(weight, weight.mT):
-                raise OptionError("weight: expected a symmetric positive-definite matrix, found an asymmetric one")
-            if float(torch.linalg.eigvalsh(weight.double()).min()) <= 0:
-                raise OptionError("weight: expected a positive-definite matrix, found eigenvalues <= 0")
-        return gain, weight
 
     def regression(self, states, inputs, observations, *, l1=0.0, ridge=0.0, max_norm=None, gain=None, weight=None,
                    disturbances=None) -> Regression:

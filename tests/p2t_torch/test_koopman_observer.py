@@ -132,3 +132,28 @@ def test_bad_input_is_refused_by_name():
                                       **f64)), inputs, images)
     with pytest.raises(OptionError, match="l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too"):
         observer.fit(states, inputs, images, l1_dynamics=1e-3)
+
+
+def test_the_ball_on_the_goal_jacobian_agrees_with_cvxpy_and_holds():
+    lifting, states, inputs, images = _lifted_problem(seed=4)
+    gain = torch.tensor([[0.5, -1.0]], **f64)
+    free = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double().fit(states, inputs, images, l1=0.05)
+    unconstrained = float(torch.linalg.matrix_norm(free.internal_dynamics(gain), ord=2))
+    radius = 0.5 * unconstrained  # an active ball
+    options = dict(l1=0.05, max_norm=radius, gain=gain)
+    admm = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    admm.fit(states, inputs, images, **options, tol=1e-7, max_iter=100_000)
+    reference = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double()
+    reference.fit(states, inputs, images, **options, solver="cvxpy", tol=1e-10)
+    assert admm.fit_report.objective == pytest.approx(reference.fit_report.objective, rel=1e-5)
+    assert float(torch.linalg.matrix_norm(admm.internal_dynamics(gain), ord=2)) <= radius * (1 + 1e-9)
+    assert admm.fit_report.spectral_norm == pytest.approx(radius, rel=1e-6)  # the report reads the same Jacobian
+    # The projection for gradient training lands on the ball, moving only A's state columns.
+    before = free.A.detach().clone()
+    free.project_(radius, gain)
+    assert float(torch.linalg.matrix_norm(free.internal_dynamics(gain), ord=2)) == pytest.approx(radius, rel=1e-9)
+    torch.testing.assert_close(free.A[:, 2:], before[:, 2:])
+    with pytest.raises(OptionError, match="max_norm: the ball on the goal Jacobian takes free dynamics blocks"):
+        admm.fit(states, inputs, images, l1=0.05, l1_dynamics=0.01, max_norm=radius, gain=gain)
+    with pytest.raises(OptionError, match="max_norm: constraining A - B K needs the teacher's gain K"):
+        admm.fit(states, inputs, images, l1=0.05, max_norm=radius)

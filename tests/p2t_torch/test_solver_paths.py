@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from p2t_torch import KoopmanObserver, LinearObserver
+from p2t_torch import KoopmanObserver, LinearObserver, SensorFilterObserver
 from p2t_torch.lifting import StateLifting
 
 
@@ -42,8 +42,9 @@ def test_the_koopman_fit_goes_through_the_same_template(known_data):
     observer = KoopmanObserver(lifting=StateLifting(4), obs_dim=40, input_dim=1).double()
     observer.fit(states, inputs, images, ridge=1e-3)
     assert observer.fit_report.path == "lstsq" and observer.fit_report.kept_pixels <= 40
-    assert observer.pixel_gains() == [observer.L] and observer.projection() is None
-    assert not observer.takes_stability_constraint and LinearObserver.takes_stability_constraint
+    assert observer.pixel_gains() == [observer.L] and observer.projection() is observer
+    assert observer.takes_stability_constraint and LinearObserver.takes_stability_constraint
+    assert not SensorFilterObserver.takes_stability_constraint
 
 
 def test_a_constrained_refit_is_refused_for_an_observer_that_takes_none(known_data):
@@ -51,6 +52,7 @@ def test_a_constrained_refit_is_refused_for_an_observer_that_takes_none(known_da
     from p2t_torch.stability import refit_until_certified
 
     states, inputs, images, _ = known_data
-    observer = KoopmanObserver(lifting=StateLifting(4), obs_dim=40, input_dim=1).double()
-    with pytest.raises(OptionError, match="KoopmanObserver's fit takes no stability constraint"):
+    observer = SensorFilterObserver(A=0.5 * torch.eye(4), B=torch.ones(4, 1), C=torch.eye(2, 4),
+                                    process_cov=torch.eye(4), obs_dim=40).double()
+    with pytest.raises(OptionError, match="SensorFilterObserver's fit takes no stability constraint"):
         refit_until_certified(observer, states, inputs, images)
