@@ -119,7 +119,7 @@ def l1_rows(demos, env, test: int, scale: float) -> list[str]:
             row.insert(4, f"{(row[3] - reference) / reference:.1e}")
             row[3] = f"{row[3]:.6g}"
     cells = [[*(str(cell) for cell in row[:5]), str(row[5]) if row[5] == "–" else f"{row[5]}/{test}",
-              f"{row[6]:.3f}", row[7], row[8]] for row in rows]
+              "–" if math.isnan(row[6]) else f"{row[6]:.3f}", row[7], row[8]] for row in rows]
     return ["| " + " | ".join(row) + " |" for row in cells]
 
 

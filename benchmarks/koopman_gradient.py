@@ -51,7 +51,8 @@ def swing_up_success(fitted, config, reference) -> tuple[int, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--epochs", type=int, nargs="+", default=[30, 60])
+    parser.add_argument("--epochs", type=int, nargs="+", default=[30])
+    parser.add_argument("--rank", type=int, default=2048)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "swingup-paper")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
@@ -64,20 +65,20 @@ def main() -> None:
     inputs = torch.from_numpy(demos.commanded)
     images = torch.from_numpy(demos.observation_codes())
     rows, best = [], None
-    for tol in (1e-3, 1e-6):
+    for tol in (1e-6, 1e-3):  # the tight fit: the reference optimum (its closed loop: the default one's)
         fitted = observer(images.shape[-1])
         started = time.perf_counter()
         fitted.fit(states, inputs, images, **AUTHORS_L1, tol=tol, max_iter=20_000)
         seconds = time.perf_counter() - started
         report = fitted.fit_report
         best = report.objective if best is None else min(best, report.objective)
-        successes, upright = swing_up_success(fitted, config, reference)
+        successes, upright = swing_up_success(fitted, config, reference) if tol == 1e-3 else ("–", "–")
         rows.append([f"closed form: ADMM ({report.path}), tol {tol:g}, {report.iterations} steps", "–", seconds,
                      report.objective, successes, upright, fitted])
         print(rows[-1][:6], flush=True)
     for epochs in args.epochs:
-        module = ObserverTraining(observer(images.shape[-1]), **AUTHORS_L1, optimizer="gauss-newton", rank=512,
-                                  lr=1.0, momentum=0.6)
+        module = ObserverTraining(observer(images.shape[-1]), **AUTHORS_L1, optimizer="gauss-newton",
+                                  rank=args.rank, lr=1.0, momentum=0.6)
         data = DemonstrationsDataModule(demonstrations=demos, validation=0, batch_size=None)
         trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                              enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
@@ -87,8 +88,10 @@ def main() -> None:
         reached = full_objective(module, states, inputs, images)
         successes, upright = swing_up_success(module.observer, config, reference)
         inner = module.optimizers(use_pl_optimizer=False).prox_state.iterations
-        rows.append([f"proximal Gauss-Newton (full batch, rank 512, lr 1, momentum 0.6); its sketch "
-                     f"{module.sketch_seconds:.1f} s, {sum(inner) / len(inner):.0f} inner steps a step", str(epochs),
+        live = "all" if module.live is None else f"{len(module.live):,}"
+        rows.append([f"proximal Gauss-Newton (full batch, rank {args.rank} of {live} live columns, lr 1, momentum "
+                     f"0.6); its sketch {module.sketch_seconds:.1f} s, inner steps {inner[0]} then "
+                     f"{sum(inner[1:]) / max(len(inner) - 1, 1):.0f} a step", str(epochs),
                      seconds, reached, successes, upright, module.observer])
         print(rows[-1][:6], flush=True)
     lines = [f"`python benchmarks/koopman_gradient.py` on 2 threads: the `paper` swing-up preset's first {len(demos)} "
@@ -100,7 +103,8 @@ def main() -> None:
              "| fit | epochs | seconds | objective | gap | success | reached upright | non-zero gains (L) | "
              "non-zero dynamics |", "|---|---|---|---|---|---|---|---|---|",
              *[f"| {label} | {epochs} | {seconds:.1f} | {value:.6g} | {(value - best) / best:.1e} | "
-               f"{successes}/{config.test} | {upright} | {int((fitted.L != 0).sum()):,} | "
+               f"{successes if successes == '–' else f'{successes}/{config.test}'} | {upright} | "
+               f"{int((fitted.L != 0).sum()):,} | "
                f"{int(sum((block != 0).sum() for block in fitted.dynamics_gains())):,} |"
                for label, epochs, seconds, value, successes, upright, fitted in rows]]
     publish(SECTION, lines)
