@@ -65,14 +65,15 @@ def main() -> None:
     inputs = torch.from_numpy(demos.commanded)
     images = torch.from_numpy(demos.observation_codes())
     rows, best = [], None
-    for tol in (1e-6, 1e-3):  # the tight fit: the reference optimum (its closed loop: the default one's)
+    for tol in (1e-4, 1e-3):  # the tighter fit: the reference optimum (its closed loop: the default one's)
         fitted = observer(images.shape[-1])
         started = time.perf_counter()
-        fitted.fit(states, inputs, images, **AUTHORS_L1, tol=tol, max_iter=20_000)
+        fitted.fit(states, inputs, images, **AUTHORS_L1, tol=tol, max_iter=4000)
         seconds = time.perf_counter() - started
         report = fitted.fit_report
         best = report.objective if best is None else min(best, report.objective)
         successes, upright = swing_up_success(fitted, config, reference) if tol == 1e-3 else ("–", "–")
+        print(f"ADMM tol {tol:g}: {seconds:.1f} s", flush=True)
         rows.append([f"closed form: ADMM ({report.path}), tol {tol:g}, {report.iterations} steps", "–", seconds,
                      report.objective, successes, upright, fitted])
         print(rows[-1][:6], flush=True)
@@ -98,7 +99,8 @@ def main() -> None:
              f"demonstrations ({states.shape[1]} samples each, {len(demos) * (states.shape[1] - 1)} transitions, "
              f"{images.shape[-1]:,} pixels), the authors' lifting and L1 (2e-3 on `L`, 1e-3 on `A, B, C, d`, no "
              f"ridge), the state rows ({sum(p.numel() for p in rows[0][6].parameters()):,} parameters). *gap*: the "
-             f"objective relative to the tight ADMM's; success on the preset's {config.test} test rollouts from "
+             "objective relative to the best of the rows (ADMM at tol 1e-4 certifies its own gap below 1e-4 of its "
+             f"value); success on the preset's {config.test} test rollouts from "
              "exactly hanging (the teacher: 100/100).", "",
              "| fit | epochs | seconds | objective | gap | success | reached upright | non-zero gains (L) | "
              "non-zero dynamics |", "|---|---|---|---|---|---|---|---|---|",

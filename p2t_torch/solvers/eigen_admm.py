@@ -49,7 +49,7 @@ EXTRAPOLATION = 5  # residuals that the dual extrapolation combines
 STALL_CHECKS = 8  # checks without a 10% better gap after which the float32 steps are switched off
 
 
-PASS_FLOPS_PER_BYTE = 2.0
+PASS_FLOPS_PER_BYTE = 6.0
 
 
 def applies(problem: RegressionProblem, reduced: ReducedProblem, steps: int = 300) -> bool:
@@ -64,9 +64,9 @@ def applies(problem: RegressionProblem, reduced: ReducedProblem, steps: int = 30
     samples, width = (float(size) for size in reduced.pixels.shape)
     rows = float(problem.target_dim)
     setup = 10.0 * samples ** 3 + 2.0 * samples * samples * width
-    # A pass over the N x q float64 pixels is bound by memory, not flops, when the rows are few: count it as at
-    # least 2 flops a byte (measured on 2 cores, 4 state rows of 1,780 x 6,289: the plain path 31 s, 86 ms a
-    # step, its four passes a step; the eigenbasis path 9.3 s, one float32 pass a step).
+    # A pass over the N x q float64 pixels is bound by memory, not flops, when the rows are few: count it as
+    # ~6 flops a byte (measured on 2 cores with 4 state rows: the plain path's step, four passes, took 86 ms at
+    # 1,780 x 6,289 and 270 ms at 3,600 x 7,219; the eigenbasis step makes one float32 pass).
     flops = 2.0 * rows * samples * width + 4.0 * rows * samples * samples
     return setup < steps * max(flops, 3.0 * PASS_FLOPS_PER_BYTE * 8.0 * samples * width)
 
