@@ -6,7 +6,7 @@ default tolerance and a tight one) against the proximal Gauss-Newton step (Light
 parameters), each fitted on the same state rows and scored by the swing-up. Needs (or makes)
 ``runs/swingup-paper/reference.npz`` and ``data/train.npz``.
 
-    python benchmarks/koopman_gradient.py [--epochs 40]
+    python benchmarks/koopman_gradient.py [--epochs 30] [--rank 2048] [--momentum 0.6]
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--epochs", type=int, nargs="+", default=[30])
     parser.add_argument("--rank", type=int, default=2048)
+    parser.add_argument("--momentum", type=float, default=0.6)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "swingup-paper")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
@@ -79,7 +80,7 @@ def main() -> None:
         print(rows[-1][:6], flush=True)
     for epochs in args.epochs:
         module = ObserverTraining(observer(images.shape[-1]), **AUTHORS_L1, optimizer="gauss-newton",
-                                  rank=args.rank, lr=1.0, momentum=0.6)
+                                  rank=args.rank, lr=1.0, momentum=args.momentum)
         data = DemonstrationsDataModule(demonstrations=demos, validation=0, batch_size=None)
         trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                              enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
@@ -91,7 +92,7 @@ def main() -> None:
         inner = module.optimizers(use_pl_optimizer=False).prox_state.iterations
         live = "all" if module.live is None else f"{len(module.live):,}"
         rows.append([f"proximal Gauss-Newton (full batch, rank {args.rank} of {live} live columns, lr 1, momentum "
-                     f"0.6); its sketch {module.sketch_seconds:.1f} s, inner steps {inner[0]} then "
+                     f"{args.momentum:g}); its sketch {module.sketch_seconds:.1f} s, inner steps {inner[0]} then "
                      f"{sum(inner[1:]) / max(len(inner) - 1, 1):.0f} a step", str(epochs),
                      seconds, reached, successes, upright, module.observer])
         print(rows[-1][:6], flush=True)
