@@ -157,3 +157,14 @@ def test_the_ball_on_the_goal_jacobian_agrees_with_cvxpy_and_holds():
         admm.fit(states, inputs, images, l1=0.05, l1_dynamics=0.01, max_norm=radius, gain=gain)
     with pytest.raises(OptionError, match="max_norm: constraining A - B K needs the teacher's gain K"):
         admm.fit(states, inputs, images, l1=0.05, max_norm=radius)
+
+
+def test_a_bad_goal_or_gain_for_the_jacobian_is_refused_by_name():
+    lifting, states, inputs, images = _lifted_problem()
+    observer = KoopmanObserver(lifting=lifting, obs_dim=8, input_dim=1).double().fit(states, inputs, images, ridge=0.1)
+    with pytest.raises(ShapeError, match=r"goal: expected shape \(2,\)"):
+        observer.goal_jacobian(goal=torch.zeros(3, **f64))
+    with pytest.raises(NonFiniteError, match="goal: 1 non-finite"):
+        observer.goal_jacobian(goal=torch.tensor([0.0, float("nan")], **f64))
+    with pytest.raises(ShapeError, match=r"gain: expected shape \(1, 2\)"):
+        observer.internal_dynamics(torch.zeros(1, 3, **f64))
