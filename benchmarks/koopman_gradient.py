@@ -54,6 +54,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, nargs="+", default=[30])
     parser.add_argument("--rank", type=int, default=2048)
     parser.add_argument("--momentum", type=float, default=0.6)
+    parser.add_argument("--inner-max-iter", type=int, default=500, help="the proximal subproblem's step cap")
+    parser.add_argument("--inner-tol", type=float, default=1e-6)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "swingup-paper")
     args = parser.parse_args()
     warnings.simplefilter("ignore")
@@ -80,7 +82,8 @@ def main() -> None:
         print(rows[-1][:6], flush=True)
     for epochs in args.epochs:
         module = ObserverTraining(observer(images.shape[-1]), **AUTHORS_L1, optimizer="gauss-newton",
-                                  rank=args.rank, lr=1.0, momentum=args.momentum)
+                                  rank=args.rank, lr=1.0, momentum=args.momentum,
+                                  inner_max_iter=args.inner_max_iter, inner_tol=args.inner_tol)
         data = DemonstrationsDataModule(demonstrations=demos, validation=0, batch_size=None)
         trainer = pl.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                              enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
@@ -92,7 +95,8 @@ def main() -> None:
         inner = module.optimizers(use_pl_optimizer=False).prox_state.iterations
         live = "all" if module.live is None else f"{len(module.live):,}"
         rows.append([f"proximal Gauss-Newton (full batch, rank {args.rank} of {live} live columns, lr 1, momentum "
-                     f"{args.momentum:g}); its sketch {module.sketch_seconds:.1f} s, inner steps {inner[0]} then "
+                     f"{args.momentum:g}, inner cap {args.inner_max_iter}); its sketch {module.sketch_seconds:.1f} s, "
+                     f"inner steps {inner[0]} then "
                      f"{sum(inner[1:]) / max(len(inner) - 1, 1):.0f} a step", str(epochs),
                      seconds, reached, successes, upright, module.observer])
         print(rows[-1][:6], flush=True)

@@ -47,11 +47,15 @@ class SwingUpTeacher(TrajectoryTracker):
     ended (seeded by ``seed`` at every reset; the noisy, clipped command is what the filter is fed and what
     a demonstration records). Demonstrations that only hold the pole still leave the images near upright
     almost constant, and a student fitted on them trusts its own prediction there over the camera.
+    ``swing_excitation``: the same along the reference (the TVLQR corrects what it pushes off): the
+    demonstrations then cover a tube around the reference instead of one path (noise injected into the
+    supervisor, as DART does: Laskey et al. 2017).
     """
 
-    def __init__(self, *args, excitation: float = 0.0, seed: int = 0, **kwargs):
+    def __init__(self, *args, excitation: float = 0.0, swing_excitation: float = 0.0, seed: int = 0, **kwargs):
         super().__init__(*args, **kwargs)
         self.excitation, self.seed = float(check_number(excitation, "excitation", low=0.0)), int(seed)
+        self.swing_excitation = float(check_number(swing_excitation, "swing_excitation", low=0.0))
         self.generator = torch.Generator().manual_seed(self.seed)
 
     def reset(self, initial_estimate: torch.Tensor, cov: torch.Tensor | None = None) -> torch.Tensor:
@@ -62,9 +66,10 @@ class SwingUpTeacher(TrajectoryTracker):
 
     def _control(self) -> torch.Tensor:
         u = super()._control()
-        if self.excitation > 0 and self.time >= self.u_ref.shape[0]:
+        scale = self.excitation if self.time >= self.u_ref.shape[0] else self.swing_excitation
+        if scale > 0:
             noise = torch.randn(u.shape, generator=self.generator, dtype=torch.float64).to(u)
-            u = u + self.excitation * noise
+            u = u + scale * noise
             if self.limit is not None:
                 u = u.clamp(-self.limit, self.limit)
             self.last_control = u
@@ -106,17 +111,18 @@ def _unwrap(angle: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
 
 def swing_up_teacher(reference: SwingUpReference, nominal: CartPoleParameters | None = None, *,
                      substeps: int = 3, process_cov=(0.1, 0.1, 1.0, 1.0), measurement_cov=(0.01, 0.01),
-                     excitation: float = 0.0, seed: int = 0) -> SwingUpTeacher:
+                     excitation: float = 0.0, swing_excitation: float = 0.0, seed: int = 0) -> SwingUpTeacher:
     """The authors' swing-up teacher on the nominal model at the reference's rate: EKF with process
     covariance ``diag(0.1, 0.1, 1, 1)`` and measurement covariance ``diag(0.01, 0.01)``; ``|u| <= 10 N``;
-    ``excitation`` and ``seed`` as :class:`SwingUpTeacher`."""
+    ``excitation``, ``swing_excitation`` and ``seed`` as :class:`SwingUpTeacher`."""
     nominal = nominal or CartPoleParameters.dm_control()
     dynamics = discrete_cartpole(nominal, 1.0 / reference.rate, substeps)
     ekf = ExtendedKalmanFilter(dynamics, _encoders, state_dim=4,
                                process_cov=torch.diag(torch.tensor(process_cov, **f64)),
                                measurement_cov=torch.diag(torch.tensor(measurement_cov, **f64)))
     return SwingUpTeacher(ekf, reference.states, reference.controls, reference.gains, limit=nominal.force_limit,
-                          final_gain=reference.final_gain, excitation=excitation, seed=seed)
+                          final_gain=reference.final_gain, excitation=excitation,
+                          swing_excitation=swing_excitation, seed=seed)
 
 
 def _encoders(x: torch.Tensor) -> torch.Tensor:
@@ -183,17 +189,21 @@ class LQGRecipe:
 @dataclass(frozen=True)
 class SwingUpRecipe:
     """How a collection worker builds :func:`swing_up_teacher` on ``reference`` (planned once, shipped as arrays),
-    with ``excitation`` (N) after the reference, seeded by the trajectory's seed."""
+    with ``excitation`` (N) after the reference and ``swing_excitation`` (N) along it, seeded by the trajectory's
+    seed."""
 
     reference: SwingUpReference
     excitation: float = 0.0
+    swing_excitation: float = 0.0
 
     @property
     def identity(self) -> str:
-        return f"swing_up_teacher({self.reference.fingerprint()}, excitation={self.excitation:g})"
+        swing = f", swing_excitation={self.swing_excitation:g}" if self.swing_excitation > 0 else ""
+        return f"swing_up_teacher({self.reference.fingerprint()}, excitation={self.excitation:g}{swing})"
 
     def build(self, config: PixelCartPoleConfig, seed: int = 0) -> SwingUpTeacher:
         if abs(config.control_rate - self.reference.rate) > 1e-9:
             raise OptionError(f"control_rate: the reference was planned at {self.reference.rate:g} Hz, the "
                               f"environment runs at {config.control_rate:g} Hz")
-        return swing_up_teacher(self.reference, substeps=config.substeps, excitation=self.excitation, seed=seed)
+        return swing_up_teacher(self.reference, substeps=config.substeps, excitation=self.excitation,
+                                swing_excitation=self.swing_excitation, seed=seed)

@@ -69,6 +69,8 @@ class ObserverTraining(pl.LightningModule):
             a weighted ball by projection after it. lr: its learning rate, multiplied by ``lr_decay`` after
             every epoch (1: constant).
         rank: the sketch's rank ``r`` (``"gauss-newton"`` only); damping: ``μ`` added to its eigenvalues.
+        inner_tol, inner_max_iter: the proximal subproblem's inner ADMM (``"gauss-newton"`` with L1 or the ball):
+            its relative residual tolerance and step cap per outer step.
         num_samples: ``N``; ``None``: the data module's number of training transitions.
     """
 
@@ -78,7 +80,7 @@ class ObserverTraining(pl.LightningModule):
                  weight: torch.Tensor | list[list[float]] | None = None, rollout: bool = False,
                  optimizer: str = "adam", lr: float = 1e-3, momentum: float = 0.0, lr_decay: float = 1.0,
                  num_samples: int | None = None, rank: int = 512, damping: float = 0.0, weight_decay: float = 0.0,
-                 max_steps: int | None = None):
+                 max_steps: int | None = None, inner_tol: float = 1e-6, inner_max_iter: int = 500):
         super().__init__()
         if not isinstance(observer, Observer):
             raise OptionError(f"observer: expected an Observer (LinearObserver, ...), found {type(observer).__name__}")
@@ -121,6 +123,8 @@ class ObserverTraining(pl.LightningModule):
                               "cannot take a proximal step or a projection: use 'sgd' or 'adam'")
         self.rank = check_int(rank, "rank", low=1)
         self.damping = check_nonnegative(damping, "damping")
+        self.inner_tol = check_number(inner_tol, "inner_tol", low=0.0, strict=True)
+        self.inner_max_iter = check_int(inner_max_iter, "inner_max_iter", low=1)
         self.sketch_seconds: float | None = None  # the Gauss-Newton sketch's share of the wall-clock
         self.live: torch.Tensor | None = None  # the head's columns the Gauss-Newton step holds (None: all)
         if self.optimizer_name == "gauss-newton":
@@ -243,7 +247,7 @@ class ObserverTraining(pl.LightningModule):
         elif self.optimizer_name == "gauss-newton":
             optimizer = PreconditionedGradientDescent(
                 head_blocks(self.observer), lr=self.lr, momentum=self.momentum, proximal=self.proximal_term(),
-                feedback=self.feedback_coordinates())
+                feedback=self.feedback_coordinates(), inner_tol=self.inner_tol, inner_max_iter=self.inner_max_iter)
         else:
             optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
         if self.lr_decay == 1.0:

@@ -89,8 +89,8 @@ class SwingUpConfig(Settings):
             force bound); planning_limit: its force bound (N); plan_iterations: iLQR's limit; terminal: the
             TVLQR's final weight (see :func:`~p2t.envs.swing_up.swing_up_reference`).
         demo_hold: samples recorded after the reference in each demonstration (near upright);
-            hold_excitation: the teacher's white command noise (N) in that hold (see
-            :class:`~p2t.envs.teachers.SwingUpTeacher`).
+            hold_excitation: the teacher's white command noise (N) in that hold; swing_excitation: the same along
+            the reference (see :class:`~p2t.envs.teachers.SwingUpTeacher`).
         test_hold: test steps after the reference (150: 5 s held upright).
         sizes: demonstrations of the success-against-data sweep (the main student only);
             size: demonstrations of every student's row (the paper's 20).
@@ -120,6 +120,7 @@ class SwingUpConfig(Settings):
     terminal: str = "lqr"
     demo_hold: int = 90
     hold_excitation: float = 0.0
+    swing_excitation: float = 0.0
     test_hold: int = 150
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
@@ -152,7 +153,7 @@ class SwingUpConfig(Settings):
             raise OptionError(f"dagger_rollouts: expected at most 1000 a round, found {self.dagger_rollouts}")
         for name in ("seconds", "planning_limit", "balance_scale", "dagger_region"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
-        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation"):
+        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation", "swing_excitation"):
             check_number(getattr(self, name), name, low=0.0)
         if self.terminal not in ("lqr", "1000Q"):
             raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")

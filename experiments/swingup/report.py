@@ -149,6 +149,23 @@ def swingup_headline(metrics: dict) -> list[str]:
     return lines
 
 
+def rollouts_paragraph(metrics: dict) -> list[str]:
+    """Where every rollout's start and seed are, which test rollouts each student lost, and how to rerun one."""
+    if "rollouts" not in metrics:  # a run written before the starts were recorded
+        return []
+    lines = ["## Rollouts", "", "Every start and seed is in `metrics.json` (`rollouts`: the demonstrations' "
+             "`train` starts and the `test` starts that every row shares; rollout `i` starts at `starts[i]` with "
+             "the plant's seed `seeds[i]`). Test rollouts lost, by row:", ""]
+    for row in metrics["students"]:
+        lost = [i for i, ok in enumerate(row["success"]) if not ok]
+        shown = ", ".join(map(str, lost[:30])) + (f", … ({len(lost)} in all)" if len(lost) > 30 else "")
+        lines.append(f"- {row['student']} ({demos_cell(row)}): {shown or 'none'}")
+    lines += ["", "One rollout alone, for a fitted `observer`: `evaluate(tracking_policy(observer, reference, "
+              "FORCE_LIMIT), config, reference, observe=\"pixels\", indices=[i])` "
+              "(`p2t.experiments.swingup.evaluation`)."]
+    return lines
+
+
 def write_swingup_report(out: Path) -> Path:
     """``report.md`` of a swing-up run from its ``metrics.json`` and ``swingup.yaml``."""
 
@@ -186,7 +203,7 @@ def write_swingup_report(out: Path) -> Path:
               "## Fig. 5: best and worst test rollouts of the first student, and the teacher", "",
               f"![fig5]({plots['fig5']})", "", "## Camera frames of the worst rollout", "",
               f"![filmstrip]({plots['filmstrip']})", "", "## Success against demonstrations", "",
-              f"![success]({plots['success']})", "",
+              f"![success]({plots['success']})", "", *rollouts_paragraph(metrics), "",
               "Wall-clock: " + ", ".join(f"{k} {v:.0f} s" for k, v in metrics["seconds"].items()), ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))

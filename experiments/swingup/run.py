@@ -74,7 +74,8 @@ def collect_demonstrations(config: SwingUpConfig, reference: SwingUpReference, o
     starts, seeds = hanging_starts(config, "train", config.demonstrations)
     return collect(out / "data" / "train.npz", starts, seeds, horizon=reference.horizon + 1 + config.demo_hold,
                    config=config.env_config(), workers=config.workers, progress=progress,
-                   teacher=SwingUpRecipe(reference, excitation=config.hold_excitation))
+                   teacher=SwingUpRecipe(reference, excitation=config.hold_excitation,
+                                                 swing_excitation=config.swing_excitation))
 
 
 def collect_balance_demonstrations(config: SwingUpConfig, horizon: int, out: Path,
@@ -164,12 +165,24 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
                              "max_cart": float(reference.states[:, 0].abs().max())},
                "teacher": {"test": teacher_loop.score.summary(), "success": teacher_loop.score.success.tolist()},
                "students": rows, "seconds": seconds,
-               "balance": None if balance is None else {"kept": len(balance), "dropped": dropped}}
+               "balance": None if balance is None else {"kept": len(balance), "dropped": dropped},
+               "rollouts": rollout_record(config)}
     main_observer, main_loop = loops[(config.students[0], config.size)]
     metrics["plots"] = swingup_plots(out / "plots", config, reference, teacher_loop, main_loop,
                                      tracking_policy(main_observer, reference, limit), rows)
     write_json(out / "metrics.json", metrics)
     return metrics
+
+
+def rollout_record(config: SwingUpConfig) -> dict:
+    """Every start and seed the run used, by purpose: ``{"train": {"starts": (D, 4), "seeds": (D,)}, "test": ...}``
+    (the training starts of the demonstrations; the test starts of every student's and the teacher's rollouts,
+    rollout ``i`` of each row from ``starts[i]`` with the plant's seed ``seeds[i]``)."""
+    record = {}
+    for purpose, count in (("train", config.demonstrations), ("test", config.test)):
+        starts, seeds = hanging_starts(config, purpose, count)
+        record[purpose] = {"starts": starts.tolist(), "seeds": [int(seed) for seed in seeds]}
+    return record
 
 
 def _read_json(path: Path):

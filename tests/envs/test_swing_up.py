@@ -166,6 +166,29 @@ def test_excitation_only_after_the_reference_seeded_and_clipped():
         swing_up_teacher(reference, excitation=-1.0)
 
 
+def test_swing_excitation_along_the_reference_alone_and_in_the_recipe_identity():
+    reference = small_reference()
+
+    def commands(swing, hold=0.0):
+        teacher = swing_up_teacher(reference, excitation=hold, swing_excitation=swing, seed=3)
+        out = [teacher.reset(torch.tensor([[0.0, math.pi, 0.0, 0.0]], **f64))]
+        for _ in range(reference.horizon + 5):
+            out.append(teacher.step(torch.tensor([[0.0, math.pi]], **f64)))
+        return torch.cat(out)
+
+    plain, swing = commands(0.0), commands(2.0)
+    steps = reference.horizon
+    assert not torch.equal(swing[:steps], plain[:steps])
+    # the hold takes its own noise on top
+    both = commands(2.0, hold=50.0)
+    torch.testing.assert_close(both[:steps], swing[:steps])
+    assert not torch.equal(both[steps:], swing[steps:])
+    assert SwingUpRecipe(reference).identity == SwingUpRecipe(reference, swing_excitation=0.0).identity
+    assert "swing_excitation=2" in SwingUpRecipe(reference, swing_excitation=2.0).identity
+    with pytest.raises(OptionError, match="swing_excitation"):
+        swing_up_teacher(reference, swing_excitation=-1.0)
+
+
 def test_filter_along_the_teachers_own_rollout_gives_its_demonstration():
     from p2t.envs.collect import rollout
     from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig, encoder_readings

@@ -5,9 +5,19 @@ import json
 import numpy as np
 import pytest
 from p2t.envs.collect import collect
+from p2t.experiments.balance.pipeline import FORCE_LIMIT
 from p2t.experiments.cli import main
+from p2t.experiments.swingup.evaluation import evaluate, tracking_policy
 from p2t.experiments.swingup.report import demos_cell
-from p2t.experiments.swingup.run import SWING_UP_RANGES, SwingUpConfig, fit_observer, hanging_starts, make_observer
+from p2t.experiments.swingup.run import (
+    SWING_UP_RANGES,
+    SwingUpConfig,
+    collect_demonstrations,
+    fit_observer,
+    hanging_starts,
+    load_or_plan_reference,
+    make_observer,
+)
 
 from p2t_torch.errors import OptionError
 
@@ -36,12 +46,29 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out
+    for purpose, count in (("train", config.demonstrations), ("test", config.test)):
+        starts, seeds = hanging_starts(config, purpose, count)
+        assert metrics["rollouts"][purpose] == {"starts": starts.tolist(), "seeds": seeds}
+    lost = [i for i, ok in enumerate(metrics["students"][1]["success"]) if not ok]
+    assert f"- linear ({demos_cell(metrics['students'][1])}): {', '.join(map(str, lost)) or 'none'}" in report
     # a second run (one student: its results are not what is checked) reuses the planned reference and the
     # collected demonstrations
     stamps = [(out / name).stat().st_mtime_ns for name in ("reference.npz", "data/train.npz")]
     assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--students", "[linear]",
                  "--sizes", "[3]"]) == 0
     assert [(out / name).stat().st_mtime_ns for name in ("reference.npz", "data/train.npz")] == stamps
+
+
+def test_one_rollout_alone_is_that_rollout_of_the_whole_row(tmp_path):
+    config = SwingUpConfig.preset("tiny")
+    reference = load_or_plan_reference(config, tmp_path)
+    demos = collect_demonstrations(config, reference, tmp_path, progress=False)
+    observer, _ = fit_observer("linear", demos, config.size, config)
+    policy = tracking_policy(observer, reference, FORCE_LIMIT)
+    row = evaluate(policy, config, reference, observe="pixels")
+    alone = evaluate(policy, config, reference, observe="pixels", indices=[1])
+    np.testing.assert_allclose(alone.states[0], row.states[1], atol=1e-6)
+    assert alone.score.success[0] == row.score.success[1]
 
 
 def test_hanging_starts_exact_or_perturbed_and_seeds_apart():

@@ -139,6 +139,13 @@ def test_what_gauss_newton_cannot_train_is_refused_by_name():
     observer = LinearObserver(state_dim=4, obs_dim=12, input_dim=1)
     with pytest.raises(OptionError, match="rank: "):
         ObserverTraining(observer, optimizer="gauss-newton", rank=0)
+    with pytest.raises(OptionError, match="inner_max_iter: "):
+        ObserverTraining(observer, optimizer="gauss-newton", inner_max_iter=0)
+    with pytest.raises(OptionError, match="inner_tol: "):
+        ObserverTraining(observer, optimizer="gauss-newton", inner_tol=0.0)
+    optimizer = ObserverTraining(observer, l1=0.1, optimizer="gauss-newton", inner_max_iter=7, num_samples=10,
+                                 inner_tol=1e-9).configure_optimizers()
+    assert (optimizer.inner_max_iter, optimizer.inner_tol) == (7, 1e-9)
     with pytest.raises(OptionError, match="l1_dynamics: LinearObserver declares no dynamics blocks"):
         ObserverTraining(observer, l1=0.1, l1_dynamics=0.1, optimizer="gauss-newton")
     sensor = SensorFilterObserver(A=0.5 * torch.eye(4), B=torch.ones(4, 1), C=torch.eye(2, 4), process_cov=torch.eye(4),
