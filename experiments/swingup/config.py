@@ -25,9 +25,11 @@ SWING_UP_RANGES = [(-2.0, 2.0), (-math.pi / 2, 3 * math.pi / 2), (-10.0, 10.0), 
 
 WITH_BALANCE = "+balance"  # a student also fitted on the balance demonstrations (see SwingUpConfig)
 WITH_DAGGER = "+dagger"  # a student refitted on its own rollouts labelled by the teacher (see dagger.py)
+WITH_RELABEL = "+relabel"  # a student also fitted on perturbed estimates relabelled by the teacher's filter
+SUFFIXES = (WITH_BALANCE, WITH_DAGGER, WITH_RELABEL)
 # The design choices (TVLQR's final weight, 3 s of hold in the demonstrations, the ridge) were measured on
 # rollouts seeded from 13; the test rollouts are seeded from 17 and were not used to choose anything.
-TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED = 11, 13, 17, 19
+TRAIN_SEED, DESIGN_SEED, TEST_SEED, BALANCE_SEED, RELABEL_SEED = 11, 13, 17, 19, 23
 
 
 SWINGUP_STUDENTS = StudentRegistry("swingup")  # name -> recipe(obs_dim) -> (observer, its fit options)
@@ -61,12 +63,15 @@ def linear(obs_dim: int, config) -> tuple[Observer, dict]:
 
 
 # A "+balance" or "+dagger" student is a registered one fitted on other data.
-STUDENTS = (*SWINGUP_STUDENTS.names(), "koopman-authors" + WITH_BALANCE, "koopman-authors" + WITH_DAGGER)
+STUDENTS = (*SWINGUP_STUDENTS.names(), *("koopman-authors" + suffix for suffix in SUFFIXES))
 
 
 def student_recipe(name: str):
     """The registry entry of student ``name`` (a ``+balance`` or ``+dagger`` name: its registered observer)."""
-    return SWINGUP_STUDENTS[name.removesuffix(WITH_BALANCE).removesuffix(WITH_DAGGER) if name in STUDENTS else name]
+    if name in STUDENTS:
+        for suffix in SUFFIXES:
+            name = name.removesuffix(suffix)
+    return SWINGUP_STUDENTS[name]
 
 
 def make_observer(name: str, obs_dim: int, config=None) -> Observer:
@@ -104,6 +109,10 @@ class SwingUpConfig(Settings):
             student rollouts from the training distribution of starts, each labelled by the teacher's EKF
             and added before the refit; a rollout's rows end where the pole first leaves ``dagger_region``
             (rad) of upright after the reference (see :mod:`p2t.experiments.swingup.dagger`).
+        relabel_draws, relabel_noise: for the ``"+relabel"`` students, copies of every demonstrated transition
+            from a perturbed estimate, relabelled by the teacher's filter, and the perturbation's standard
+            deviation in units of :data:`~p2t.experiments.swingup.relabel.NOISE_UNIT` (see
+            :mod:`p2t.experiments.swingup.relabel`).
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
@@ -130,6 +139,8 @@ class SwingUpConfig(Settings):
     dagger_rounds: int = 6
     dagger_rollouts: int = 30
     dagger_region: float = 0.6
+    relabel_draws: int = 1
+    relabel_noise: float = 1.0
     test: int = 100
     start_noise: float = 0.0
     ridge: float = 1e-2
@@ -146,14 +157,15 @@ class SwingUpConfig(Settings):
         if not self.sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
-                          ("dagger_rounds", 0),
+                          ("dagger_rounds", 0), ("relabel_draws", 0),
                           ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
             check_int(getattr(self, name), name, low=low)
         if check_int(self.dagger_rollouts, "dagger_rollouts", low=1) > 1000:  # seeds are numbered within 1000
             raise OptionError(f"dagger_rollouts: expected at most 1000 a round, found {self.dagger_rollouts}")
         for name in ("seconds", "planning_limit", "balance_scale", "dagger_region"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
-        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation", "swing_excitation"):
+        for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation", "swing_excitation",
+                     "relabel_noise"):
             check_number(getattr(self, name), name, low=0.0)
         if self.terminal not in ("lqr", "1000Q"):
             raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")

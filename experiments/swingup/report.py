@@ -129,8 +129,12 @@ def swingup_plots(plots: Path, config, reference, teacher_loop: ClosedLoop, main
 
 
 def demos_cell(row: dict) -> str:
-    """A row's demonstrations: the swing-ups, the balance ones a ``+balance`` student adds, and the student's
-    own rollouts labelled by the teacher that a ``+dagger`` one adds."""
+    """A row's demonstrations: the swing-ups, the balance ones a ``+balance`` student adds, the student's
+    own rollouts labelled by the teacher that a ``+dagger`` one adds, and the relabelled copies of a
+    ``+relabel`` one (from the same demonstrations)."""
+    if row.get("relabel"):
+        draws = row["relabel"]["draws"]
+        return f"{row['size']} (+ {draws} relabelled cop{'y' if draws == 1 else 'ies'})"
     if row.get("dagger"):
         return f"{row['size']} + {row['dagger']['rollouts']} own rollouts ({row['dagger']['rounds']} rounds)"
     extra = row.get("demonstrations", row["size"]) - row["size"]

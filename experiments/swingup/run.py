@@ -31,16 +31,19 @@ from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
 from p2t.experiments.balance.pipeline import FORCE_LIMIT, write_json
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
+    RELABEL_SEED,
     STUDENTS,
     SWING_UP_RANGES,
     WITH_BALANCE,
     WITH_DAGGER,
+    WITH_RELABEL,
     SwingUpConfig,
     make_observer,
     observer_and_fit_options,
 )
 from p2t.experiments.swingup.dagger import fit_with_dagger
 from p2t.experiments.swingup.evaluation import evaluate, hanging_starts, tracking_policy
+from p2t.experiments.swingup.relabel import NOISE_UNIT, relabelled_transitions
 from p2t.experiments.swingup.report import swingup_plots
 from tqdm import tqdm
 
@@ -115,9 +118,18 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
         if balance is None:
             raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
         data = Demonstrations.concatenate([data, balance])
-    states = torch.from_numpy(data.estimates)
-    images = torch.from_numpy(data.observation_codes())
-    inputs = torch.from_numpy(data.commanded)
+    relabel = None
+    if name.endswith(WITH_RELABEL):
+        if reference is None:
+            raise OptionError(f"reference: student {name!r} needs the reference whose teacher relabels")
+        relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise}
+        states, inputs, images = relabelled_transitions(
+            data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
+            seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
+    else:
+        states = torch.from_numpy(data.estimates)
+        images = torch.from_numpy(data.observation_codes())
+        inputs = torch.from_numpy(data.commanded)
     observer, options = observer_and_fit_options(name, images.shape[-1], config)
     observer = observer.double()
     started = time.perf_counter()
@@ -125,6 +137,8 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     info = {"student": name, "size": size, "demonstrations": len(data), "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples}
+    if relabel is not None:
+        info["relabel"] = relabel
     return observer, info
 
 

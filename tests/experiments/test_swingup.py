@@ -29,7 +29,10 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     config = SwingUpConfig.preset("tiny")
     students = [(row["student"], row["size"]) for row in metrics["students"]]
     assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3),
-                        ("koopman-authors+dagger", 3), ("koopman-authors", 2)]
+                        ("koopman-authors+dagger", 3), ("koopman-authors+relabel", 3), ("koopman-authors", 2)]
+    relabel_row = metrics["students"][4]
+    assert relabel_row["relabel"] == {"draws": config.relabel_draws, "noise": config.relabel_noise}
+    assert relabel_row["samples"] == (1 + config.relabel_draws) * metrics["students"][0]["samples"]
     dagger = metrics["students"][3]["dagger"]
     assert dagger["rounds"] == config.dagger_rounds and dagger["rollouts"] == config.dagger_rollouts
     assert len(dagger["round_success"]) == config.dagger_rounds and dagger["transitions"] > 3 * 4
@@ -43,6 +46,7 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert "| koopman-authors | 3 |" in report and "| teacher (EKF on encoders) |" in report
     assert f"| koopman-authors+balance | {demos_cell(balance_row)} |" in report
     assert "| koopman-authors+dagger | 3 + 2 own rollouts (1 rounds) |" in report
+    assert "| koopman-authors+relabel | 3 (+ 1 relabelled copy) |" in report
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out

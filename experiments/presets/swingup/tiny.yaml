@@ -28,6 +28,7 @@ students:
 - linear
 - koopman-authors+balance
 - koopman-authors+dagger
+- koopman-authors+relabel
 balance_demos: 2
 dagger_rounds: 1
 dagger_rollouts: 2
