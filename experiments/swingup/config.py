@@ -112,7 +112,10 @@ class SwingUpConfig(Settings):
         relabel_draws, relabel_noise: for the ``"+relabel"`` students, copies of every demonstrated transition
             from a perturbed estimate, relabelled by the teacher's filter, and the perturbation's standard
             deviation in units of :data:`~p2t.experiments.swingup.relabel.NOISE_UNIT` (see
-            :mod:`p2t.experiments.swingup.relabel`).
+            :mod:`p2t.experiments.swingup.relabel`); relabel_ridge_dynamics: that student's ridge on ``A, B, C``
+            (its copies leave the free dynamics no exact cancellation to exploit, and the ridge keeps its gains
+            at their scale: ``||A||`` 13 instead of 10^7). Chosen on 40 design rollouts: 3 draws at 3 units
+            held 38/40, 1 draw 34-35/40 at 1, 3 or 10 units, the plain student 29/40.
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
@@ -139,8 +142,9 @@ class SwingUpConfig(Settings):
     dagger_rounds: int = 6
     dagger_rollouts: int = 30
     dagger_region: float = 0.6
-    relabel_draws: int = 1
-    relabel_noise: float = 1.0
+    relabel_draws: int = 3
+    relabel_noise: float = 3.0
+    relabel_ridge_dynamics: float = 1e-4
     test: int = 100
     start_noise: float = 0.0
     ridge: float = 1e-2
@@ -165,7 +169,7 @@ class SwingUpConfig(Settings):
         for name in ("seconds", "planning_limit", "balance_scale", "dagger_region"):
             check_number(getattr(self, name), name, low=0.0, strict=True)
         for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation", "swing_excitation",
-                     "relabel_noise"):
+                     "relabel_noise", "relabel_ridge_dynamics"):
             check_number(getattr(self, name), name, low=0.0)
         if self.terminal not in ("lqr", "1000Q"):
             raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")

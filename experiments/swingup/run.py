@@ -122,7 +122,8 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     if name.endswith(WITH_RELABEL):
         if reference is None:
             raise OptionError(f"reference: student {name!r} needs the reference whose teacher relabels")
-        relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise}
+        relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise,
+                   "ridge_dynamics": config.relabel_ridge_dynamics}
         states, inputs, images = relabelled_transitions(
             data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
             seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
@@ -131,6 +132,8 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
         images = torch.from_numpy(data.observation_codes())
         inputs = torch.from_numpy(data.commanded)
     observer, options = observer_and_fit_options(name, images.shape[-1], config)
+    if relabel is not None:
+        options = {**options, "ridge_dynamics": config.relabel_ridge_dynamics}
     observer = observer.double()
     started = time.perf_counter()
     observer.fit(states, inputs, images, ridge=config.ridge, **options)

@@ -31,7 +31,8 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert students == [("koopman-authors", 3), ("linear", 3), ("koopman-authors+balance", 3),
                         ("koopman-authors+dagger", 3), ("koopman-authors+relabel", 3), ("koopman-authors", 2)]
     relabel_row = metrics["students"][4]
-    assert relabel_row["relabel"] == {"draws": config.relabel_draws, "noise": config.relabel_noise}
+    assert relabel_row["relabel"] == {"draws": config.relabel_draws, "noise": config.relabel_noise,
+                                      "ridge_dynamics": config.relabel_ridge_dynamics}
     assert relabel_row["samples"] == (1 + config.relabel_draws) * metrics["students"][0]["samples"]
     dagger = metrics["students"][3]["dagger"]
     assert dagger["rounds"] == config.dagger_rounds and dagger["rollouts"] == config.dagger_rollouts
@@ -46,7 +47,7 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert "| koopman-authors | 3 |" in report and "| teacher (EKF on encoders) |" in report
     assert f"| koopman-authors+balance | {demos_cell(balance_row)} |" in report
     assert "| koopman-authors+dagger | 3 + 2 own rollouts (1 rounds) |" in report
-    assert "| koopman-authors+relabel | 3 (+ 1 relabelled copy) |" in report
+    assert "| koopman-authors+relabel | 3 (+ 1 relabelled copy) |" in report  # the tiny preset: 1 draw
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     assert "teacher (EKF on encoders): success" in capsys.readouterr().out
@@ -93,6 +94,8 @@ def test_students_use_the_swing_up_domain():
     ({"students": ["deep"]}, "students"), ({"students": []}, "students"), ({"sizes": [0]}, "sizes"),
     ({"test": 0}, "test"), ({"ridge": -1.0}, "ridge"), ({"planning_limit": 0.0}, "planning_limit"),
     ({"env": {"task": "balance"}}, "task"), ({"test_hold": 3}, "test_hold"),
+    ({"relabel_draws": -1}, "relabel_draws"), ({"relabel_noise": -1.0}, "relabel_noise"),
+    ({"relabel_ridge_dynamics": -1.0}, "relabel_ridge_dynamics"), ({"swing_excitation": -1.0}, "swing_excitation"),
 ])
 def test_bad_settings_name_the_field(changes, match):
     with pytest.raises(OptionError, match=match):

@@ -34,3 +34,4 @@ dagger_rounds: 1
 dagger_rollouts: 2
 test: 2
 workers: 1
+relabel_draws: 1
