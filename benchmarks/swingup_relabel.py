@@ -5,7 +5,7 @@ demonstrations (``--runs``, default :data:`RUNS`, copied from ``runs/`` without 
 table into ``BENCHMARKS.md``. The runs (``--swing_excitation 1 --hold_excitation 1`` for the excited ones)::
 
     p2t swingup --preset paper --students '[koopman-authors, koopman-authors+relabel]' --sizes '[20]' \\
-        --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] --out runs/...
+        --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] [--relabel_draws 6] --out runs/...
     python benchmarks/swingup_relabel.py
 """
 
@@ -26,7 +26,8 @@ from p2t.experiments.swingup.report import demos_cell  # noqa: E402
 
 SECTION = "## Swing-up from demonstrations alone, relabelled by the teacher's filter (`benchmarks/swingup_relabel.py`)"
 RUNS = ["results/swingup-paper-relabel", "results/swingup-paper-relabel-seed1", "results/swingup-excited-relabel",
-        "results/swingup-excited-relabel-seed1", "results/swingup-excited-box-relabel",
+        "results/swingup-excited-relabel-seed1", "results/swingup-excited-relabel6",
+        "results/swingup-excited-relabel6-seed1", "results/swingup-excited-box-relabel",
         "results/swingup-excited-box-relabel-seed1"]
 
 
