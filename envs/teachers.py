@@ -88,6 +88,12 @@ def filter_along(teacher: TrajectoryTracker, encoders: np.ndarray, commands: np.
     It starts, as in a demonstration, from the first readings with zero rates; on the teacher's own rollout
     (its commands) this is the demonstration's estimates. What DAgger labels a student's rollouts with.
     """
+    return filter_path(teacher, encoders, commands)[0].numpy()
+
+
+def filter_path(teacher: TrajectoryTracker, encoders: np.ndarray, commands: np.ndarray
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`filter_along` with the filter's covariances: means ``(B, T, n)`` and covariances ``(B, T, n, n)``."""
     encoders, commands = np.asarray(encoders, dtype=np.float64), np.asarray(commands, dtype=np.float64)
     if encoders.ndim != 3 or encoders.shape[2] != 2:
         raise OptionError(f"encoders: expected shape (B, T, 2), found {encoders.shape}")
@@ -96,12 +102,13 @@ def filter_along(teacher: TrajectoryTracker, encoders: np.ndarray, commands: np.
         raise OptionError(f"commands: expected shape ({batch}, {horizon - 1}, m), found {commands.shape}")
     readings, applied = torch.from_numpy(encoders), torch.from_numpy(commands)
     teacher.reset(torch.cat([readings[:, 0], readings.new_zeros(batch, 2)], dim=1))
-    estimates = [teacher.estimate.clone()]
+    means, covs = [teacher.estimate.clone()], [teacher.filter.cov.clone()]
     for k in range(1, horizon):
         teacher.last_control = applied[:, k - 1]
         teacher.step(readings[:, k])
-        estimates.append(teacher.estimate.clone())
-    return torch.stack(estimates, dim=1).numpy()
+        means.append(teacher.estimate.clone())
+        covs.append(teacher.filter.cov.clone())
+    return torch.stack(means, dim=1), torch.stack(covs, dim=1)
 
 
 def _unwrap(angle: torch.Tensor, near: torch.Tensor) -> torch.Tensor:

@@ -19,29 +19,13 @@ import numpy as np
 import torch
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.swing_up import SwingUpReference
-from p2t.envs.teachers import SwingUpTeacher, _unwrap, swing_up_teacher
+from p2t.envs.teachers import _unwrap, filter_path, swing_up_teacher
 
 from p2t_torch.errors import OptionError
 
 # The perturbation's unit, per component (x, θ, ẋ, θ̇): about the student's estimate error late in the swing
 # (measured on design rollouts: 0.002-0.04 m, 0.01-0.05 rad, 0.05-0.1 m/s, 0.06-0.3 rad/s).
 NOISE_UNIT = (0.005, 0.01, 0.05, 0.1)
-
-
-def filter_path(teacher: SwingUpTeacher, readings: torch.Tensor, commands: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The teacher's filter along recorded encoder ``readings (B, T, 2)`` and ``commands (B, T-1, m)``: its means
-    ``(B, T, n)`` (a demonstration's estimates) and covariances ``(B, T, n, n)``, started as in a demonstration
-    (the first readings with zero rates)."""
-    batch, horizon, _ = readings.shape
-    teacher.reset(torch.cat([readings[:, 0], readings.new_zeros(batch, 2)], dim=1))
-    means, covs = [teacher.filter.mean.clone()], [teacher.filter.cov.clone()]
-    for k in range(1, horizon):
-        teacher.last_control = commands[:, k - 1]
-        teacher.step(readings[:, k])
-        means.append(teacher.filter.mean.clone())
-        covs.append(teacher.filter.cov.clone())
-    return torch.stack(means, 1), torch.stack(covs, 1)
 
 
 def relabelled_transitions(demos: Demonstrations, reference: SwingUpReference, *, draws: int, noise, seed: int,
@@ -67,7 +51,7 @@ def relabelled_transitions(demos: Demonstrations, reference: SwingUpReference, *
     readings = torch.from_numpy(demos.encoder_readings())
     commands = torch.from_numpy(demos.commanded)
     teacher = swing_up_teacher(reference, substeps=substeps)
-    means, covs = filter_path(teacher, readings, commands)
+    means, covs = filter_path(teacher, readings.numpy(), demos.commanded)
     if not torch.allclose(means, estimates, rtol=0.0, atol=1e-9):
         raise OptionError("demos: the teacher's filter does not reproduce their estimates (recorded with another "
                           "teacher or reference)")
@@ -93,4 +77,4 @@ def relabelled_transitions(demos: Demonstrations, reference: SwingUpReference, *
     return states, inputs.repeat(copies, 1).unsqueeze(1), images
 
 
-__all__ = ["NOISE_UNIT", "filter_path", "relabelled_transitions"]
+__all__ = ["NOISE_UNIT", "relabelled_transitions"]
