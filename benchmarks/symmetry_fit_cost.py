@@ -1,9 +1,11 @@
 """What the symmetry copies cost a fit: the plain closed form against the same fit with mirrors, and with mirrors
-and moves along the rail, side by side on the paper sweep's data.
+and moves along the rail, on the copies' sufficient statistics and on the copies written out, side by side on the
+paper sweep's data.
 
 Each case runs in its own subprocess (so the peak memory is the case's own), ``--repeats`` times; the table
-gives the median wall-clock of ``fit_student`` (building the copies and the fit), the fit alone as the
-observer reports it, the peak resident memory, and the ratios to the plain fit.
+gives the median wall-clock of the fit (building the copies, or their statistics, and the solve), the fit alone
+as the observer reports it, the peak resident memory, the ratios to the plain fit, and how far each fit on
+statistics lies from the fit on the same copies written out (relative difference of ``[A, B, L, d]``).
 
     python benchmarks/symmetry_fit_cost.py
 """
@@ -18,6 +20,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,27 +30,45 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import torch  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from p2t.experiments.balance.config import ExperimentConfig  # noqa: E402
-from p2t.experiments.balance.pipeline import collect_training_data, fit_student, load_training_data, teacher_gain  # noqa: E402
+from p2t.envs.demonstrations import Demonstrations  # noqa: E402
+from p2t.experiments.balance.pipeline import (  # noqa: E402
+    collect_training_data, fit_student, load_training_data, teacher_gain, translations)
 # isort: on
 
 SECTION = "## What the symmetry copies cost a fit (`benchmarks/symmetry_fit_cost.py`)"
-CASES = ((False, 0), (True, 0), (False, 2), (True, 2))  # (mirror, translate)
+CASES = ((False, 0, False), (True, 0, False), (True, 0, True), (False, 2, False), (False, 2, True),
+         (True, 2, False), (True, 2, True))  # (mirror, translate, written out)
 
 
-def run_case(data: Path, size: int, mirror: bool, translate: int, repeats: int) -> dict:
-    """In this process: ``repeats`` fits of one case; wall-clock, the observer's own fit seconds, peak memory."""
+def written_out(data: Demonstrations, mirror: bool, translate: int) -> Demonstrations:
+    """The copies as :func:`fit_student` wrote them out before it read their statistics."""
+    if mirror:
+        data = Demonstrations.concatenate([data, data.mirrored()])
+    return translations(data, translate) if translate else data
+
+
+def run_case(data: Path, size: int, mirror: bool, translate: int, written: bool, repeats: int, save: Path) -> dict:
+    """In this process: ``repeats`` fits of one case; wall-clock, the observer's own fit seconds, peak memory;
+    the fitted head ``[A, B, L, d]`` saved to ``save``."""
     config = ExperimentConfig.preset("paper")
     demos = load_training_data(data, config)
     gain = teacher_gain(config.env_config())
     walls, fits = [], []
     for _ in range(repeats):
         started = time.perf_counter()
-        student = fit_student(demos, size=size, variant="none", l1=0.0, ridge=config.ridge, form=config.form,
-                              gain=gain, mirror=mirror, translate=translate)
+        if written:
+            moved = written_out(demos.select(range(size)), mirror, translate)
+            student = fit_student(moved, size=len(moved), variant="none", l1=0.0, ridge=config.ridge,
+                                  form=config.form, gain=gain)
+        else:
+            student = fit_student(demos, size=size, variant="none", l1=0.0, ridge=config.ridge, form=config.form,
+                                  gain=gain, mirror=mirror, translate=translate)
         walls.append(time.perf_counter() - started)
         fits.append(student.info["seconds"])
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"wall": statistics.median(walls), "fit": statistics.median(fits), "peak_gb": peak_kb / 2**20}
+    torch.save(torch.cat([parameter.detach().flatten() for parameter in student.observer.linear_head()]), save)
+    return {"wall": statistics.median(walls), "fit": statistics.median(fits), "peak_gb": peak_kb / 2**20,
+            "path": student.observer.fit_report.path}
 
 
 def main() -> None:
@@ -55,36 +76,54 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=150)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--data", type=Path, default=Path("runs/paper/data/train.npz"))
-    parser.add_argument("--case", help=argparse.SUPPRESS)  # "mirror,translate": run one case, print JSON
+    parser.add_argument("--reference-repeats", type=int, default=1, help="fits of each case written out")
+    parser.add_argument("--case", help=argparse.SUPPRESS)  # "mirror,translate,written": run one case, print JSON
+    parser.add_argument("--save", type=Path, help=argparse.SUPPRESS)  # where the case saves its fitted head
     args = parser.parse_args()
     if args.case:
-        mirror, translate = args.case.split(",")
-        print(json.dumps(run_case(args.data, args.size, mirror == "1", int(translate), args.repeats)))
+        mirror, translate, written = args.case.split(",")
+        print(json.dumps(run_case(args.data, args.size, mirror == "1", int(translate), written == "1", args.repeats,
+                                  args.save)))
         return
     collect_training_data(ExperimentConfig.preset("paper"), args.data)
-    results = []
-    for mirror, translate in CASES:
-        command = [sys.executable, __file__, "--case", f"{int(mirror)},{translate}", "--size", str(args.size),
-                   "--repeats", str(args.repeats), "--data", str(args.data)]
-        output = subprocess.run(command, check=True, capture_output=True, text=True, env=os.environ).stdout
-        results.append(((mirror, translate), json.loads(output.strip().splitlines()[-1])))
-        print(results[-1], flush=True)
+    results, heads = [], {}
+    with tempfile.TemporaryDirectory() as folder:
+        for mirror, translate, written in CASES:
+            save = Path(folder) / f"{int(mirror)}-{translate}-{int(written)}.pt"
+            command = [sys.executable, __file__, "--case", f"{int(mirror)},{translate},{int(written)}", "--size",
+                       str(args.size), "--repeats", str(args.reference_repeats if written else args.repeats),
+                       "--data", str(args.data), "--save", str(save)]
+            output = subprocess.run(command, check=True, capture_output=True, text=True, env=os.environ).stdout
+            results.append(((mirror, translate, written), json.loads(output.strip().splitlines()[-1])))
+            heads[(mirror, translate, written)] = torch.load(save)
+            print(results[-1], flush=True)
     plain = results[0][1]
     rows = []
-    for (mirror, translate), result in results:
+    for (mirror, translate, written), result in results:
         copies = (2 if mirror else 1) * (2 * translate + 1)
         fitted_on = " + ".join(["demonstrations"] + (["mirrors"] if mirror else [])
                                + ([f"moves ±{translate} px"] if translate else []))
-        rows.append(f"| {fitted_on} | {copies}× | {result['wall']:.1f} | {result['wall'] / plain['wall']:.1f}× | "
-                    f"{result['fit']:.1f} | {result['fit'] / plain['fit']:.1f}× | {result['peak_gb']:.1f} |")
+        how = "—" if copies == 1 else ("copies written out" if written else "sufficient statistics")
+        same = ""
+        if copies > 1 and not written:
+            reference = heads[(mirror, translate, True)]
+            same = f"{float((heads[(mirror, translate, False)] - reference).norm() / reference.norm()):.1e}"
+        rows.append(f"| {fitted_on} | {how} | {copies}× | {result['wall']:.1f} | "
+                    f"{result['wall'] / plain['wall']:.1f}× | "
+                    f"{result['fit']:.1f} | {result['fit'] / plain['fit']:.1f}× | {result['peak_gb']:.1f} | "
+                    f"{result['peak_gb'] / plain['peak_gb']:.2f}× | {same} |")
     lines = [f"Run `python benchmarks/symmetry_fit_cost.py` on {time.strftime('%Y-%m-%d')}: {platform.machine()}, "
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, CPU "
              f"capability {torch.backends.cpu.get_cpu_capability()}. The paper sweep's closed form (l1 0, ridge "
              f"1e-2) of its first {args.size} demonstrations; each case in its own process, the median of "
-             f"{args.repeats} fits. *wall*: `fit_student`, building the copies and the fit; *fit*: the observer's "
-             "own fit seconds; *peak*: the process's peak resident memory (the data loaded included).", "",
-             "| fitted on | samples | wall (s) | vs plain | fit (s) | vs plain | peak (GB) |",
-             "|---|---|---|---|---|---|---|", *rows]
+             f"{args.repeats} fits ({args.reference_repeats} of each written out). *wall*: building the copies "
+             "(written out) or nothing (statistics) and "
+             "`fit_student`; *fit*: the observer's own fit seconds; *peak*: the process's peak resident memory "
+             "(the data loaded included); *vs written out*: `||θ - θ_written|| / ||θ_written||` over `[A, B, L, d]`.",
+             "",
+             "| fitted on | how | samples | wall (s) | vs plain | fit (s) | vs plain | peak (GB) | vs plain | "
+             "vs written out |",
+             "|---|---|---|---|---|---|---|---|---|---|", *rows]
     publish(SECTION, lines)
 
 

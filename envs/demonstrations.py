@@ -18,8 +18,10 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+import torch
 from p2t.envs.rendering import to_float
 
+from p2t_torch.copies import Copy
 from p2t_torch.errors import DatasetError, OptionError, ShapeError
 from p2t_torch.validation import check_path
 
@@ -188,6 +190,46 @@ class Demonstrations:
                 images[..., pixels:] = 0
                 images[..., :pixels] = self.images[..., -pixels:]
         return Demonstrations(**arrays, config={**self.config, "translations_px": [int(p) for p in shifts]})
+
+    def symmetry_copies(self, *, mirror: bool, shifts, metres_per_pixel: float) -> list[Copy]:
+        """The copies that :meth:`mirrored` and :meth:`translations` would write out, as maps for a fit on
+        sufficient statistics (:mod:`p2t_torch.copies`): for each shift in ``shifts`` the data moved, then, with
+        ``mirror``, their mirror moved (the order of ``translations(concatenate([self, mirrored()]))``, up to
+        the order of trajectories). The same checks as :meth:`translations`, on the plain frames and their
+        mirrors, and nothing is written.
+        """
+        shifts = [int(pixels) for pixels in shifts] if shifts is not None else []
+        if not isinstance(mirror, bool):
+            raise OptionError(f"mirror: expected True or False, found {mirror!r}")
+        probe = self.select(slice(0, 0))  # checks shifts and pitch; the frames' edges are checked below
+        probe.translations(shifts, metres_per_pixel)
+        height, width = self.images.shape[-2:]
+        for pixels in shifts:
+            edges = [self.images[..., width - pixels:] if pixels > 0 else self.images[..., :-pixels]]
+            if mirror:  # the mirror's leaving columns are the plain frames' other edge
+                edges.append(self.images[..., :pixels] if pixels > 0 else self.images[..., width + pixels:])
+            for leaving in edges:
+                if pixels and leaving.any():
+                    raise DatasetError(f"pixels: a shift of {pixels} would move lit pixels off the frame (up to "
+                                       f"grey {int(leaving.max())}); translation needs a black background with the "
+                                       "cart-pole away from the edges")
+        state_dim, input_dim = self.estimates.shape[-1], self.commanded.shape[-1]
+        pixel = torch.arange(height * width)
+        row, column = pixel // width, pixel % width
+        eye = lambda size: torch.eye(size, dtype=torch.float64)  # noqa: E731
+        flipped = Copy(row * width + (width - 1 - column), -eye(state_dim), torch.zeros(state_dim, dtype=torch.float64),
+                       -eye(input_dim))
+        copies = []
+        for pixels in shifts:
+            moved_column = column - pixels
+            source = torch.where((moved_column >= 0) & (moved_column < width), row * width + moved_column, -1)
+            offset = torch.zeros(state_dim, dtype=torch.float64)
+            offset[0] = pixels * float(metres_per_pixel)
+            moved = Copy(source, eye(state_dim), offset, eye(input_dim))
+            copies.append(moved)
+            if mirror:
+                copies.append(flipped.then(moved))
+        return copies
 
     def save(self, path: str | Path) -> Path:
         """Write one compressed ``.npz``, atomically: a temporary file in the same folder, then a rename,

@@ -94,19 +94,25 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     rail by every whole number of pixels in ``[-translate, translate]``
     (:meth:`~p2t.envs.demonstrations.Demonstrations.translated`, the plant's invariance to ``x``; after the
     mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
-    background), with the camera the demonstrations were taken with.
+    background), with the camera the demonstrations were taken with. The closed form (``l1 = 0``, variant
+    ``"none"``, no disturbances) never writes the copies out: it sums their sufficient statistics
+    (:mod:`p2t_torch.copies`, the same observer); the other fits run on the copies written out.
     """
     if size > len(demos):
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
     data = demos.select(range(size))
     if not isinstance(mirror, bool):
         raise OptionError(f"mirror: expected True or False, found {mirror!r}")
-    if mirror:
-        data = Demonstrations.concatenate([data, data.mirrored()])
     if isinstance(translate, bool) or not isinstance(translate, int) or translate < 0:
         raise OptionError(f"translate: expected a whole number of pixels >= 0, found {translate!r}")
-    if translate:
-        data = translations(data, translate)
+    copies = None
+    if (mirror or translate) and l1 == 0 and variant == "none" and not disturbances:
+        copies = symmetry_copies(data, mirror, translate)  # the closed form on sufficient statistics: no copies
+    else:
+        if mirror:
+            data = Demonstrations.concatenate([data, data.mirrored()])
+        if translate:
+            data = translations(data, translate)
     states = torch.from_numpy(data.estimates)
     images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
     folded = form == "folded"
@@ -121,7 +127,8 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
         if variant == "spectral":
             observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance)
         else:
-            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}))
+            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}),
+                         **({"copies": copies} if copies is not None else {}))
         if variant == "lyapunov":
             refit_until_certified(observer, states, inputs, images, gain=constraint_gain, max_refits=3,
                                   **options, **tolerance)
@@ -138,16 +145,31 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
                          limit=FORCE_LIMIT)
 
 
-def translations(data: Demonstrations, translate: int) -> Demonstrations:
-    """``data`` moved along the rail by each of ``-translate, ..., translate`` pixels, in one set; the pitch
-    from the camera recorded with the data (:func:`~p2t.envs.pixel_cartpole.rail_metres_per_pixel`)."""
+def symmetry_copies(data: Demonstrations, mirror: bool, translate: int):
+    """The copies of :func:`translations` (by ``0`` only when ``translate = 0``) and, with ``mirror``, of the
+    mirrors, as maps (:meth:`~p2t.envs.demonstrations.Demonstrations.symmetry_copies`) for the closed form on
+    sufficient statistics; the same checks."""
+    pitch = 1.0
+    if translate:
+        pitch = rail_metres_per_pixel(translation_camera(data))
+    return data.symmetry_copies(mirror=mirror, shifts=range(-translate, translate + 1), metres_per_pixel=pitch)
+
+
+def translation_camera(data: Demonstrations) -> PixelCartPoleConfig:
+    """The camera the demonstrations were taken with, checked for moves along the rail (the clean look)."""
     if "env" not in data.config:
         raise OptionError("translate: the demonstrations do not record the camera they were taken with")
     env = PixelCartPoleConfig.from_dict(data.config["env"])
     if env.look != "clean":
         raise OptionError(f"translate: needs the clean look's black background; these frames have the "
                           f"{env.look!r} look, whose floor and rails stay put when the cart moves")
-    return data.translations(range(-translate, translate + 1), rail_metres_per_pixel(env))
+    return env
+
+
+def translations(data: Demonstrations, translate: int) -> Demonstrations:
+    """``data`` moved along the rail by each of ``-translate, ..., translate`` pixels, in one set; the pitch
+    from the camera recorded with the data (:func:`~p2t.envs.pixel_cartpole.rail_metres_per_pixel`)."""
+    return data.translations(range(-translate, translate + 1), rail_metres_per_pixel(translation_camera(data)))
 
 
 # -- evaluate -------------------------------------------------------------------------------------

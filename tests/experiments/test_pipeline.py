@@ -122,6 +122,10 @@ def test_a_translated_fit_is_the_plain_fit_on_the_moved_demonstrations():
     for name in ("A", "B", "L", "d"):
         torch.testing.assert_close(getattr(student.observer, name), getattr(by_hand.observer, name))
     assert student.info["translate"] == 2 and student.info["size"] == 3
+    # the closed form reads the copies' sufficient statistics; the moved set above is written out
+    assert student.observer.fit_report.path == "lstsq/sufficient-statistics"
+    assert by_hand.observer.fit_report.path == "lstsq"
+    assert student.observer.fit_report.num_samples == by_hand.observer.fit_report.num_samples
     with pytest.raises(DatasetError, match="a shift of -3 would move lit pixels off the frame"):
         fit_student(demos, size=3, variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain, translate=3)
     for bad in (-1, 1.5, True):

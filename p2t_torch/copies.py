@@ -1,0 +1,226 @@
+"""Transformed copies of a fit's data (a scene's symmetries) and the closed form on their sufficient statistics.
+
+A :class:`Copy` maps every sample of a demonstration to a transformed one::
+
+    x' = M x + c,   u' = U u,   y'_j = y_{s(j)}  (0 where s(j) = -1)
+
+(a mirror: ``M = -I``, ``U = -I``, ``s`` flips each row of the frame; a move along the rail by ``d`` pixels:
+``c = d · metres-per-pixel`` on ``x``, ``s(j) = j - d`` within the row, 0 entering). Fitting the linear observer
+on the union of copies needs no copies: its closed form reads only the Grams and cross-products
+
+    Z^T Z,  Z^T Y,  Z^T T,  Y^T Y,  Y^T T,  ||T||^2      (Z = [x_k, u_k, 1], Y = y_{k+1}, T = x_{k+1})
+
+and a copy's are the plain ones transformed: ``Z' = Z A^T`` (``A`` affine in ``M, c, U``), ``T' = T M^T + 1 c^T``,
+``Y' = Y S`` for the 0/1 selection ``S`` of ``s``, so ``Y'^T Y' = S^T (Y^T Y) S`` is a gather of the plain pixel
+Gram. One Gram over the plain samples (on the pixels that the copies read) and one gather per copy replace a
+Gram over ``len(copies)`` times the samples: the same fit, to rounding (:func:`copy_statistics`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.linalg import psd_solve
+from p2t_torch.pixels import as_intensities, pixel_gram, varying_pixels
+
+
+@dataclass(frozen=True)
+class Copy:
+    """One transformed copy of the data (see the module): ``pixel_source (p,)`` long, ``-1`` for a pixel filled
+    with 0; ``state_matrix M (n, n)``, ``state_offset c (n,)``, ``input_matrix U (m, m)``, float64."""
+
+    pixel_source: torch.Tensor
+    state_matrix: torch.Tensor
+    state_offset: torch.Tensor
+    input_matrix: torch.Tensor
+
+    def __post_init__(self):
+        source = self.pixel_source
+        if not isinstance(source, torch.Tensor) or source.dim() != 1 or source.dtype != torch.long:
+            raise ShapeError(f"pixel_source: expected a 1-d long tensor, found {getattr(source, 'shape', source)!r}")
+        if source.numel() and (int(source.min()) < -1 or int(source.max()) >= source.numel()):
+            raise OptionError(f"pixel_source: expected indices in [-1, {source.numel()}), found "
+                              f"[{int(source.min())}, {int(source.max())}]")
+        n = self.state_matrix.shape[0] if self.state_matrix.dim() == 2 else -1
+        if self.state_matrix.shape != (n, n) or self.state_offset.shape != (n,):
+            raise ShapeError(f"state_matrix, state_offset: expected (n, n) and (n,), found "
+                             f"{tuple(self.state_matrix.shape)} and {tuple(self.state_offset.shape)}")
+        m = self.input_matrix.shape[0] if self.input_matrix.dim() == 2 else -1
+        if self.input_matrix.shape != (m, m):
+            raise ShapeError(f"input_matrix: expected (m, m), found {tuple(self.input_matrix.shape)}")
+
+    @classmethod
+    def identity(cls, obs_dim: int, state_dim: int, input_dim: int) -> Copy:
+        """The data themselves."""
+        eye = lambda k: torch.eye(k, dtype=torch.float64)  # noqa: E731
+        return cls(torch.arange(obs_dim), eye(state_dim), torch.zeros(state_dim, dtype=torch.float64), eye(input_dim))
+
+    def then(self, other: Copy) -> Copy:
+        """``other`` applied after ``self`` (``y'' = other(self(y))``)."""
+        source = torch.where(other.pixel_source >= 0, self.pixel_source[other.pixel_source.clamp(min=0)],
+                             torch.full_like(other.pixel_source, -1))
+        return Copy(source, other.state_matrix @ self.state_matrix,
+                    other.state_matrix @ self.state_offset + other.state_offset, other.input_matrix @ self.input_matrix)
+
+    def images(self, observations: torch.Tensor) -> torch.Tensor:
+        """The copy's frames ``(..., p)`` of ``observations (..., p)``."""
+        filled = torch.cat([observations, observations.new_zeros(*observations.shape[:-1], 1)], dim=-1)
+        return filled[..., torch.where(self.pixel_source >= 0, self.pixel_source, observations.shape[-1])]
+
+    def states(self, states: torch.Tensor) -> torch.Tensor:
+        """``M x + c`` for ``states (..., n)``."""
+        return states @ self.state_matrix.to(states).mT + self.state_offset.to(states)
+
+    def inputs(self, inputs: torch.Tensor) -> torch.Tensor:
+        """``U u`` for ``inputs (..., m)``."""
+        return inputs @ self.input_matrix.to(inputs).mT
+
+
+@dataclass
+class Statistics:
+    """The closed form's sufficient statistics summed over copies, on the ``q`` kept pixels.
+
+    ``free_gram = Σ Z^T Z (f, f)``, ``free_pixels = Σ Z^T Y (f, q)``, ``free_targets = Σ Z^T T (f, n)``,
+    ``pixel_gram = Σ Y^T Y (q, q)``, ``pixel_targets = Σ Y^T T (q, n)``, ``targets_sq = Σ ||T||_F^2``, over
+    ``num_samples`` rows in all; ``kept (p,)`` the mask of the pixels that vary in the union of the copies.
+    """
+
+    free_gram: torch.Tensor
+    free_pixels: torch.Tensor
+    free_targets: torch.Tensor
+    pixel_gram: torch.Tensor
+    pixel_targets: torch.Tensor
+    targets_sq: float
+    num_samples: int
+    kept: torch.Tensor
+
+
+def union_varying_pixels(future_images: torch.Tensor, copies: list[Copy],
+                         varying: torch.Tensor | None = None) -> torch.Tensor:
+    """Mask ``(p,)`` of the pixels that vary over the union of the copies of ``future_images (B, T, p)``: those
+    reading a varying pixel in some copy, and those constant in every copy at values that differ between copies.
+    ``varying``: the mask of the pixels that vary in the data themselves, when known."""
+    varying = varying_pixels(future_images) if varying is None else varying
+    first = future_images[0, 0]
+    kept = torch.zeros_like(varying)
+    constants = []
+    for copy in copies:
+        source = copy.pixel_source
+        inside = source >= 0
+        reads_varying = torch.zeros_like(varying)
+        reads_varying[inside] = varying[source[inside]]
+        kept |= reads_varying
+        value = torch.zeros_like(first)
+        value[inside] = first[source[inside]]
+        constants.append(value)
+    stacked = torch.stack(constants)
+    return kept | (stacked != stacked[0]).any(0)
+
+
+def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: torch.Tensor,
+                    copies: list[Copy]) -> Statistics:
+    """:class:`Statistics` of the linear observer's regression over the union of ``copies`` of the data.
+
+    Args:
+        states: ``x̂_1..x̂_T (B, T, n)``; inputs: ``u (B, T-1, m)`` (``m = 0``: an empty tensor); observations:
+            ``(B, T, p)`` intensities or ``uint8`` codes (the pixel Gram then exact in integers), ``y_1`` unused.
+        copies: the copies to sum over (:meth:`Copy.identity` for the data themselves).
+
+    The plain Gram is formed once, on the varying pixels that some copy reads (the plain fit's, and those the
+    moves bring in); the constant pixels read (``y_j = v_j``) follow from the column sums. Each copy adds
+    ``S^T G_E S`` (a gather) and its transformed cross-products.
+    """
+    if not copies:
+        raise OptionError("copies: expected at least one copy (Copy.identity for the data themselves)")
+    batch, horizon, width = observations.shape
+    n, m = states.shape[-1], inputs.shape[-1]
+    for copy in copies:
+        if copy.pixel_source.numel() != width or copy.state_matrix.shape[0] != n or copy.input_matrix.shape[0] != m:
+            raise ShapeError(f"copies: each copy must map {width} pixels, {n} states and {m} inputs; found "
+                             f"{copy.pixel_source.numel()}, {copy.state_matrix.shape[0]}, {copy.input_matrix.shape[0]}")
+    future = observations[:, 1:]
+    varying_in_data = varying_pixels(future)
+    kept = union_varying_pixels(future, copies, varying_in_data)
+    kept_index = kept.nonzero().squeeze(1)
+    sources = torch.stack([copy.pixel_source[kept_index] for copy in copies])  # (S, q), -1: filled with 0
+    read = torch.unique(sources[sources >= 0])  # the plain pixels that some copy reads
+    varying = varying_in_data[read]
+    read = torch.cat([read[varying], read[~varying]])  # E: the varying ones first, then the constant ones
+    position = torch.full((width + 1,), read.numel(), dtype=torch.long)  # pixel -> its column in E; -1 -> the zero
+    position[read] = torch.arange(read.numel())
+    gathers = position[torch.where(sources >= 0, sources, width)]  # (S, q) columns of the zero-padded E
+
+    samples = batch * (horizon - 1)
+    split = int(varying.sum())
+    codes = future[..., read[:split]].reshape(samples, split)  # only the varying pixels are read sample by sample
+    values = as_intensities(codes, torch.float64)
+    constant = as_intensities(future[0, 0, read[split:]], torch.float64)  # v: a constant pixel is v 1
+    free = torch.cat([states[:, :-1].reshape(samples, n).double(), inputs.reshape(samples, m).double(),
+                      values.new_ones(samples, 1)], dim=1)  # Z (N, f), its last column 1
+    targets = states[:, 1:].reshape(samples, n).double()
+    free_gram, free_targets, targets_gram = free.mT @ free, free.mT @ targets, targets.mT @ targets
+    # The constant columns' products follow from Z's column of ones: Y_c = 1 v^T, so Y^T Y_c = (1^T Y)^T v^T,
+    # Y_c^T Y_c = N v v^T, Z^T Y_c = (Z^T 1) v^T, Y_c^T T = v (1^T T).
+    varying_free = free.mT @ values  # Z^T Y (f, k); its last row is 1^T Y
+    ones_free, ones_targets = free_gram[-1], free_targets[-1]  # Z^T 1 (f,), 1^T T (n,)
+    varying_gram = pixel_gram(values, codes if codes.dtype == torch.uint8 else None)
+    cross = varying_free[-1].unsqueeze(1) * constant.unsqueeze(0)
+    gram = torch.cat([torch.cat([varying_gram, cross], 1),
+                      torch.cat([cross.mT, samples * constant.unsqueeze(1) * constant.unsqueeze(0)], 1)])
+    gram = torch.nn.functional.pad(gram, (0, 1, 0, 1))  # the zero column of filled pixels
+    free_pixels = torch.nn.functional.pad(torch.cat([varying_free, ones_free.unsqueeze(1) * constant], 1), (0, 1))
+    pixel_targets = torch.nn.functional.pad(torch.cat([values.mT @ targets, constant.unsqueeze(1) * ones_targets]),
+                                            (0, 0, 0, 1))
+    offset_row = torch.zeros(1, free.shape[1], dtype=torch.float64)
+    offset_row[0, -1] = 1.0  # e_off^T: the constant column of Z
+    q, f = kept_index.numel(), free.shape[1]
+    total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
+                       free_targets=free.new_zeros(f, n),
+                       pixel_gram=free.new_zeros(q, q), pixel_targets=free.new_zeros(q, n), targets_sq=0.0,
+                       num_samples=len(copies) * free.shape[0], kept=kept)
+    for copy, columns in zip(copies, gathers, strict=True):
+        affine = torch.block_diag(copy.state_matrix, copy.input_matrix, torch.ones(1, 1, dtype=torch.float64))
+        affine[:n, -1] = copy.state_offset  # Z' = Z A^T
+        shift = copy.state_offset.unsqueeze(1) @ offset_row  # C (n, f): T' = T M^T + Z C^T
+        mirror = copy.state_matrix
+        free_copy_targets = free_targets @ mirror.mT + free_gram @ shift.mT  # Z^T T' (f, n)
+        total.free_gram += affine @ free_gram @ affine.mT
+        total.free_pixels += affine @ free_pixels[:, columns]
+        total.free_targets += affine @ free_copy_targets
+        total.pixel_gram += gram[columns][:, columns]
+        total.pixel_targets += pixel_targets[columns] @ mirror.mT + free_pixels[:, columns].mT @ shift.mT
+        total.targets_sq += float(torch.trace(mirror @ targets_gram @ mirror.mT)
+                                  + 2.0 * torch.trace(mirror @ free_targets.mT @ shift.mT)
+                                  + torch.trace(shift @ free_gram @ shift.mT))
+    return total
+
+
+def solve_statistics(statistics: Statistics, ridge: float) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The partial-ridge closed form ``min ||Z a + Y b - T||^2 + ridge ||b||^2`` from its statistics: the free
+    coefficients ``(n, f)``, the pixel gains ``(n, q)`` and the objective.
+
+    ``Z`` is projected out through ``Z^T Z = V Λ V^T`` (``U^T Y = Λ^{-1/2} V^T Z^T Y`` for the orthonormal
+    ``U = Z V Λ^{-1/2}``, directions with ``Λ`` below ``f · eps · max Λ`` dropped, as a pseudo-inverse), then
+    ``(Y^T Π Y + ridge I) b = Y^T Π T`` and ``a = (Z^T Z)^+ (Z^T T - Z^T Y b)``.
+    """
+    values, vectors = torch.linalg.eigh(statistics.free_gram)
+    cutoff = max(float(values.max()), 1e-300) * values.numel() * torch.finfo(values.dtype).eps
+    keep = values > cutoff
+    whiten = vectors[:, keep] / values[keep].sqrt()  # V Λ^{-1/2} (f, r)
+    pixels_on_basis = whiten.mT @ statistics.free_pixels  # U^T Y (r, q)
+    targets_on_basis = whiten.mT @ statistics.free_targets  # U^T T (r, n)
+    system = statistics.pixel_gram - pixels_on_basis.mT @ pixels_on_basis
+    rhs = statistics.pixel_targets - pixels_on_basis.mT @ targets_on_basis
+    gains = psd_solve(system, rhs, ridge)  # b (q, n)
+    free = whiten @ (whiten.mT @ (statistics.free_targets - statistics.free_pixels @ gains))  # a (f, n)
+    linear = float((free * statistics.free_targets).sum() + (gains * statistics.pixel_targets).sum())
+    quadratic = float((free * (statistics.free_gram @ free)).sum() + (gains * (statistics.pixel_gram @ gains)).sum()
+                      + 2.0 * (free * (statistics.free_pixels @ gains)).sum())
+    value = statistics.targets_sq - 2.0 * linear + quadratic + ridge * float(gains.square().sum())
+    return free.mT.contiguous(), gains.mT.contiguous(), value
+
+
+__all__ = ["Copy", "Statistics", "copy_statistics", "solve_statistics", "union_varying_pixels"]

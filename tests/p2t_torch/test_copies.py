@@ -1,0 +1,122 @@
+"""Fits on transformed copies from sufficient statistics: the same observer as a fit on the copies written out."""
+
+import pytest
+import torch
+
+from p2t_torch import LinearObserver
+from p2t_torch.copies import Copy, copy_statistics, union_varying_pixels
+from p2t_torch.errors import OptionError, ShapeError
+
+HEIGHT, WIDTH = 6, 9
+
+
+def frames(batch=5, horizon=8, seed=0, dtype=torch.uint8):
+    """Random frames with black columns at both edges (so moves by up to 2 px lose no lit pixel), a constant
+    lit pixel (constant in the data, at another place in a mirror), and random states and inputs."""
+    generator = torch.Generator().manual_seed(seed)
+    images = torch.randint(0, 256, (batch, horizon, HEIGHT, WIDTH), generator=generator, dtype=torch.uint8)
+    images[..., :2] = 0
+    images[..., -2:] = 0
+    images[..., 0, 2] = 200  # constant, lit; its mirror image, column 6, constant black
+    images[..., 0, 6] = 0
+    images[..., 1, 3] = 0  # constant black
+    states = torch.randn(batch, horizon, 4, generator=generator, dtype=torch.float64)
+    inputs = torch.randn(batch, horizon - 1, 1, generator=generator, dtype=torch.float64)
+    observations = images.reshape(batch, horizon, -1)
+    if dtype != torch.uint8:
+        observations = observations.to(dtype) / 255
+    return states, inputs, observations
+
+
+def mirror() -> Copy:
+    columns = torch.arange(HEIGHT * WIDTH)
+    source = (columns // WIDTH) * WIDTH + (WIDTH - 1 - columns % WIDTH)
+    eye = torch.eye(4, dtype=torch.float64)
+    return Copy(source, -eye, torch.zeros(4, dtype=torch.float64), -torch.eye(1, dtype=torch.float64))
+
+
+def move(pixels: int, metres: float = 0.01) -> Copy:
+    columns = torch.arange(HEIGHT * WIDTH)
+    column = columns % WIDTH - pixels
+    source = torch.where((column >= 0) & (column < WIDTH), (columns // WIDTH) * WIDTH + column, -1)
+    offset = torch.zeros(4, dtype=torch.float64)
+    offset[0] = pixels * metres
+    return Copy(source, torch.eye(4, dtype=torch.float64), offset, torch.eye(1, dtype=torch.float64))
+
+
+def written_out(copies, states, inputs, observations):
+    """The copies' data concatenated along the batch, as a user would build them."""
+    return (torch.cat([copy.states(states) for copy in copies]), torch.cat([copy.inputs(inputs) for copy in copies]),
+            torch.cat([copy.images(observations) for copy in copies]))
+
+
+def relative_difference(observer, reference) -> float:
+    """``||θ - θ_ref|| / ||θ_ref||`` over the whole head ``[A, B, L, d]`` (a mirror makes ``d`` zero by symmetry)."""
+    mine = torch.cat([parameter.detach().flatten() for parameter in observer.linear_head()])
+    theirs = torch.cat([parameter.detach().flatten() for parameter in reference.linear_head()])
+    return float((mine - theirs).norm() / theirs.norm())
+
+
+def symmetry_copies():
+    identity = Copy.identity(HEIGHT * WIDTH, 4, 1)
+    return [base.then(move(shift)) for shift in (-2, -1, 0, 1, 2) for base in (identity, mirror())]
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.float64])
+def test_the_fit_on_statistics_equals_the_fit_on_the_copies_written_out(dtype):
+    states, inputs, observations = frames(dtype=dtype)
+    copies = symmetry_copies()
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_statistics.fit(states, inputs, observations, ridge=1e-2, copies=copies)
+    on_copies = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_copies.fit(*written_out(copies, states, inputs, observations), ridge=1e-2)
+    assert relative_difference(on_statistics, on_copies) < 1e-8
+    report, reference = on_statistics.fit_report, on_copies.fit_report
+    assert report.path == "lstsq/sufficient-statistics" and report.num_samples == reference.num_samples
+    assert report.kept_pixels == reference.kept_pixels  # the constant lit pixel and its mirror vary in the union
+    assert report.objective == pytest.approx(reference.objective, rel=1e-9)
+
+
+def test_the_folded_form_and_one_copy():
+    states, inputs, observations = frames(seed=1)
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH).double()
+    on_statistics.fit(states, None, observations, ridge=1e-3, copies=[Copy.identity(HEIGHT * WIDTH, 4, 0)])
+    plain = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH).double()
+    plain.fit(states, None, observations, ridge=1e-3)
+    assert relative_difference(on_statistics, plain) < 1e-8
+
+
+def test_composition_applies_in_order():
+    states, inputs, observations = frames(batch=1, horizon=2)
+    both = mirror().then(move(1))
+    assert torch.equal(both.images(observations), move(1).images(mirror().images(observations)))
+    assert torch.allclose(both.states(states), move(1).states(mirror().states(states)))
+
+
+def test_union_keeps_pixels_constant_in_each_copy_at_different_values():
+    _, _, observations = frames()
+    future = observations[:, 1:]
+    lit, its_mirror = 0 * WIDTH + 2, 0 * WIDTH + 6
+    alone = union_varying_pixels(future, [Copy.identity(HEIGHT * WIDTH, 4, 1)])
+    assert not alone[lit] and not alone[its_mirror]
+    union = union_varying_pixels(future, [Copy.identity(HEIGHT * WIDTH, 4, 1), mirror()])
+    assert union[lit] and union[its_mirror]
+
+
+def test_bad_copies_and_options_are_refused():
+    states, inputs, observations = frames()
+    observer = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    with pytest.raises(OptionError, match="closed form only"):
+        observer.fit(states, inputs, observations, l1=1e-3, copies=[mirror()])
+    with pytest.raises(OptionError, match="closed form only"):
+        observer.fit(states, inputs, observations, max_norm=0.9, gain=torch.zeros(1, 4), copies=[mirror()])
+    with pytest.raises(OptionError, match="sequence of Copy"):
+        observer.fit(states, inputs, observations, copies=mirror())
+    with pytest.raises(OptionError, match="at least one copy"):
+        copy_statistics(states, inputs, observations, [])
+    with pytest.raises(ShapeError, match="each copy must map 54 pixels"):
+        observer.fit(states, inputs, observations, copies=[Copy.identity(10, 4, 1)])
+    with pytest.raises(OptionError, match="indices in"):
+        Copy(torch.tensor([0, 5]), torch.eye(1), torch.zeros(1), torch.eye(1))
+    with pytest.raises(ShapeError, match="state_matrix"):
+        Copy(torch.tensor([0, 1]), torch.eye(2), torch.zeros(3), torch.eye(1))
