@@ -202,14 +202,16 @@ def solve_statistics(statistics: Statistics, ridge: float) -> tuple[torch.Tensor
     """The partial-ridge closed form ``min ||Z a + Y b - T||^2 + ridge ||b||^2`` from its statistics: the free
     coefficients ``(n, f)``, the pixel gains ``(n, q)`` and the objective.
 
-    ``Z`` is projected out through ``Z^T Z = V Λ V^T`` (``U^T Y = Λ^{-1/2} V^T Z^T Y`` for the orthonormal
-    ``U = Z V Λ^{-1/2}``, directions with ``Λ`` below ``f · eps · max Λ`` dropped, as a pseudo-inverse), then
+    ``Z`` is projected out through ``D^{-1} Z^T Z D^{-1} = V Λ V^T`` (``D`` its column norms; ``U^T Y =
+    Λ^{-1/2} V^T D^{-1} Z^T Y`` for the orthonormal ``U = Z D^{-1} V Λ^{-1/2}``, directions with ``Λ`` below
+    ``f · eps · max Λ`` dropped, as a pseudo-inverse), then
     ``(Y^T Π Y + ridge I) b = Y^T Π T`` and ``a = (Z^T Z)^+ (Z^T T - Z^T Y b)``.
     """
-    values, vectors = torch.linalg.eigh(statistics.free_gram)
+    scale = statistics.free_gram.diagonal().sqrt().clamp(min=1e-300)  # columns of Z to unit norm first
+    values, vectors = torch.linalg.eigh(statistics.free_gram / scale.unsqueeze(1) / scale.unsqueeze(0))
     cutoff = max(float(values.max()), 1e-300) * values.numel() * torch.finfo(values.dtype).eps
     keep = values > cutoff
-    whiten = vectors[:, keep] / values[keep].sqrt()  # V Λ^{-1/2} (f, r)
+    whiten = vectors[:, keep] / values[keep].sqrt() / scale.unsqueeze(1)  # D^{-1} V Λ^{-1/2} (f, r)
     pixels_on_basis = whiten.mT @ statistics.free_pixels  # U^T Y (r, q)
     targets_on_basis = whiten.mT @ statistics.free_targets  # U^T T (r, n)
     system = statistics.pixel_gram - pixels_on_basis.mT @ pixels_on_basis
