@@ -40,7 +40,7 @@ ITERATIVE = frozenset({"tol", "max_iter", "check_every"})
 REGISTRY: dict[str, Solver] = {
     "lstsq": Solver(solve_closed_form, frozenset()),
     "fista": Solver(solve_fista, ITERATIVE),
-    "admm": Solver(solve_admm, ITERATIVE | {"rho", "relaxation"}),
+    "admm": Solver(solve_admm, ITERATIVE | {"rho", "relaxation", "acceleration"}),
     "cvxpy-scs": Solver(lambda problem, **options: solve_cvxpy(problem, backend="SCS", **options),
                         frozenset({"tol", "verbose"})),
     "cvxpy-clarabel": Solver(lambda problem, **options: solve_cvxpy(problem, backend="CLARABEL", **options),
@@ -63,7 +63,7 @@ def solve(problem: RegressionProblem, solver: str = "auto", **options) -> tuple[
     """Solve ``problem`` with ``solver``; returns the solution and the concrete solver's name.
 
     ``options`` go to the solver: ``tol``, ``max_iter``, ``check_every`` for FISTA and ADMM (plus
-    ``rho``, ``relaxation``); ``tol``, ``verbose`` for cvxpy; none for the closed form.
+    ``rho``, ``relaxation``, ``acceleration``); ``tol``, ``verbose`` for cvxpy; none for the closed form.
     """
     name = resolve_solver(solver, problem)
     if problem.pixels.penalty is not None and name != "lstsq":
@@ -90,6 +90,8 @@ def check_options(options: dict) -> None:
         relaxation = check_number(options["relaxation"], "relaxation", low=0.0, strict=True)
         if relaxation >= 2.0:
             raise OptionError(f"relaxation: expected a number in (0, 2), found {relaxation!r}")
+    if "acceleration" in options:
+        check_int(options["acceleration"], "acceleration", low=0)
     if "verbose" in options and not isinstance(options["verbose"], bool):
         raise OptionError(f"verbose: expected True or False, found {options['verbose']!r}")
 

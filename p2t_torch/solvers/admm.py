@@ -12,7 +12,8 @@ The θ-step factorises ``2 Y^T Π Y + τ I`` once per ``ρ`` (Cholesky of the Gr
 enough, else Woodbury through ``N x N``); the ``S`` block is eliminated by a Schur complement and
 solved in the joint eigenbasis of ``P^{-1}`` and ``P^{1/2} H_s P^{1/2}``. ``ρ`` adapts by residual
 balancing. The iterate ``ψ`` is always feasible, and the solve stops once its duality gap is below
-``tol * F(ψ)``: the same certificate as FISTA's.
+``tol * F(ψ)``: the same certificate as FISTA's. The fixed point ``v = α θ + (1 - α) ψ + w`` of the steps is
+Anderson-accelerated (:mod:`~p2t_torch.solvers.anderson`; ``ψ = prox(v)``, so feasibility is kept).
 
 On rendered images the pixel Gram is nearly singular, which slows gradient methods by orders of
 magnitude; the exact θ-solve is what makes ADMM fast here (it is also what the paper's solver,
@@ -28,6 +29,7 @@ import warnings
 import torch
 
 from p2t_torch.regression import RegressionProblem, RegressionSolution
+from p2t_torch.solvers.anderson import AndersonAcceleration
 from p2t_torch.solvers.ball_only import solve_ball_only
 from p2t_torch.solvers.closed_form import solve_closed_form, warm_start
 from p2t_torch.solvers.eigen_admm import solve_eigen_admm
@@ -143,7 +145,7 @@ class _ThetaStep:
 
 
 def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int = 20000, check_every: int | None = None,
-               rho: float | None = None, relaxation: float = 1.8) -> RegressionSolution:
+               rho: float | None = None, relaxation: float = 1.8, acceleration: int = 10) -> RegressionSolution:
     """Solve ``problem`` to a relative duality gap ``tol``, warm-started from a ridge closed form.
 
     Wide, unconstrained problems without ridge, where it pays, go to
@@ -161,6 +163,11 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
             :data:`~p2t_torch.solvers.eigen_admm.CHECK_EVERY` on the eigenbasis path.
         relaxation: over-relaxation ``alpha`` in ``(0, 2)``; 1.8 took 13% fewer steps than 1.6 over 24
             sketched-image problems (``l1`` 1e-4..1e-1, with and without ridge and constraint).
+        acceleration: memory of the Anderson acceleration of the iteration's fixed point (the prox argument
+            ``v = α θ + (1 - α) ψ + w``, so every ``ψ = prox(v)`` stays feasible; :mod:`~p2t_torch.solvers.anderson`),
+            0 for plain steps; restarted at each change of ``ρ``. Measured on six pixel-space fits
+            (``benchmarks/admm_step_profile.py``): 1,880 -> 380 steps where the ball binds on a random sparse
+            problem, 6,960 -> 1,550 and 290 -> 60 on rendered pixels with the ball, 100 -> 90 and 20 -> 10 without.
     """
     path = exact_path("admm", problem)
     if path == "admm/closed-form":
@@ -206,13 +213,21 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
     iteration, refactorisations = 0, 0
     # Any feasible point bounds F* above and any dual point below: keep the best of each over all checks.
     best, upper, lower = psi, primal, primal - gap
+    accelerate = AndersonAcceleration(acceleration) if acceleration else None
+    shapes = [v.shape for v in psi]
     while gap > tol * max(primal, floor) and iteration < max_iter:
         iteration += 1
         theta = theta_step(*(p - w for p, w in zip(psi, dual, strict=True)))
         relaxed = tuple(torch.lerp(p, t, relaxation) for t, p in zip(theta, psi, strict=True))  # α θ + (1-α) ψ
         previous = psi
-        psi = reduced.prox(*(r + w for r, w in zip(relaxed, dual, strict=True)), 1.0 / rho)
-        dual = tuple(w + r - p for w, r, p in zip(dual, relaxed, psi, strict=True))
+        argument = tuple(r + w for r, w in zip(relaxed, dual, strict=True))  # v_{k+1} = T(v_k), ψ = prox(v)
+        if accelerate is not None:
+            flat = accelerate.step(torch.cat([(p + w).flatten() for p, w in zip(psi, dual, strict=True)]),
+                                   torch.cat([v.flatten() for v in argument]))
+            argument = tuple(part.reshape(shape) for part, shape in
+                             zip(flat.split([shape.numel() for shape in shapes]), shapes, strict=True))
+        psi = reduced.prox(*argument, 1.0 / rho)
+        dual = tuple(v - p for v, p in zip(argument, psi, strict=True))
         if iteration % check_every == 0 or iteration == max_iter:
             primal, gap = reduced.primal_and_gap(*psi, dual_from=theta)
             lower = max(lower, primal - gap)
@@ -235,6 +250,8 @@ def solve_admm(problem: RegressionProblem, *, tol: float = 1e-3, max_iter: int =
                     rho = rho * factor
                     dual = tuple(w / factor for w in dual)
                     theta_step = _ThetaStep(reduced, rho)
+                    if accelerate is not None:
+                        accelerate.reset()
                     refactorisations += 1
     converged = gap <= tol * max(primal, floor)
     if not converged:
