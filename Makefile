@@ -39,6 +39,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit_speed.py
 	$(BIN)/python benchmarks/fit_speed.py --cpu-paths
+	$(BIN)/python benchmarks/admm_step_profile.py
+	$(BIN)/python benchmarks/held_out_sparse.py
 	$(BIN)/python benchmarks/render_speed.py
 	$(BIN)/python benchmarks/collect_speed.py
 	$(BIN)/python benchmarks/policy_latency.py

@@ -92,16 +92,18 @@ def main() -> None:
     warnings.simplefilter("ignore", RuntimeWarning)
     options = {"l1": 1e-3, "max_norm": 0.95}
     rows = []
-    for seed in args.seeds:
+    for seed, memory in ((seed, memory) for seed in args.seeds for memory in (0, 10)):
         estimates, frames = random_sparse_demonstrations(num_trajectories=20, obs_dim=2000, seed=seed)
-        profile_fit(estimates, frames, options)  # warm-up (the Gram path's calibration, allocations)
-        observer, parts, total = profile_fit(estimates, frames, options)
+        case = {**options, "acceleration": memory}
+        profile_fit(estimates, frames, case)  # warm-up (the Gram path's calibration, allocations)
+        observer, parts, total = profile_fit(estimates, frames, case)
         floor = floors(frames, estimates.shape[-1])
         steps = observer.fit_report.iterations
         per_step = (parts["step solves"] + parts["ball (SVD)"]) / max(steps, 1)
         floor_total = floor["gram"] + floor["cholesky"] + steps * floor["product"]
         described = " | ".join(f"{parts[label]:.2f}" for label, _ in (*PARTS, ("other", None)))
-        rows.append(f"| random sparse, seed {seed} | {observer.fit_report.path} | {steps} | {total:.2f} | "
+        accelerated = f"Anderson, memory {memory}" if memory else "plain"
+        rows.append(f"| random sparse, seed {seed} | {accelerated} | {steps} | {total:.2f} | "
                     f"{described} | "
                     f"{1e3 * per_step:.2f} | {1e3 * floor['product']:.2f} | {floor['gram']:.2f} | "
                     f"{floor['cholesky']:.2f} | {floor_total:.2f} | {total / floor_total:.1f}x |")
@@ -110,13 +112,14 @@ def main() -> None:
              f"torch CPU capability {torch.backends.cpu.get_cpu_capability()}): `random_sparse_demonstrations` "
              "(20 x 151 "
              "frames, 2,000 pixels, 5% lit: 3,000 regression rows), the folded observer, `l1 = 1e-3`, "
-             "`max_norm = 0.95`, ADMM at its default tolerance. Seconds of one fit under cProfile (after a warm-up "
+             "`max_norm = 0.95`, ADMM (`admm/pixel-space`) at its default tolerance, with plain steps and with its "
+             "default Anderson acceleration. Seconds of one fit under cProfile (after a warm-up "
              "fit), split by the functions doing each part; *per step*: the step solves and the ball's SVD over the "
              "steps; *floors*: one step's `(4, q) x (q, q)` float64 product, one pixel Gram, one Cholesky, each timed "
              "alone (median); *fit floor*: one Gram + one Cholesky + steps x one product.", "",
-             "| problem | path | steps | fit (s) | pixel Gram | factorisations | step solves | gap checks | ball (SVD) "
-             "| other | per step (ms) | floor per step (ms) | Gram floor (s) | Cholesky floor (s) | fit floor (s) | "
-             "fit / floor |",
+             "| problem | steps taken as | steps | fit (s) | pixel Gram | factorisations | step solves | gap checks "
+             "| ball (SVD) | other | per step (ms) | floor per step (ms) | Gram floor (s) | Cholesky floor (s) "
+             "| fit floor (s) | fit / floor |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", *rows]
     publish(SECTION, lines)
 
