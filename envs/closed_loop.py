@@ -7,9 +7,8 @@ stop early outside the paper's limits (see :mod:`~p2t.envs.scoring`) unless told
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -18,6 +17,7 @@ import torch
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.envs.rendering import to_float
 from p2t.envs.scoring import Score, outside_limits, score
+from p2t.envs.worker_pool import shared_pool
 from tqdm import tqdm
 
 from p2t_torch.errors import OptionError
@@ -171,8 +171,9 @@ def _evaluate_chunk(job: tuple) -> ClosedLoop:
 def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: PixelCartPoleConfig | None = None,
                      workers: int = 1, scorer: Callable[..., Score] = score, pool: Executor | None = None,
                      **options) -> ClosedLoop:
-    """:func:`run_closed_loop` split over ``workers`` processes (spawned; the policy is pickled to each), or over
-    ``workers`` jobs of an existing ``pool`` of processes (which then pays no spawn).
+    """:func:`run_closed_loop` split over ``workers`` jobs in the process's shared pool of ``workers`` spawned
+    processes (:func:`~p2t.envs.worker_pool.shared_pool`: started once, the policy pickled to each job), or in the
+    ``pool`` given.
 
     Each rollout depends only on its own start and seed, so the result does not depend on ``workers``.
     """
@@ -186,11 +187,7 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
     jobs = [(policy, initial_states[c], [seeds[i] for i in c], config,
              {**options, "scorer": scorer, "initial_estimate": np.asarray(estimate)[c] if per_start else estimate})
             for c in chunks]
-    if pool is not None:
-        parts = list(pool.map(_evaluate_chunk, jobs))
-    else:
-        with ProcessPoolExecutor(len(jobs), mp_context=multiprocessing.get_context("spawn")) as spawned:
-            parts = list(spawned.map(_evaluate_chunk, jobs))
+    parts = list((pool or shared_pool(workers)).map(_evaluate_chunk, jobs))
     horizon = parts[0].states.shape[1]
     join = lambda name: None if getattr(parts[0], name) is None else np.concatenate(  # noqa: E731
         [getattr(part, name) for part in parts])

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing
 import signal
 import threading
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ import torch
 from p2t.envs.demonstrations import Demonstrations, package_versions
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.envs.teachers import LQGRecipe, TeacherRecipe
+from p2t.envs.worker_pool import shared_pool
 from tqdm import tqdm
 
 from p2t_torch.errors import NonFiniteError, OptionError
@@ -114,17 +114,18 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
         if workers > 1 and todo:
             # A pool of executors, not multiprocessing.Pool: a worker that dies (a crash in the renderer, a
             # script without a ``__main__`` guard) raises BrokenProcessPool here instead of hanging forever.
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                pending = {pool.submit(worker, job) for job in todo}
-                while pending:
-                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    for future in done:
-                        future.result()
-                        bar.update()
-                    if interrupted():
-                        for future in pending:
-                            future.cancel()
-                        raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
+            # The process's shared pool: the closed loops that follow reuse its started workers.
+            pool = shared_pool(workers)
+            pending = {pool.submit(worker, job) for job in todo}
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for future in done:
+                    future.result()
+                    bar.update()
+                if interrupted():
+                    for future in pending:
+                        future.cancel()
+                    raise KeyboardInterrupt("collection interrupted; finished trajectories are kept")
         else:
             for job in todo:
                 worker(job)

@@ -157,7 +157,8 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
                                                    f"{best_variant}, {largest} trajectories")
     if config.robustness:
         started = time.perf_counter()
-        metrics["robustness"] = robustness(best, config, out, best_variant, progress)
+        tested = next(r["test"] for r in rows if (r["size"], r["variant"]) == (largest, best_variant))
+        metrics["robustness"] = robustness(best, config, out, best_variant, progress, tested=tested)
         timer.add("robustness", started)
     metrics["seconds"] = timer.seconds
     metrics["best"] = {"size": largest, "variant": best_variant}
@@ -216,12 +217,14 @@ def gain_reading_figures(alternatives: dict[str, SavedObserver], demos, config: 
     return reading
 
 
-def robustness(student: SavedObserver, config: ExperimentConfig, out: Path, variant: str, progress: bool) -> list[dict]:
+def robustness(student: SavedObserver, config: ExperimentConfig, out: Path, variant: str, progress: bool,
+               tested: dict | None = None) -> list[dict]:
     """Test success under image disturbances (the student unchanged), and with dm-control's default look
-    (data collected, fitted and tested in that look, since a clean-look observer cannot read it)."""
+    (data collected, fitted and tested in that look, since a clean-look observer cannot read it). ``tested``: the
+    student's undisturbed test summary when the sweep has it already (the same starts and seeds: not rerun)."""
     env = config.env_config()
     results = []
-    base = evaluate_student(student, config, purpose="test").score.summary()
+    base = tested if tested is not None else evaluate_student(student, config, purpose="test").score.summary()
     results.append({"condition": "none (clean look)", **base})
     for name, ops in tqdm(ROBUSTNESS, desc="robustness", unit="case", disable=not progress):
         disturbed = env.replace(image_ops=ops + tuple(env.image_ops))  # on the camera's image, then preprocessing

@@ -34,6 +34,10 @@ def test_tiny_sweep_writes_every_artefact(tiny_run, capsys):
             assert row["spectral_norm"] <= 1.0 + 1e-6
     conditions = [entry["condition"] for entry in metrics["robustness"]]
     assert "occlusion 20%" in conditions and "camera shift 2 px" in conditions and len(conditions) == 8
+    best = next(row for row in metrics["sweep"] if (row["size"], row["variant"]) == (
+        metrics["best"]["size"], metrics["best"]["variant"]))
+    clean = {k: v for k, v in metrics["robustness"][0].items() if k != "condition"}
+    assert clean == best["test"]  # the sweep's own test of the shown observer, not a second run of it
     assert set(metrics["seconds"]) >= {"collection", "fitting", "evaluation"}
     report = (tiny_run / "report.md").read_text()
     assert "![sweep](plots/sweep.png)" in report and "## Robustness" in report
