@@ -116,6 +116,11 @@ class SwingUpConfig(Settings):
             (its copies leave the free dynamics no exact cancellation to exploit, and the ridge keeps its gains
             at their scale: ``||A||`` 13 instead of 10^7). Chosen on 40 design rollouts: 3 draws at 3 units
             held 38/40, 1 draw 34-35/40 at 1, 3 or 10 units, the plain student 29/40.
+        translate: fit every student also on its demonstrations moved along the rail by each whole number of
+            pixels up to ``translate`` either way (frames shifted, ``x`` moved by the camera's metres per pixel:
+            the plant does not depend on ``x``; ``2 translate + 1`` times the samples); 0, the default, is off.
+            Measured on the ``paper`` preset, seed 0, exactly hanging: 63/100 plain, 64 at 1, 72 at 2, 74 at 4
+            (mirror images, the other symmetry of the balance task, gave 21: the reference swings one way).
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
@@ -145,6 +150,7 @@ class SwingUpConfig(Settings):
     relabel_draws: int = 3
     relabel_noise: float = 3.0
     relabel_ridge_dynamics: float = 1e-4
+    translate: int = 0
     test: int = 100
     start_noise: float = 0.0
     ridge: float = 1e-2
@@ -161,7 +167,7 @@ class SwingUpConfig(Settings):
         if not self.sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.sizes):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
-                          ("dagger_rounds", 0), ("relabel_draws", 0),
+                          ("dagger_rounds", 0), ("relabel_draws", 0), ("translate", 0),
                           ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
             check_int(getattr(self, name), name, low=low)
         if check_int(self.dagger_rollouts, "dagger_rollouts", low=1) > 1000:  # seeds are numbered within 1000
@@ -178,6 +184,9 @@ class SwingUpConfig(Settings):
         task = self.env_config().task
         if task != "swingup":
             raise OptionError(f"env: task must be 'swingup' (the model and its start), found {task!r}")
+        if self.translate and self.env_config().look != "clean":
+            raise OptionError(f"translate: needs the clean look's black background, found look "
+                              f"{self.env_config().look!r}")
 
     def env_config(self) -> PixelCartPoleConfig:
         return PixelCartPoleConfig.from_dict(self.env)

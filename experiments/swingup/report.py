@@ -131,7 +131,12 @@ def swingup_plots(plots: Path, config, reference, teacher_loop: ClosedLoop, main
 def demos_cell(row: dict) -> str:
     """A row's demonstrations: the swing-ups, the balance ones a ``+balance`` student adds, the student's
     own rollouts labelled by the teacher that a ``+dagger`` one adds, and the relabelled copies of a
-    ``+relabel`` one (from the same demonstrations)."""
+    ``+relabel`` one (from the same demonstrations); then the copies moved along the rail, if any."""
+    moved = f" (+ moved ±{row['translate']} px)" if row.get("translate") else ""
+    return _demos(row) + moved
+
+
+def _demos(row: dict) -> str:
     if row.get("relabel"):
         draws = row["relabel"]["draws"]
         return f"{row['size']} (+ {draws} relabelled cop{'y' if draws == 1 else 'ies'})"

@@ -28,7 +28,7 @@ from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.swing_up import SwingUpReference, swing_up_reference
 from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
-from p2t.experiments.balance.pipeline import FORCE_LIMIT, write_json
+from p2t.experiments.balance.pipeline import FORCE_LIMIT, translations, write_json
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
     RELABEL_SEED,
@@ -101,23 +101,27 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     student; then on its own rollouts labelled by the teacher along ``reference`` for a ``"+dagger"`` one),
     in closed form with ridge; returns it and its cost."""
     data = demos.select(range(size))
+    moved = {"translate": config.translate} if config.translate else {}
     if name.endswith(WITH_DAGGER):
         if reference is None:
             raise OptionError(f"reference: student {name!r} needs the reference it is rolled out along")
         obs_dim = int(np.prod(data.images.shape[2:]))
         started = time.perf_counter()
-        observer, dagger = fit_with_dagger(functools.partial(make_observer, name, obs_dim), data, config, reference,
+        observer, dagger = fit_with_dagger(functools.partial(make_observer, name, obs_dim), _moved(data, config),
+                                           config, reference,
                                            functools.partial(tracking_policy, reference=reference, limit=FORCE_LIMIT),
                                            progress=progress)
         info = {"student": name, "size": size, "demonstrations": size, "fit_seconds": time.perf_counter() - started,
                 "parameters": sum(p.numel() for p in observer.parameters()),
                 "kept_pixels": observer.fit_report.kept_pixels, "samples": observer.fit_report.num_samples,
-                "dagger": dagger}
+                "dagger": dagger, **moved}
         return observer, info
     if name.endswith(WITH_BALANCE):
         if balance is None:
             raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
         data = Demonstrations.concatenate([data, balance])
+    shown = len(data)  # before the moved copies
+    data = _moved(data, config)
     relabel = None
     if name.endswith(WITH_RELABEL):
         if reference is None:
@@ -137,12 +141,17 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     observer = observer.double()
     started = time.perf_counter()
     observer.fit(states, inputs, images, ridge=config.ridge, **options)
-    info = {"student": name, "size": size, "demonstrations": len(data), "fit_seconds": time.perf_counter() - started,
+    info = {"student": name, "size": size, "demonstrations": shown, "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
-            "samples": observer.fit_report.num_samples}
+            "samples": observer.fit_report.num_samples, **moved}
     if relabel is not None:
         info["relabel"] = relabel
     return observer, info
+
+
+def _moved(data: Demonstrations, config: SwingUpConfig) -> Demonstrations:
+    """``data`` and its copies moved along the rail by up to ``config.translate`` px either way (or ``data``)."""
+    return translations(data, config.translate) if config.translate else data
 
 
 def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict:

@@ -62,6 +62,10 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--students", "[linear]",
                  "--sizes", "[3]"]) == 0
     assert [(out / name).stat().st_mtime_ns for name in ("reference.npz", "data/train.npz")] == stamps
+    # moving the tiny run's demonstrations (their cart reaches the frame's edge) is refused in one line
+    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--students", "[linear]",
+                 "--sizes", "[3]", "--translate", "1"]) == 2
+    assert "would move lit pixels off the frame" in capsys.readouterr().err
 
 
 def test_one_rollout_alone_is_that_rollout_of_the_whole_row(tmp_path):
@@ -96,6 +100,8 @@ def test_students_use_the_swing_up_domain():
     ({"env": {"task": "balance"}}, "task"), ({"test_hold": 3}, "test_hold"),
     ({"relabel_draws": -1}, "relabel_draws"), ({"relabel_noise": -1.0}, "relabel_noise"),
     ({"relabel_ridge_dynamics": -1.0}, "relabel_ridge_dynamics"), ({"swing_excitation": -1.0}, "swing_excitation"),
+    ({"translate": -1}, "translate"), ({"translate": 2, "env": {"task": "swingup", "look": "default"}},
+                                       "translate: needs the clean look"),
 ])
 def test_bad_settings_name_the_field(changes, match):
     with pytest.raises(OptionError, match=match):
@@ -126,3 +132,27 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
         fit_observer("koopman-authors+balance", fake_demos(), 2, SwingUpConfig())
     with pytest.raises(OptionError, match="reference"):
         fit_observer("koopman-authors+dagger", fake_demos(), 2, SwingUpConfig())
+
+
+def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies():
+    import torch
+    from p2t.envs.demonstrations import Demonstrations
+    from p2t.envs.pixel_cartpole import rail_metres_per_pixel
+
+    config = SwingUpConfig(env={**SwingUpConfig().env, "height": 4, "width": 7}, translate=1, ridge=1e-2)
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(3, 8, 4))
+    images = rng.integers(0, 256, size=(3, 8, 4, 7), dtype=np.uint8)
+    images[..., :1] = images[..., -1:] = 0  # the black background at the edges
+    demos = Demonstrations(estimates=states, true_states=states, commanded=rng.normal(size=(3, 7, 1)),
+                           applied=rng.normal(size=(3, 7, 1)), saturated=np.zeros((3, 7), bool), images=images,
+                           seeds=np.arange(3), config={"env": config.env})
+    observer, info = fit_observer("linear", demos, 2, config)
+    pitch = rail_metres_per_pixel(config.env_config())
+    first = demos.select(range(2))
+    moved = Demonstrations.concatenate([first.translated(s, pitch) for s in (-1, 0, 1)])
+    by_hand, _ = fit_observer("linear", moved, len(moved), SwingUpConfig(env=config.env, ridge=1e-2))
+    for name in ("A", "B", "L", "d"):
+        torch.testing.assert_close(getattr(observer, name), getattr(by_hand, name))
+    assert info["translate"] == 1 and info["demonstrations"] == 2 and info["samples"] == 3 * 2 * 7
+    assert demos_cell(info) == "2 (+ moved ±1 px)"
