@@ -121,17 +121,18 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
             raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
         data = Demonstrations.concatenate([data, balance])
     shown = len(data)  # before the moved copies
-    data = _moved(data, config)
     relabel = None
     if name.endswith(WITH_RELABEL):
         if reference is None:
             raise OptionError(f"reference: student {name!r} needs the reference whose teacher relabels")
         relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise,
                    "ridge_dynamics": config.relabel_ridge_dynamics}
-        states, inputs, images = relabelled_transitions(
+        # relabelled where recorded (the teacher's filter reads the encoders of the recorded states), then moved
+        states, inputs, images = _moved_windows(*relabelled_transitions(
             data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
-            seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
+            seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps), data, config)
     else:
+        data = _moved(data, config)
         states = torch.from_numpy(data.estimates)
         images = torch.from_numpy(data.observation_codes())
         inputs = torch.from_numpy(data.commanded)
@@ -152,6 +153,23 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
 def _moved(data: Demonstrations, config: SwingUpConfig) -> Demonstrations:
     """``data`` and its copies moved along the rail by up to ``config.translate`` px either way (or ``data``)."""
     return translations(data, config.translate) if config.translate else data
+
+
+def _moved_windows(states: torch.Tensor, inputs: torch.Tensor, images: torch.Tensor, data: Demonstrations,
+                   config: SwingUpConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Two-step windows ``(S, 2, n), (S, 1, m), (S, 2, p)`` (a relabelled fit's) and their copies moved along the
+    rail as :func:`_moved` moves demonstrations (the frames of ``data``'s camera)."""
+    if not config.translate:
+        return states, inputs, images
+    count = states.shape[0]
+    forces = inputs.numpy()
+    windows = Demonstrations(estimates=states.numpy(), true_states=states.numpy(), commanded=forces, applied=forces,
+                             saturated=np.zeros(forces.shape[:2], dtype=bool),
+                             images=images.numpy().reshape(count, 2, *data.images.shape[2:]),
+                             seeds=np.arange(count), config=data.config)
+    moved = _moved(windows, config)
+    return (torch.from_numpy(moved.estimates), torch.from_numpy(moved.commanded),
+            torch.from_numpy(moved.observation_codes()))
 
 
 def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict:
