@@ -1,11 +1,13 @@
-"""Swing-up from demonstrations alone, plain against relabelled, exactly hanging and from the box, two seeds.
+"""Swing-up from demonstrations alone: plain, relabelled and moved, exactly hanging and from the box, two seeds.
 
 Reads the run folders that ``p2t swingup`` wrote for ``koopman-authors`` and ``koopman-authors+relabel`` on 20
 demonstrations (``--runs``, default :data:`RUNS`, copied from ``runs/`` without their data) and writes one
-table into ``BENCHMARKS.md``. The runs (``--swing_excitation 1 --hold_excitation 1`` for the excited ones)::
+table into ``BENCHMARKS.md``. The runs (``--swing_excitation 1 --hold_excitation 1`` for the excited ones, the
+``excited`` preset; ``--translate k`` for the moved ones)::
 
     p2t swingup --preset paper --students '[koopman-authors, koopman-authors+relabel]' --sizes '[20]' \\
-        --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] [--relabel_draws 6] --out runs/...
+        --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] [--relabel_draws 6] \\
+        [--translate 4] --out runs/...
     python benchmarks/swingup_relabel.py
 """
 
@@ -24,11 +26,15 @@ from p2t.experiments.swingup.run import SwingUpConfig  # noqa: E402
 from p2t.experiments.swingup.report import demos_cell  # noqa: E402
 # isort: on
 
-SECTION = "## Swing-up from demonstrations alone, relabelled by the teacher's filter (`benchmarks/swingup_relabel.py`)"
+SECTION = "## Swing-up from demonstrations alone, relabelled and moved (`benchmarks/swingup_relabel.py`)"
 RUNS = ["results/swingup-paper-relabel", "results/swingup-paper-relabel-seed1", "results/swingup-excited-relabel",
         "results/swingup-excited-relabel-seed1", "results/swingup-excited-relabel6",
         "results/swingup-excited-relabel6-seed1", "results/swingup-excited-box-relabel",
-        "results/swingup-excited-box-relabel-seed1"]
+        "results/swingup-excited-box-relabel-seed1",
+        *(f"results/swingup-moved/{kind}-seed{seed}-{starts}" for starts in ("hanging", "box") for seed in (0, 1)
+          for kind in ("plain", "moved4")),
+        *(f"results/swingup-paper-relabel-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
+        *(f"results/swingup-excited-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1))]
 
 
 def main() -> None:
@@ -38,8 +44,11 @@ def main() -> None:
     lines = ["`python benchmarks/swingup_relabel.py` on 2 cores (AMD EPYC, AVX2): the `paper` preset's settings, 20 "
              "demonstrations, no student rollouts in any fit; each run's own 100 test rollouts (the teacher's on "
              "the same starts). *relabelled*: the demonstrations plus copies of every transition from a perturbed "
-             "estimate, labelled by the teacher's filter (`experiments/swingup/relabel.py`). *excitation*: the "
-             "teacher's white command noise (N) along the reference and in the hold while it demonstrates.", "",
+             "estimate, labelled by the teacher's filter (`experiments/swingup/relabel.py`). *moved*: the "
+             "demonstrations (and the relabelled copies) also moved along the rail by each whole number of pixels up "
+             "to k either way (`translate: k`: frames shifted over the black background, `x` by the camera's metres "
+             "per pixel). *excitation*: the teacher's white command noise (N) along the reference and in the hold "
+             "while it demonstrates.", "",
              "| starts | excitation | seed | policy | demos | success | reached upright | tracking error median | "
              "fit (s) | parameters | run |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for run in args.runs:
