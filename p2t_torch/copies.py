@@ -120,18 +120,48 @@ def union_varying_pixels(future_images: torch.Tensor, copies: list[Copy],
     return kept | (stacked != stacked[0]).any(0)
 
 
+def linear_features(states: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+    """The linear observer's free regressors ``Z = [x_k, u_k, 1] (N, n + m + 1)``."""
+    return torch.cat([states, inputs, states.new_ones(states.shape[0], 1)], dim=1)
+
+
+def distinct_frames(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The distinct rows of ``frames (N, k)``: ``(U, k)``, each sample's row ``(N,)`` and each row's count
+    ``(U,)``. Repeated frames (a relabelled copy reuses its frame; a pole at rest shows the same one) then
+    enter the pixel Gram once, weighted."""
+    if frames.shape[1] == 0:
+        return frames[:1], torch.zeros(frames.shape[0], dtype=torch.long), torch.tensor([frames.shape[0]])
+    unique, inverse, counts = torch.unique(frames, dim=0, return_inverse=True, return_counts=True)
+    return unique, inverse, counts
+
+
+def weighted_pixel_gram(values: torch.Tensor, codes: torch.Tensor | None, counts: torch.Tensor) -> torch.Tensor:
+    """``Σ_i c_i y_i y_i^T (k, k)`` over the rows of ``values (U, k)`` with counts ``c (U,)``: one
+    :func:`~p2t_torch.pixels.pixel_gram` per distinct count, so a uint8 Gram stays exact."""
+    total = None
+    for count in torch.unique(counts).tolist():
+        rows = (counts == count).nonzero().squeeze(1)
+        part = pixel_gram(values[rows], None if codes is None else codes[rows]).mul_(count)
+        total = part if total is None else total.add_(part)
+    return total
+
+
 def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: torch.Tensor,
-                    copies: list[Copy]) -> Statistics:
-    """:class:`Statistics` of the linear observer's regression over the union of ``copies`` of the data.
+                    copies: list[Copy], features=linear_features) -> Statistics:
+    """:class:`Statistics` of a regression on ``[features(x_k, u_k), y_{k+1}]`` over the union of ``copies``.
 
     Args:
         states: ``x̂_1..x̂_T (B, T, n)``; inputs: ``u (B, T-1, m)`` (``m = 0``: an empty tensor); observations:
             ``(B, T, p)`` intensities or ``uint8`` codes (the pixel Gram then exact in integers), ``y_1`` unused.
         copies: the copies to sum over (:meth:`Copy.identity` for the data themselves).
+        features: ``Z = features(x (N, n), u (N, m)) (N, f)`` float64, the free regressors of a copy's
+            samples (default :func:`linear_features`; the Koopman observer's lifted ones).
 
-    The plain Gram is formed once, on the varying pixels that some copy reads (the plain fit's, and those the
-    moves bring in); the constant pixels read (``y_j = v_j``) follow from the column sums. Each copy adds
-    ``S^T G_E S`` (a gather) and its transformed cross-products.
+    The plain Gram is formed once, on the distinct frames (:func:`distinct_frames`) and the varying pixels
+    that some copy reads (the plain fit's, and those the moves bring in); the constant pixels read
+    (``y_j = v_j``) follow from the column sums. Each copy adds ``S^T G_E S`` (a gather), its own
+    ``Z'^T Z'``, ``Z'^T T'`` and ``Z'^T Y S`` (the last on the distinct frames, ``Z'`` summed over each
+    frame's samples).
     """
     if not copies:
         raise OptionError("copies: expected at least one copy (Copy.identity for the data themselves)")
@@ -155,60 +185,63 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
 
     samples = batch * (horizon - 1)
     split = int(varying.sum())
-    codes = future[..., read[:split]].reshape(samples, split)  # only the varying pixels are read sample by sample
+    # only the varying pixels are read sample by sample, and each distinct frame once
+    codes, frame_of, counts = distinct_frames(future[..., read[:split]].reshape(samples, split))
     values = as_intensities(codes, torch.float64)
+    weights = counts.to(torch.float64)
     constant = as_intensities(future[0, 0, read[split:]], torch.float64)  # v: a constant pixel is v 1
-    free = torch.cat([states[:, :-1].reshape(samples, n).double(), inputs.reshape(samples, m).double(),
-                      values.new_ones(samples, 1)], dim=1)  # Z (N, f), its last column 1
+    now = states[:, :-1].reshape(samples, n).double()
+    commands = inputs.reshape(samples, m).double()
     targets = states[:, 1:].reshape(samples, n).double()
-    free_gram, free_targets, targets_gram = free.mT @ free, free.mT @ targets, targets.mT @ targets
-    # The constant columns' products follow from Z's column of ones: Y_c = 1 v^T, so Y^T Y_c = (1^T Y)^T v^T,
+    # The constant columns' products follow from sums: Y_c = 1 v^T, so Y^T Y_c = (1^T Y)^T v^T,
     # Y_c^T Y_c = N v v^T, Z^T Y_c = (Z^T 1) v^T, Y_c^T T = v (1^T T).
-    varying_free = free.mT @ values  # Z^T Y (f, k); its last row is 1^T Y
-    ones_free, ones_targets = free_gram[-1], free_targets[-1]  # Z^T 1 (f,), 1^T T (n,)
-    varying_gram = pixel_gram(values, codes if codes.dtype == torch.uint8 else None)
-    cross = varying_free[-1].unsqueeze(1) * constant.unsqueeze(0)
+    varying_gram = weighted_pixel_gram(values, codes if codes.dtype == torch.uint8 else None, counts)
+    cross = (weights @ values).unsqueeze(1) * constant.unsqueeze(0)
     gram = torch.cat([torch.cat([varying_gram, cross], 1),
                       torch.cat([cross.mT, samples * constant.unsqueeze(1) * constant.unsqueeze(0)], 1)])
     gram = torch.nn.functional.pad(gram, (0, 1, 0, 1))  # the zero column of filled pixels
-    free_pixels = torch.nn.functional.pad(torch.cat([varying_free, ones_free.unsqueeze(1) * constant], 1), (0, 1))
-    pixel_targets = torch.nn.functional.pad(torch.cat([values.mT @ targets, constant.unsqueeze(1) * ones_targets]),
-                                            (0, 0, 0, 1))
-    offset_row = torch.zeros(1, free.shape[1], dtype=torch.float64)
-    offset_row[0, -1] = 1.0  # e_off^T: the constant column of Z
-    q, f = kept_index.numel(), free.shape[1]
-    total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
-                       free_targets=free.new_zeros(f, n),
-                       pixel_gram=free.new_zeros(q, q), pixel_targets=free.new_zeros(q, n), targets_sq=0.0,
-                       num_samples=len(copies) * free.shape[0], kept=kept)
+    total = None
     for copy, columns in zip(copies, gathers, strict=True):
-        affine = torch.block_diag(copy.state_matrix, copy.input_matrix, torch.ones(1, 1, dtype=torch.float64))
-        affine[:n, -1] = copy.state_offset  # Z' = Z A^T
-        shift = copy.state_offset.unsqueeze(1) @ offset_row  # C (n, f): T' = T M^T + Z C^T
-        mirror = copy.state_matrix
-        free_copy_targets = free_targets @ mirror.mT + free_gram @ shift.mT  # Z^T T' (f, n)
-        total.free_gram += affine @ free_gram @ affine.mT
-        total.free_pixels += affine @ free_pixels[:, columns]
-        total.free_targets += affine @ free_copy_targets
+        free = features(copy.states(now), copy.inputs(commands))  # Z' (N, f)
+        moved_targets = copy.states(targets)  # T' (N, n)
+        per_frame = lambda rows: rows.new_zeros(codes.shape[0], rows.shape[1]).index_add_(0, frame_of, rows)  # noqa: E731
+        free_pixels = torch.nn.functional.pad(torch.cat([per_frame(free).mT @ values,
+                                                         free.sum(0).unsqueeze(1) * constant], 1), (0, 1))
+        pixel_targets = torch.nn.functional.pad(torch.cat([values.mT @ per_frame(moved_targets),
+                                                           constant.unsqueeze(1) * moved_targets.sum(0)]),
+                                                (0, 0, 0, 1))
+        if total is None:
+            f, q = free.shape[1], kept_index.numel()
+            total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
+                               free_targets=free.new_zeros(f, n), pixel_gram=free.new_zeros(q, q),
+                               pixel_targets=free.new_zeros(q, n), targets_sq=0.0,
+                               num_samples=len(copies) * samples, kept=kept)
+        total.free_gram += free.mT @ free
+        total.free_pixels += free_pixels[:, columns]
+        total.free_targets += free.mT @ moved_targets
         total.pixel_gram += gram[columns][:, columns]
-        total.pixel_targets += pixel_targets[columns] @ mirror.mT + free_pixels[:, columns].mT @ shift.mT
-        total.targets_sq += float(torch.trace(mirror @ targets_gram @ mirror.mT)
-                                  + 2.0 * torch.trace(mirror @ free_targets.mT @ shift.mT)
-                                  + torch.trace(shift @ free_gram @ shift.mT))
+        total.pixel_targets += pixel_targets[columns]
+        total.targets_sq += float(moved_targets.square().sum())
     return total
 
 
-def solve_statistics(statistics: Statistics, ridge: float) -> tuple[torch.Tensor, torch.Tensor, float]:
-    """The partial-ridge closed form ``min ||Z a + Y b - T||^2 + ridge ||b||^2`` from its statistics: the free
-    coefficients ``(n, f)``, the pixel gains ``(n, q)`` and the objective.
+def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The partial-ridge closed form ``min ||Z a + Y b - T||^2 + a^T R a + ridge ||b||^2`` from its statistics:
+    the free coefficients ``(n, f)``, the pixel gains ``(n, q)`` and the objective. ``free_ridge``: the
+    diagonal of ``R (f,)`` (default 0: ``Z`` free).
 
-    ``Z`` is projected out through ``D^{-1} Z^T Z D^{-1} = V Λ V^T`` (``D`` its column norms; ``U^T Y =
+    ``Z`` is projected out through ``D^{-1} (Z^T Z + R) D^{-1} = V Λ V^T`` (``D`` its column norms; ``U^T Y =
     Λ^{-1/2} V^T D^{-1} Z^T Y`` for the orthonormal ``U = Z D^{-1} V Λ^{-1/2}``, directions with ``Λ`` below
     ``f · eps · max Λ`` dropped, as a pseudo-inverse), then
     ``(Y^T Π Y + ridge I) b = Y^T Π T`` and ``a = (Z^T Z)^+ (Z^T T - Z^T Y b)``.
     """
-    scale = statistics.free_gram.diagonal().sqrt().clamp(min=1e-300)  # columns of Z to unit norm first
-    values, vectors = torch.linalg.eigh(statistics.free_gram / scale.unsqueeze(1) / scale.unsqueeze(0))
+    free_gram = statistics.free_gram
+    if free_ridge is not None:
+        free_ridge = free_ridge.to(free_gram)
+        free_gram = free_gram + torch.diag(free_ridge)
+    scale = free_gram.diagonal().sqrt().clamp(min=1e-300)  # columns of Z to unit norm first
+    values, vectors = torch.linalg.eigh(free_gram / scale.unsqueeze(1) / scale.unsqueeze(0))
     cutoff = max(float(values.max()), 1e-300) * values.numel() * torch.finfo(values.dtype).eps
     keep = values > cutoff
     whiten = vectors[:, keep] / values[keep].sqrt() / scale.unsqueeze(1)  # D^{-1} V Λ^{-1/2} (f, r)
@@ -222,7 +255,10 @@ def solve_statistics(statistics: Statistics, ridge: float) -> tuple[torch.Tensor
     quadratic = float((free * (statistics.free_gram @ free)).sum() + (gains * (statistics.pixel_gram @ gains)).sum()
                       + 2.0 * (free * (statistics.free_pixels @ gains)).sum())
     value = statistics.targets_sq - 2.0 * linear + quadratic + ridge * float(gains.square().sum())
+    if free_ridge is not None:
+        value += float((free_ridge.unsqueeze(1) * free.square()).sum())
     return free.mT.contiguous(), gains.mT.contiguous(), value
 
 
-__all__ = ["Copy", "Statistics", "copy_statistics", "solve_statistics", "union_varying_pixels"]
+__all__ = ["Copy", "Statistics", "copy_statistics", "distinct_frames", "linear_features", "solve_statistics",
+           "union_varying_pixels", "weighted_pixel_gram"]

@@ -28,7 +28,7 @@ from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.swing_up import SwingUpReference, swing_up_reference
 from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
-from p2t.experiments.balance.pipeline import FORCE_LIMIT, translations, write_json
+from p2t.experiments.balance.pipeline import FORCE_LIMIT, symmetry_copies, translations, write_json
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
     RELABEL_SEED,
@@ -128,20 +128,21 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
         relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise,
                    "ridge_dynamics": config.relabel_ridge_dynamics}
         # relabelled where recorded (the teacher's filter reads the encoders of the recorded states), then moved
-        states, inputs, images = _moved_windows(*relabelled_transitions(
+        states, inputs, images = relabelled_transitions(
             data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
-            seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps), data, config)
+            seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
     else:
-        data = _moved(data, config)
         states = torch.from_numpy(data.estimates)
         images = torch.from_numpy(data.observation_codes())
         inputs = torch.from_numpy(data.commanded)
+    # moved copies as maps: the closed form on their sufficient statistics, one pixel Gram of the distinct frames
+    copies = {"copies": symmetry_copies(data, False, config.translate)} if config.translate else {}
     observer, options = observer_and_fit_options(name, images.shape[-1], config)
     if relabel is not None:
         options = {**options, "ridge_dynamics": config.relabel_ridge_dynamics}
     observer = observer.double()
     started = time.perf_counter()
-    observer.fit(states, inputs, images, ridge=config.ridge, **options)
+    observer.fit(states, inputs, images, ridge=config.ridge, **options, **copies)
     info = {"student": name, "size": size, "demonstrations": shown, "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples, **moved}
@@ -153,23 +154,6 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
 def _moved(data: Demonstrations, config: SwingUpConfig) -> Demonstrations:
     """``data`` and its copies moved along the rail by up to ``config.translate`` px either way (or ``data``)."""
     return translations(data, config.translate) if config.translate else data
-
-
-def _moved_windows(states: torch.Tensor, inputs: torch.Tensor, images: torch.Tensor, data: Demonstrations,
-                   config: SwingUpConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Two-step windows ``(S, 2, n), (S, 1, m), (S, 2, p)`` (a relabelled fit's) and their copies moved along the
-    rail as :func:`_moved` moves demonstrations (the frames of ``data``'s camera)."""
-    if not config.translate:
-        return states, inputs, images
-    count = states.shape[0]
-    forces = inputs.numpy()
-    windows = Demonstrations(estimates=states.numpy(), true_states=states.numpy(), commanded=forces, applied=forces,
-                             saturated=np.zeros(forces.shape[:2], dtype=bool),
-                             images=images.numpy().reshape(count, 2, *data.images.shape[2:]),
-                             seeds=np.arange(count), config=data.config)
-    moved = _moved(windows, config)
-    return (torch.from_numpy(moved.estimates), torch.from_numpy(moved.commanded),
-            torch.from_numpy(moved.observation_codes()))
 
 
 def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict:

@@ -28,6 +28,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import nn
 
+from p2t_torch.copies import Copy, copy_statistics, solve_statistics
 from p2t_torch.errors import NotFittedError, OptionError
 from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_norm
@@ -294,6 +295,41 @@ class Observer(nn.Module):
             max_norm=regression.context.get("max_norm"), gap=solution.gap, converged=solution.converged,
             num_samples=problem.num_samples, kept_pixels=int(kept.sum()), gram_path=gram_path.name,
             gram_path_reason=gram_path.reason, path=solution.path)
+        return self
+
+    def fit_on_copies(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
+                      copies, *, ridge: float, gain: torch.Tensor | None, features: Callable,
+                      free_blocks: list[tuple[str, int, float]]) -> Observer:
+        """The closed form on the union of ``copies`` of the data, from their sufficient statistics
+        (:func:`~p2t_torch.copies.copy_statistics`): ``min Σ ||Z' a + Y' b - T'||^2 + Σ_b r_b ||a_b||^2
+        + ridge ||b||^2`` over every copy, ``Z' = features(x', u') (N, f)``, its columns the ``free_blocks``
+        ``(name, width, r_b)`` in order (the names :meth:`load_solution` reads). Returns ``self``."""
+        started = time.perf_counter()
+        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
+        check_finite(observations, "observations")
+        gain, _ = self._check_constraint(None, gain, None)
+        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
+            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
+        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
+        statistics = copy_statistics(states, inputs, observations, list(copies), features)
+        free_ridge = torch.cat([torch.full((width,), float(weight), dtype=torch.float64)
+                                for _, width, weight in free_blocks])
+        free, gains, value = solve_statistics(statistics, ridge, free_ridge if bool((free_ridge > 0).any()) else None)
+        pixel_gain = gains.new_zeros(gains.shape[0], self.obs_dim)
+        pixel_gain[:, statistics.kept] = gains
+        coefficients, start = {}, 0
+        for name, width, _ in free_blocks:
+            coefficients[name], start = free[:, start:start + width], start + width
+        with torch.no_grad():
+            context = {"gain": gain.double() if gain is not None else None}
+            dynamics = self.load_solution(coefficients, pixel_gain, context)
+        path = gram_path_of(observations if observations.dtype == torch.uint8 else None)
+        self._fit_report = FitReport(
+            solver="lstsq", objective=value, iterations=0, seconds=time.perf_counter() - started,
+            spectral_norm=float(spectral_norm(dynamics)), spectral_radius=float(spectral_radius(dynamics)),
+            weighted_norm=None, max_norm=None, gap=None, converged=True, num_samples=statistics.num_samples,
+            kept_pixels=int(statistics.kept.sum()), gram_path=path.name, gram_path_reason=path.reason,
+            path="lstsq/sufficient-statistics")
         return self
 
     def record_fit_report(self, report: FitReport) -> None:

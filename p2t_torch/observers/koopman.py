@@ -103,6 +103,12 @@ class KoopmanObserver(Observer):
         """``[A, B, C, L, d]``: ``advance = [φ(x), u, u ⊗ φ(x), y, 1] @ [A B C L d]ᵀ`` (empty blocks dropped)."""
         return [block for block in (self.A, self.B, self.C, self.L, self.d) if block.numel() > 0]
 
+    def dynamics_regressors(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``[φ(x), u, u ⊗ φ(x), 1] (N, z + m + m' z + 1)`` of ``x (N, n)``, ``u (N, m)``, in ``x``'s dtype."""
+        z = self.lifting(x)
+        products = (u.unsqueeze(2) * z.unsqueeze(1)).reshape(z.shape[0], -1) if self.bilinear_inputs else u[:, :0]
+        return torch.cat([z, u, products, x.new_ones(x.shape[0], 1)], dim=1)
+
     def regressors(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
         """``[φ(x), u, u ⊗ φ(x), y, 1]`` in :meth:`linear_head`'s order, shape ``(B, z + m + m' z + p + 1)``."""
         z = self.lifting(x)
@@ -178,7 +184,7 @@ class KoopmanObserver(Observer):
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, ridge_dynamics: float = 0.0,
             max_norm: float | None = None, gain: torch.Tensor | None = None, weight: torch.Tensor | None = None,
-            solver: str = "auto", **solver_options) -> KoopmanObserver:
+            copies=None, solver: str = "auto", **solver_options) -> KoopmanObserver:
         """Regress ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]`` over every step of every trajectory.
 
         Minimises the plain sum of squares ``+ l1 ||L||_1 + ridge ||L||_F^2 + l1_dynamics ||[A B C d]||_1
@@ -198,10 +204,24 @@ class KoopmanObserver(Observer):
                 own dynamics at ``x̂ = 0``, :meth:`goal_jacobian`, linear in the parameters); with free dynamics
                 blocks (no ``l1_dynamics`` / ``ridge_dynamics``). gain: the teacher's ``K (m, n)`` (needed when
                 ``m > 0``); weight: ``P (n, n)``, default ``I``.
+            copies: fit on the union of these transformed copies of the data (:class:`~p2t_torch.copies.Copy`:
+                moves along the rail, mirrors), from their sufficient statistics: each copy's lifted regressors
+                ``φ(M x̂ + c)`` are its own, its frames a gather of the plain pixel Gram, formed once on the
+                distinct frames (:func:`~p2t_torch.copies.copy_statistics`). The closed form only: no L1, no
+                ``max_norm``, solver ``"auto"`` or ``"lstsq"``.
             solver: as for :meth:`LinearObserver.fit <p2t_torch.LinearObserver.fit>` (``"auto"``: the closed
                 form without any L1, else ADMM).
             **solver_options: ``tol``, ``max_iter``, ... of that solver.
         """
+        if copies is not None:
+            if l1 != 0 or l1_dynamics != 0 or max_norm is not None or solver not in ("auto", "lstsq") or solver_options:
+                raise OptionError("copies: the fit on the copies' sufficient statistics is the closed form only "
+                                  "(l1 = l1_dynamics = 0, no max_norm, solver 'auto' or 'lstsq', no solver options)")
+            shrink = check_nonnegative(ridge_dynamics, "ridge_dynamics")
+            blocks = [("lifted", self.lifted_dim, shrink), ("inputs", self.input_dim, shrink),
+                      ("bilinear", self.bilinear_inputs * self.lifted_dim, shrink), ("offset", 1, 0.0)]
+            return self.fit_on_copies(states, inputs, observations, copies, ridge=check_nonnegative(ridge, "ridge"),
+                                      gain=gain, features=self.dynamics_regressors, free_blocks=blocks)
         return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
                                    l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics,
                                    max_norm=max_norm, gain=gain, weight=weight)

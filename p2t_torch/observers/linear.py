@@ -2,24 +2,18 @@
 
 from __future__ import annotations
 
-import time
-
 import torch
 from torch import nn
 
-from p2t_torch.copies import Copy, copy_statistics, solve_statistics
+from p2t_torch.copies import linear_features
 from p2t_torch.errors import OptionError
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
-    spectral_norm,
-    spectral_radius,
 )
 from p2t_torch.observers.base import Observer, Regression, register_observer
-from p2t_torch.observers.fit_report import FitReport
-from p2t_torch.pixels import gram_path_of
 from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors
-from p2t_torch.validation import check_finite, check_nonnegative
+from p2t_torch.validation import check_nonnegative
 
 
 @register_observer("linear")
@@ -117,39 +111,13 @@ class LinearObserver(Observer):
             if l1 != 0 or max_norm is not None or disturbances or solver not in ("auto", "lstsq") or solver_options:
                 raise OptionError("copies: the fit on the copies' sufficient statistics is the closed form only "
                                   "(l1 = 0, no max_norm, no disturbances, solver 'auto' or 'lstsq', no solver options)")
-            return self._fit_on_copies(states, inputs, observations, copies, ridge=ridge, gain=gain)
+            n, m = self.state_dim, self.input_dim
+            return self.fit_on_copies(states, inputs, observations, copies, ridge=check_nonnegative(ridge, "ridge"),
+                                      gain=gain, features=linear_features,
+                                      free_blocks=[("states", n, 0.0), ("inputs", m, 0.0), ("offset", 1, 0.0)])
         return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
                                    l1=l1, ridge=ridge, max_norm=max_norm, gain=gain, weight=weight,
                                    disturbances=disturbances)
-
-    def _fit_on_copies(self, states, inputs, observations, copies, *, ridge: float, gain) -> LinearObserver:
-        """:meth:`fit` on the union of ``copies`` from their sufficient statistics
-        (:func:`~p2t_torch.copies.copy_statistics`)."""
-        started = time.perf_counter()
-        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
-        check_finite(observations, "observations")
-        ridge = check_nonnegative(ridge, "ridge")
-        gain, _ = self._check_constraint(None, gain, None)
-        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
-            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
-        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
-        statistics = copy_statistics(states, inputs, observations, list(copies))
-        free, gains, value = solve_statistics(statistics, ridge)
-        n, m = self.state_dim, self.input_dim
-        pixel_gain = gains.new_zeros(n, self.obs_dim)
-        pixel_gain[:, statistics.kept] = gains
-        coefficients = {"states": free[:, :n], "inputs": free[:, n:n + m], "offset": free[:, n + m:]}
-        with torch.no_grad():
-            context = {"gain": gain.double() if gain is not None else None}
-            dynamics = self.load_solution(coefficients, pixel_gain, context)
-        path = gram_path_of(observations if observations.dtype == torch.uint8 else None)
-        self.record_fit_report(FitReport(
-            solver="lstsq", objective=value, iterations=0, seconds=time.perf_counter() - started,
-            spectral_norm=float(spectral_norm(dynamics)), spectral_radius=float(spectral_radius(dynamics)),
-            weighted_norm=None, max_norm=None, gap=None, converged=True, num_samples=statistics.num_samples,
-            kept_pixels=int(statistics.kept.sum()), gram_path=path.name, gram_path_reason=path.reason,
-            path="lstsq/sufficient-statistics"))
-        return self
 
     def load_solution(self, coefficients: dict, pixel_gain: torch.Tensor, context: dict) -> torch.Tensor:
         """``A, B, L, d`` from the blocks ``states``, ``inputs``, ``offset`` and the pixel gain; returns ``A - B K``

@@ -134,54 +134,29 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
         fit_observer("koopman-authors+dagger", fake_demos(), 2, SwingUpConfig())
 
 
-def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies():
+@pytest.mark.parametrize("student", ["linear", "koopman-authors"])
+def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(student):
     import torch
     from p2t.envs.demonstrations import Demonstrations
     from p2t.envs.pixel_cartpole import rail_metres_per_pixel
 
-    config = SwingUpConfig(env={**SwingUpConfig().env, "height": 4, "width": 7}, translate=1, ridge=1e-2)
+    settings = dict(env={**SwingUpConfig().env, "height": 4, "width": 7}, ridge=1e-2, ridge_dynamics=1e-2)
+    config = SwingUpConfig(**settings, translate=1)
     rng = np.random.default_rng(0)
-    states = rng.normal(size=(3, 8, 4))
-    images = rng.integers(0, 256, size=(3, 8, 4, 7), dtype=np.uint8)
+    horizon = 40
+    states = rng.normal(size=(3, horizon, 4))
+    images = rng.integers(0, 256, size=(3, horizon, 4, 7), dtype=np.uint8)
     images[..., :1] = images[..., -1:] = 0  # the black background at the edges
-    demos = Demonstrations(estimates=states, true_states=states, commanded=rng.normal(size=(3, 7, 1)),
-                           applied=rng.normal(size=(3, 7, 1)), saturated=np.zeros((3, 7), bool), images=images,
-                           seeds=np.arange(3), config={"env": config.env})
-    observer, info = fit_observer("linear", demos, 2, config)
+    demos = Demonstrations(estimates=states, true_states=states, commanded=rng.normal(size=(3, horizon - 1, 1)),
+                           applied=rng.normal(size=(3, horizon - 1, 1)), saturated=np.zeros((3, horizon - 1), bool),
+                           images=images, seeds=np.arange(3), config={"env": config.env})
+    observer, info = fit_observer(student, demos, 2, config)
+    assert observer.fit_report.path == "lstsq/sufficient-statistics"  # the copies are never written out
     pitch = rail_metres_per_pixel(config.env_config())
     first = demos.select(range(2))
     moved = Demonstrations.concatenate([first.translated(s, pitch) for s in (-1, 0, 1)])
-    by_hand, _ = fit_observer("linear", moved, len(moved), SwingUpConfig(env=config.env, ridge=1e-2))
-    for name in ("A", "B", "L", "d"):
-        torch.testing.assert_close(getattr(observer, name), getattr(by_hand, name))
-    assert info["translate"] == 1 and info["demonstrations"] == 2 and info["samples"] == 3 * 2 * 7
+    by_hand, _ = fit_observer(student, moved, len(moved), SwingUpConfig(**settings))
+    for mine, theirs in zip(observer.linear_head(), by_hand.linear_head(), strict=True):
+        torch.testing.assert_close(mine, theirs, rtol=1e-7, atol=1e-9)
+    assert info["translate"] == 1 and info["demonstrations"] == 2 and info["samples"] == 3 * 2 * (horizon - 1)
     assert demos_cell(info) == "2 (+ moved ±1 px)"
-
-
-def test_relabelled_windows_are_moved_after_relabelling():
-    import torch
-    from p2t.envs.demonstrations import Demonstrations
-    from p2t.envs.pixel_cartpole import rail_metres_per_pixel
-    from p2t.experiments.swingup.run import _moved_windows
-
-    config = SwingUpConfig(env={**SwingUpConfig().env, "height": 4, "width": 7}, translate=1)
-    rng = np.random.default_rng(1)
-    states = torch.from_numpy(rng.normal(size=(5, 2, 4)))
-    inputs = torch.from_numpy(rng.normal(size=(5, 1, 1)))
-    frames = rng.integers(0, 256, size=(5, 2, 4, 7), dtype=np.uint8)
-    frames[..., :1] = frames[..., -1:] = 0
-    demos = Demonstrations(estimates=np.zeros((1, 2, 4)), true_states=np.zeros((1, 2, 4)),
-                           commanded=np.zeros((1, 1, 1)), applied=np.zeros((1, 1, 1)),
-                           saturated=np.zeros((1, 1), bool), images=frames[:1], seeds=np.arange(1),
-                           config={"env": config.env})
-    moved_states, moved_inputs, moved_images = _moved_windows(states, inputs, torch.from_numpy(
-        frames.reshape(5, 2, -1)), demos, config)
-    pitch = rail_metres_per_pixel(config.env_config())
-    assert moved_states.shape == (15, 2, 4) and moved_images.shape == (15, 2, 28)
-    for index, shift in enumerate((-1, 0, 1)):
-        rows = slice(5 * index, 5 * (index + 1))
-        torch.testing.assert_close(moved_states[rows, :, 0], states[:, :, 0] + shift * pitch)
-        torch.testing.assert_close(moved_states[rows, :, 1:], states[:, :, 1:])
-        torch.testing.assert_close(moved_inputs[rows], inputs)
-        expected = np.roll(frames, shift, axis=-1).reshape(5, 2, -1)
-        assert np.array_equal(moved_images[rows].numpy(), expected)

@@ -3,9 +3,10 @@
 import pytest
 import torch
 
-from p2t_torch import LinearObserver
-from p2t_torch.copies import Copy, copy_statistics, union_varying_pixels
+from p2t_torch import KoopmanObserver, LinearObserver
+from p2t_torch.copies import Copy, copy_statistics, distinct_frames, union_varying_pixels, weighted_pixel_gram
 from p2t_torch.errors import OptionError, ShapeError
+from p2t_torch.lifting import authors_lifting
 
 HEIGHT, WIDTH = 6, 9
 
@@ -77,6 +78,41 @@ def test_the_fit_on_statistics_equals_the_fit_on_the_copies_written_out(dtype):
     assert report.objective == pytest.approx(reference.objective, rel=1e-9)
 
 
+def koopman() -> KoopmanObserver:
+    ranges = [(-3.0, 3.0), (-4.0, 4.0), (-3.0, 3.0), (-3.0, 3.0)]
+    return KoopmanObserver(lifting=authors_lifting(ranges), obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+
+
+@pytest.mark.parametrize("ridge_dynamics", [1e-4, 1e-2])  # free, the random lifted features are near-singular
+def test_the_koopman_fit_on_statistics_equals_the_fit_on_the_copies_written_out(ridge_dynamics):
+    states, inputs, observations = frames(batch=6, horizon=10)
+    # every transition twice, the second from another state (as relabelled copies share their frames)
+    states = torch.cat([states, states + 0.1 * torch.randn_like(states)])
+    inputs, observations = inputs.repeat(2, 1, 1), observations.repeat(2, 1, 1)
+    copies = [move(shift, metres=0.05) for shift in (-2, -1, 0, 1, 2)]
+    on_statistics = koopman().fit(states, inputs, observations, ridge=1e-2, ridge_dynamics=ridge_dynamics,
+                                  copies=copies)
+    on_copies = koopman().fit(*written_out(copies, states, inputs, observations), ridge=1e-2,
+                              ridge_dynamics=ridge_dynamics)
+    assert relative_difference(on_statistics, on_copies) < 1e-8
+    report, reference = on_statistics.fit_report, on_copies.fit_report
+    assert report.path == "lstsq/sufficient-statistics" and report.num_samples == reference.num_samples
+    assert report.objective == pytest.approx(reference.objective, rel=1e-9)
+
+
+def test_repeated_frames_enter_the_gram_once_with_their_count():
+    _, _, observations = frames(batch=3, horizon=4)
+    rows = observations.reshape(-1, HEIGHT * WIDTH)
+    repeated = torch.cat([rows, rows[:5], rows[:2]])
+    unique, frame_of, counts = distinct_frames(repeated)
+    assert unique.shape[0] == rows.shape[0] and torch.equal(unique[frame_of], repeated)
+    assert sorted(counts.tolist()) == [1] * (rows.shape[0] - 5) + [2] * 3 + [3] * 2
+    values = unique.double() / 255
+    expected = (repeated.double() / 255).mT @ (repeated.double() / 255)
+    assert torch.allclose(weighted_pixel_gram(values, unique, counts), expected, rtol=1e-12, atol=1e-12)
+    assert torch.allclose(weighted_pixel_gram(values, None, counts), expected, rtol=1e-12, atol=1e-12)
+
+
 def test_the_folded_form_and_one_copy():
     states, inputs, observations = frames(seed=1)
     on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH).double()
@@ -116,6 +152,10 @@ def test_bad_copies_and_options_are_refused():
         copy_statistics(states, inputs, observations, [])
     with pytest.raises(ShapeError, match="each copy must map 54 pixels"):
         observer.fit(states, inputs, observations, copies=[Copy.identity(10, 4, 1)])
+    with pytest.raises(OptionError, match="closed form only"):
+        koopman().fit(states, inputs, observations, l1=1e-3, l1_dynamics=1e-3, copies=[mirror()])
+    with pytest.raises(OptionError, match="ridge_dynamics"):
+        koopman().fit(states, inputs, observations, ridge_dynamics=-1.0, copies=[mirror()])
     with pytest.raises(OptionError, match="indices in"):
         Copy(torch.tensor([0, 5]), torch.eye(1), torch.zeros(1), torch.eye(1))
     with pytest.raises(ShapeError, match="state_matrix"):
