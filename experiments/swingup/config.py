@@ -62,8 +62,10 @@ def linear(obs_dim: int, config) -> tuple[Observer, dict]:
     return LinearObserver(state_dim=4, obs_dim=obs_dim, input_dim=1), {}
 
 
-# A "+balance" or "+dagger" student is a registered one fitted on other data.
-STUDENTS = (*SWINGUP_STUDENTS.names(), *("koopman-authors" + suffix for suffix in SUFFIXES))
+# A "+balance" or "+dagger" student is a registered one fitted on other data; a deep one is trained, not fitted
+# (p2t.experiments.swingup.deep), and left out of the default students (minutes of training each).
+DEEP_STUDENTS = ("keypoints-koopman",)
+STUDENTS = (*SWINGUP_STUDENTS.names(), *("koopman-authors" + suffix for suffix in SUFFIXES), *DEEP_STUDENTS)
 
 
 def student_recipe(name: str):
@@ -99,7 +101,7 @@ class SwingUpConfig(Settings):
         test_hold: test steps after the reference (150: 5 s held upright).
         sizes: demonstrations of the success-against-data sweep (the main student only);
             size: demonstrations of every student's row (the paper's 20).
-        students: which of :data:`STUDENTS` to fit and score.
+        students: which of :data:`STUDENTS` to fit and score (default: all but the deep ones).
         balance_demos, balance_scale: for the ``"+balance"`` students, this many demonstrations of the
             stabilisation teacher (LQG at the swing-up rate) from the balance box ×``balance_scale``, added
             to the swing-up ones: swing-ups alone show the camera little of the pole near upright, and
@@ -124,6 +126,8 @@ class SwingUpConfig(Settings):
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).
+        deep_steps, deep_lrs, deep_batch: the deep students' training (:mod:`p2t.experiments.swingup.deep`):
+            AdamW steps at each learning rate, the rates searched on held-out demonstrations, windows a batch.
         workers: processes for collection and evaluation; seed: base of every seed.
     """
 
@@ -141,7 +145,7 @@ class SwingUpConfig(Settings):
     test_hold: int = 150
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
-    students: list[str] = field(default_factory=lambda: list(STUDENTS))
+    students: list[str] = field(default_factory=lambda: [name for name in STUDENTS if name not in DEEP_STUDENTS])
     balance_demos: int = 40
     balance_scale: float = 1.0
     dagger_rounds: int = 6
@@ -155,6 +159,9 @@ class SwingUpConfig(Settings):
     start_noise: float = 0.0
     ridge: float = 1e-2
     ridge_dynamics: float = 0.0
+    deep_steps: int = 250
+    deep_lrs: list[float] = field(default_factory=lambda: [3e-3, 1e-2, 3e-2])
+    deep_batch: int = 512
     workers: int = 2
     seed: int = 0
 
@@ -168,7 +175,8 @@ class SwingUpConfig(Settings):
             raise OptionError(f"sizes: expected positive whole numbers of demonstrations, found {self.sizes!r}")
         for name, low in (("size", 1), ("test", 1), ("balance_demos", 1), ("workers", 1), ("demo_hold", 0),
                           ("dagger_rounds", 0), ("relabel_draws", 0), ("translate", 0),
-                          ("test_hold", 30), ("plan_iterations", 1), ("seed", 0)):
+                          ("test_hold", 30), ("plan_iterations", 1), ("seed", 0), ("deep_steps", 1),
+                          ("deep_batch", 2)):
             check_int(getattr(self, name), name, low=low)
         if check_int(self.dagger_rollouts, "dagger_rollouts", low=1) > 1000:  # seeds are numbered within 1000
             raise OptionError(f"dagger_rollouts: expected at most 1000 a round, found {self.dagger_rollouts}")
@@ -177,6 +185,9 @@ class SwingUpConfig(Settings):
         for name in ("start_noise", "ridge", "ridge_dynamics", "hold_excitation", "swing_excitation",
                      "relabel_noise", "relabel_ridge_dynamics"):
             check_number(getattr(self, name), name, low=0.0)
+        if not isinstance(self.deep_lrs, list) or not self.deep_lrs or any(
+                isinstance(lr, bool) or not isinstance(lr, int | float) or not lr > 0 for lr in self.deep_lrs):
+            raise OptionError(f"deep_lrs: expected a list of positive learning rates, found {self.deep_lrs!r}")
         if self.terminal not in ("lqr", "1000Q"):
             raise OptionError(f"terminal: unknown option {self.terminal!r}; expected 'lqr' or '1000Q'")
         if not isinstance(self.env, dict):

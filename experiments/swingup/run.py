@@ -31,6 +31,7 @@ from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
 from p2t.experiments.balance.pipeline import FORCE_LIMIT, symmetry_copies, translations, write_json
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
+    DEEP_STUDENTS,
     RELABEL_SEED,
     STUDENTS,
     SWING_UP_RANGES,
@@ -42,6 +43,7 @@ from p2t.experiments.swingup.config import (
     observer_and_fit_options,
 )
 from p2t.experiments.swingup.dagger import fit_with_dagger
+from p2t.experiments.swingup.deep import keypoints_koopman
 from p2t.experiments.swingup.evaluation import evaluate, hanging_starts, tracking_policy
 from p2t.experiments.swingup.relabel import NOISE_UNIT, relabelled_transitions
 from p2t.experiments.swingup.report import swingup_plots
@@ -102,6 +104,16 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
     in closed form with ridge; returns it and its cost."""
     data = demos.select(range(size))
     moved = {"translate": config.translate} if config.translate else {}
+    if name in DEEP_STUDENTS:
+        if config.translate:
+            raise OptionError(f"translate: the deep student {name!r} trains on its demonstrations as recorded")
+        started = time.perf_counter()
+        observer, deep = keypoints_koopman(data, config, progress=False)
+        info = {"student": name, "size": size, "demonstrations": size, "fit_seconds": time.perf_counter() - started,
+                "parameters": sum(p.numel() for p in observer.parameters()),
+                "kept_pixels": observer.fit_report.kept_pixels, "samples": observer.fit_report.num_samples,
+                "deep": deep}
+        return observer, info
     if name.endswith(WITH_DAGGER):
         if reference is None:
             raise OptionError(f"reference: student {name!r} needs the reference it is rolled out along")

@@ -160,3 +160,30 @@ def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(
         torch.testing.assert_close(mine, theirs, rtol=1e-7, atol=1e-9)
     assert info["translate"] == 1 and info["demonstrations"] == 2 and info["samples"] == 3 * 2 * (horizon - 1)
     assert demos_cell(info) == "2 (+ moved ±1 px)"
+
+
+def test_the_deep_student_trains_its_keypoint_cnn_through_the_koopman_head():
+    from p2t.envs.demonstrations import Demonstrations
+    from p2t.models import EncodedObserver
+
+    config = SwingUpConfig(env={**SwingUpConfig().env, "height": 16, "width": 20}, deep_steps=3, deep_batch=96,
+                           deep_lrs=[1e-3, 1e-2], ridge_dynamics=1e-3)
+    rng = np.random.default_rng(2)
+    horizon = 40
+    states = rng.normal(size=(5, horizon, 4))
+    demos = Demonstrations(estimates=states, true_states=states, commanded=rng.normal(size=(5, horizon - 1, 1)),
+                           applied=rng.normal(size=(5, horizon - 1, 1)), saturated=np.zeros((5, horizon - 1), bool),
+                           images=rng.integers(0, 256, size=(5, horizon, 16, 20), dtype=np.uint8),
+                           seeds=np.arange(5), config={"env": config.env})
+    observer, info = fit_observer("keypoints-koopman", demos, 5, config)
+    assert isinstance(observer, EncodedObserver) and observer.observer.kind == "koopman"
+    assert observer.fit_report.num_samples == 5 * (horizon - 1)  # the head refitted on every demonstration
+    deep = info["deep"]
+    assert deep["lr"] in config.deep_lrs and set(deep["held_out_error"]) == {"0.001", "0.01"}
+    assert deep["held_out_error"][str(deep["lr"])] == min(deep["held_out_error"].values())
+    assert info["parameters"] == sum(p.numel() for p in observer.parameters()) > observer.observer.L.numel()
+    with pytest.raises(OptionError, match="trains on its demonstrations as recorded"):
+        fit_observer("keypoints-koopman", demos, 5, SwingUpConfig(env=config.env, translate=1))
+    with pytest.raises(OptionError, match="deep_lrs"):
+        SwingUpConfig(deep_lrs=[0.0])
+    assert "keypoints-koopman" not in SwingUpConfig().students  # trained for minutes: asked for by name
