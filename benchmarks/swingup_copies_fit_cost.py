@@ -2,9 +2,10 @@
 
 The ``paper`` preset's 20 demonstrations (seed 0, exactly hanging): the plain Koopman student moved by up to
 ±4 px (free dynamics, ridge 1e-2 on ``L``), and the relabelled student (3 relabelled copies of every transition,
-ridge 1e-4 on the dynamics) moved by up to ±2 px, each fitted by ``fit_observer`` (the moves as maps, one
-pixel Gram of the distinct frames) and on the same copies written out (the frames shifted and stacked, as
-before). Each case runs in its own subprocess, so the peak memory is its own; the table gives the fit's
+ridge 1e-4 on the dynamics) moved by up to ±2 px, each fitted with the moves as maps (one pixel Gram of the
+distinct frames) and on the same copies written out (the frames shifted and stacked); ``fit_observer`` takes
+the maps for the relabelled student and writes the plain one's out (its free dynamics are near-singular).
+Each case runs in its own subprocess, so the peak memory is its own; the table gives the fit's objective, its
 wall-clock, the peak resident memory and how far the fit on statistics lies from the fit written out
 (``||θ - θ_written|| / ||θ_written||`` over ``[A, B, C, L, d]``).
 
@@ -32,11 +33,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 from p2t.envs.demonstrations import Demonstrations  # noqa: E402
-from p2t.experiments.balance.pipeline import translations  # noqa: E402
+from p2t.experiments.balance.pipeline import symmetry_copies, translations  # noqa: E402
 from p2t.experiments.swingup.config import RELABEL_SEED, observer_and_fit_options  # noqa: E402
 from p2t.experiments.swingup.relabel import NOISE_UNIT, relabelled_transitions  # noqa: E402
 from p2t.experiments.swingup.run import (  # noqa: E402
-    SwingUpConfig, collect_demonstrations, fit_observer, load_or_plan_reference)
+    SwingUpConfig, collect_demonstrations, load_or_plan_reference)
 # isort: on
 
 SECTION = "## What moved copies cost the swing-up's Koopman fits (`benchmarks/swingup_copies_fit_cost.py`)"
@@ -45,40 +46,44 @@ CASES = (("koopman-authors", 0, False), ("koopman-authors", 4, False), ("koopman
          ("koopman-authors+relabel", 2, True))  # (student, translate, written out)
 
 
-def written_out_fit(name: str, data: Demonstrations, config: SwingUpConfig, reference):
-    """The student fitted on its copies written out: (relabelled windows, then) every frame shifted."""
+def student_fit(name: str, data: Demonstrations, config: SwingUpConfig, reference, written: bool):
+    """The student fitted on (its relabelled windows and) their moved copies, as maps on sufficient statistics or
+    written out (every frame shifted and stacked), whichever route ``fit_observer`` would take."""
     if name.endswith("+relabel"):
         states, inputs, images = relabelled_transitions(
             data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
             seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
         forces = inputs.numpy()
-        data = Demonstrations(estimates=states.numpy(), true_states=states.numpy(), commanded=forces,
-                              applied=forces, saturated=np.zeros(forces.shape[:2], dtype=bool),
-                              images=images.numpy().reshape(states.shape[0], 2, *data.images.shape[2:]),
-                              seeds=np.arange(states.shape[0]), config=data.config)
-    moved = translations(data, config.translate)
-    observer, options = observer_and_fit_options(name, int(np.prod(moved.images.shape[2:])), config)
+        windows = Demonstrations(estimates=states.numpy(), true_states=states.numpy(), commanded=forces,
+                                 applied=forces, saturated=np.zeros(forces.shape[:2], dtype=bool),
+                                 images=images.numpy().reshape(states.shape[0], 2, *data.images.shape[2:]),
+                                 seeds=np.arange(states.shape[0]), config=data.config)
+    else:
+        windows = data
+    observer, options = observer_and_fit_options(name, int(np.prod(data.images.shape[2:])), config)
     if name.endswith("+relabel"):
         options = {**options, "ridge_dynamics": config.relabel_ridge_dynamics}
+    if config.translate and written:
+        windows = translations(windows, config.translate)
+    elif config.translate:
+        options = {**options, "copies": symmetry_copies(data, False, config.translate)}
     observer = observer.double()
-    observer.fit(torch.from_numpy(moved.estimates), torch.from_numpy(moved.commanded),
-                 torch.from_numpy(moved.observation_codes()), ridge=config.ridge, **options)
+    observer.fit(torch.from_numpy(windows.estimates), torch.from_numpy(windows.commanded),
+                 torch.from_numpy(windows.observation_codes()), ridge=config.ridge, **options)
     return observer
 
 
 def run_case(run: Path, name: str, translate: int, written: bool, save: Path) -> dict:
-    """In this process: one fit; its wall-clock, samples, peak memory; the head saved to ``save``."""
+    """In this process: one fit; its wall-clock, samples, objective, peak memory; the head saved to ``save``."""
     config = dataclasses.replace(SwingUpConfig.preset("paper"), translate=translate)
     reference = load_or_plan_reference(config, run)
     demos = collect_demonstrations(config, reference, run, progress=False)
     started = time.perf_counter()
-    if written:
-        observer = written_out_fit(name, demos.select(range(config.size)), config, reference)
-    else:
-        observer, _ = fit_observer(name, demos, config.size, config, reference=reference)
+    observer = student_fit(name, demos.select(range(config.size)), config, reference, written)
     wall = time.perf_counter() - started
     torch.save(torch.cat([parameter.detach().flatten() for parameter in observer.linear_head()]), save)
-    return {"wall": wall, "samples": observer.fit_report.num_samples, "path": observer.fit_report.path,
+    report = observer.fit_report
+    return {"wall": wall, "samples": report.num_samples, "path": report.path, "objective": report.objective,
             "peak_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
@@ -112,7 +117,8 @@ def main() -> None:
             reference = heads[(name, translate, True)]
             same = f"{float((heads[(name, translate, False)] - reference).norm() / reference.norm()):.1e}"
         moved = f"± {translate} px" if translate else "none"
-        rows.append(f"| {name} | {moved} | {how} | {result['samples']:,} | {result['wall']:.1f} | "
+        rows.append(f"| {name} | {moved} | {how} | {result['samples']:,} | {result['objective']:.6g} | "
+                    f"{result['wall']:.1f} | "
                     f"{result['wall'] / plain['wall']:.1f}× | {result['peak_gb']:.1f} | "
                     f"{result['peak_gb'] / plain['peak_gb']:.2f}× | {same} |")
     lines = [f"Run `python benchmarks/swingup_copies_fit_cost.py` on {time.strftime('%Y-%m-%d')}: "
@@ -122,8 +128,8 @@ def main() -> None:
              "own process. *wall*: the fit (relabelling included), *peak*: the process's peak resident memory "
              "(the data loaded included), both against the same student unmoved; *vs written out*: "
              "`||θ - θ_written|| / ||θ_written||` over `[A, B, C, L, d]`.", "",
-             "| student | moved | how | samples | wall (s) | vs unmoved | peak (GB) | vs unmoved | vs written out |",
-             "|---|---|---|---|---|---|---|---|---|", *rows]
+             "| student | moved | how | samples | objective | wall (s) | vs unmoved | peak (GB) | vs unmoved | "
+             "vs written out |", "|---|---|---|---|---|---|---|---|---|---|", *rows]
     publish(SECTION, lines)
 
 

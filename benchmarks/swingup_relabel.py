@@ -7,7 +7,7 @@ table into ``BENCHMARKS.md``. The runs (``--swing_excitation 1 --hold_excitation
 
     p2t swingup --preset paper --students '[koopman-authors, koopman-authors+relabel]' --sizes '[20]' \\
         --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] [--relabel_draws 6] \\
-        [--translate 4] --out runs/...
+        [--translate 2|4|6|8] --out runs/...
     python benchmarks/swingup_relabel.py
 """
 
@@ -33,7 +33,8 @@ RUNS = ["results/swingup-paper-relabel", "results/swingup-paper-relabel-seed1", 
         "results/swingup-excited-box-relabel-seed1",
         *(f"results/swingup-moved/{kind}-seed{seed}-{starts}" for starts in ("hanging", "box") for seed in (0, 1)
           for kind in ("plain", "moved4")),
-        *(f"results/swingup-paper-relabel-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
+        *(f"results/swingup-paper-relabel-moved{k}-seed{seed}{box}" for k in (2, 4, 6, 8) for box in ("", "-box")
+          for seed in (0, 1)),
         *(f"results/swingup-excited-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1))]
 
 

@@ -120,9 +120,11 @@ class SwingUpConfig(Settings):
             held 38/40, 1 draw 34-35/40 at 1, 3 or 10 units, the plain student 29/40.
         translate: fit every student also on its demonstrations moved along the rail by each whole number of
             pixels up to ``translate`` either way (frames shifted, ``x`` moved by the camera's metres per pixel:
-            the plant does not depend on ``x``; ``2 translate + 1`` times the samples); 0, the default, is off.
-            Measured on the ``paper`` preset, seed 0, exactly hanging: 63/100 plain, 64 at 1, 72 at 2, 74 at 4
-            (mirror images, the other symmetry of the balance task, gave 21: the reference swings one way).
+            the plant does not depend on ``x``; ``2 translate + 1`` times the samples, read as maps on sufficient
+            statistics where the free regressors are well posed); 0, the default, is off. Measured on the
+            ``paper`` preset, seed 0, exactly hanging: the plain student 63/100, 64 at 1, 72 at 2, 74 at 4 (mirror
+            images, the other symmetry of the balance task, gave 21: the reference swings one way); the
+            relabelled student 69, 89 at 2, 95 at 4, 98 at 6, 99 at 8.
         test: test rollouts; start_noise: 0 starts every rollout exactly hanging at rest (the authors');
             1 draws from the perturbed hanging box :data:`~p2t.envs.initial_states.SWING_UP_NOISE`.
         ridge: on ``L``; ridge_dynamics: on the Koopman observer's ``A, B, C`` (0: free).

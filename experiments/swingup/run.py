@@ -49,6 +49,7 @@ from p2t.experiments.swingup.relabel import NOISE_UNIT, relabelled_transitions
 from p2t.experiments.swingup.report import swingup_plots
 from tqdm import tqdm
 
+from p2t_torch import KoopmanObserver
 from p2t_torch.errors import OptionError
 from p2t_torch.observers import Observer
 
@@ -133,25 +134,34 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
             raise OptionError(f"balance: student {name!r} needs the balance demonstrations")
         data = Demonstrations.concatenate([data, balance])
     shown = len(data)  # before the moved copies
+    observer, options = observer_and_fit_options(name, int(np.prod(data.images.shape[2:])), config)
     relabel = None
     if name.endswith(WITH_RELABEL):
-        if reference is None:
-            raise OptionError(f"reference: student {name!r} needs the reference whose teacher relabels")
         relabel = {"draws": config.relabel_draws, "noise": config.relabel_noise,
                    "ridge_dynamics": config.relabel_ridge_dynamics}
+        options = {**options, "ridge_dynamics": config.relabel_ridge_dynamics}
+    # Moved copies as maps (the closed form on their sufficient statistics, one pixel Gram of the distinct
+    # frames) where the free regressors are well posed: the linear observer's, or Koopman dynamics under a
+    # ridge. Free Koopman dynamics on one tube of states are near-singular (||A|| ~ 1e7, cancelling), and a
+    # Gram squares that condition: those copies are written out.
+    well_posed = not isinstance(observer, KoopmanObserver) or options.get("ridge_dynamics", 0) > 0
+    maps = bool(config.translate) and well_posed
+    copies = {"copies": symmetry_copies(data, False, config.translate)} if maps else {}
+    if relabel is not None:
+        if reference is None:
+            raise OptionError(f"reference: student {name!r} needs the reference whose teacher relabels")
+        if config.translate and not maps:
+            raise OptionError("translate: a relabelled student moves its copies as maps, which needs a ridge on its "
+                              "dynamics (relabel_ridge_dynamics > 0)")
         # relabelled where recorded (the teacher's filter reads the encoders of the recorded states), then moved
         states, inputs, images = relabelled_transitions(
             data, reference, draws=config.relabel_draws, noise=[config.relabel_noise * s for s in NOISE_UNIT],
             seed=1000 * config.seed + RELABEL_SEED, substeps=config.env_config().substeps)
     else:
+        data = data if maps else _moved(data, config)
         states = torch.from_numpy(data.estimates)
         images = torch.from_numpy(data.observation_codes())
         inputs = torch.from_numpy(data.commanded)
-    # moved copies as maps: the closed form on their sufficient statistics, one pixel Gram of the distinct frames
-    copies = {"copies": symmetry_copies(data, False, config.translate)} if config.translate else {}
-    observer, options = observer_and_fit_options(name, images.shape[-1], config)
-    if relabel is not None:
-        options = {**options, "ridge_dynamics": config.relabel_ridge_dynamics}
     observer = observer.double()
     started = time.perf_counter()
     observer.fit(states, inputs, images, ridge=config.ridge, **options, **copies)

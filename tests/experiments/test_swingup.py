@@ -134,13 +134,15 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
         fit_observer("koopman-authors+dagger", fake_demos(), 2, SwingUpConfig())
 
 
-@pytest.mark.parametrize("student", ["linear", "koopman-authors"])
-def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(student):
+@pytest.mark.parametrize("student, ridge_dynamics, path", [("linear", 0.0, "lstsq/sufficient-statistics"),
+                                                            ("koopman-authors", 1e-2, "lstsq/sufficient-statistics"),
+                                                            ("koopman-authors", 0.0, "lstsq")])
+def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(student, ridge_dynamics, path):
     import torch
     from p2t.envs.demonstrations import Demonstrations
     from p2t.envs.pixel_cartpole import rail_metres_per_pixel
 
-    settings = dict(env={**SwingUpConfig().env, "height": 4, "width": 7}, ridge=1e-2, ridge_dynamics=1e-2)
+    settings = dict(env={**SwingUpConfig().env, "height": 4, "width": 7}, ridge=1e-2, ridge_dynamics=ridge_dynamics)
     config = SwingUpConfig(**settings, translate=1)
     rng = np.random.default_rng(0)
     horizon = 40
@@ -151,7 +153,8 @@ def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(
                            applied=rng.normal(size=(3, horizon - 1, 1)), saturated=np.zeros((3, horizon - 1), bool),
                            images=images, seeds=np.arange(3), config={"env": config.env})
     observer, info = fit_observer(student, demos, 2, config)
-    assert observer.fit_report.path == "lstsq/sufficient-statistics"  # the copies are never written out
+    # as maps (never written out), but for free Koopman dynamics, whose near-singular Gram the maps would square
+    assert observer.fit_report.path == path
     pitch = rail_metres_per_pixel(config.env_config())
     first = demos.select(range(2))
     moved = Demonstrations.concatenate([first.translated(s, pitch) for s in (-1, 0, 1)])
@@ -182,6 +185,9 @@ def test_the_deep_student_trains_its_keypoint_cnn_through_the_koopman_head():
     assert deep["lr"] in config.deep_lrs and set(deep["held_out_error"]) == {"0.001", "0.01"}
     assert deep["held_out_error"][str(deep["lr"])] == min(deep["held_out_error"].values())
     assert info["parameters"] == sum(p.numel() for p in observer.parameters()) > observer.observer.L.numel()
+    with pytest.raises(OptionError, match="relabel_ridge_dynamics > 0"):
+        free = SwingUpConfig(env=config.env, translate=1, relabel_ridge_dynamics=0.0)
+        fit_observer("koopman-authors+relabel", demos, 5, free, reference=object())
     with pytest.raises(OptionError, match="trains on its demonstrations as recorded"):
         fit_observer("keypoints-koopman", demos, 5, SwingUpConfig(env=config.env, translate=1))
     with pytest.raises(OptionError, match="deep_lrs"):
