@@ -75,6 +75,16 @@ class EncodedObserver(Observer):
         features = self.encoder.encode(frames)
         return self.observer.advance(x, u, features.to(x.dtype))
 
+    @property
+    def carried_dim(self) -> int:
+        return self.observer.carried_dim
+
+    def lift_estimate(self, x: torch.Tensor) -> torch.Tensor:
+        return self.observer.lift_estimate(x)
+
+    def read_estimate(self, carried: torch.Tensor) -> torch.Tensor:
+        return self.observer.read_estimate(carried)
+
     def linear_head(self) -> list[torch.nn.Parameter] | None:
         """The inner observer's linear head, if it has one: linear in it on the encoder's features."""
         return self.observer.linear_head()

@@ -147,7 +147,7 @@ def weighted_pixel_gram(values: torch.Tensor, codes: torch.Tensor | None, counts
 
 
 def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: torch.Tensor,
-                    copies: list[Copy], features=linear_features) -> Statistics:
+                    copies: list[Copy], features=linear_features, targets=None) -> Statistics:
     """:class:`Statistics` of a regression on ``[features(x_k, u_k), y_{k+1}]`` over the union of ``copies``.
 
     Args:
@@ -156,6 +156,8 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
         copies: the copies to sum over (:meth:`Copy.identity` for the data themselves).
         features: ``Z = features(x (N, n), u (N, m)) (N, f)`` float64, the free regressors of a copy's
             samples (default :func:`linear_features`; the Koopman observer's lifted ones).
+        targets: ``T' = targets(x̂' (N, n)) (N, t)``, the regression's targets from a copy's next estimates
+            (default: those estimates; a Koopman observer propagated in its lifted space, their lifting).
 
     The plain Gram is formed once, on the distinct frames (:func:`distinct_frames`) and the varying pixels
     that some copy reads (the plain fit's, and those the moves bring in); the constant pixels read
@@ -192,7 +194,7 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
     constant = as_intensities(future[0, 0, read[split:]], torch.float64)  # v: a constant pixel is v 1
     now = states[:, :-1].reshape(samples, n).double()
     commands = inputs.reshape(samples, m).double()
-    targets = states[:, 1:].reshape(samples, n).double()
+    next_states = states[:, 1:].reshape(samples, n).double()
     # The constant columns' products follow from sums: Y_c = 1 v^T, so Y^T Y_c = (1^T Y)^T v^T,
     # Y_c^T Y_c = N v v^T, Z^T Y_c = (Z^T 1) v^T, Y_c^T T = v (1^T T).
     varying_gram = weighted_pixel_gram(values, codes if codes.dtype == torch.uint8 else None, counts)
@@ -203,7 +205,8 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
     total = None
     for copy, columns in zip(copies, gathers, strict=True):
         free = features(copy.states(now), copy.inputs(commands))  # Z' (N, f)
-        moved_targets = copy.states(targets)  # T' (N, n)
+        moved_targets = copy.states(next_states)  # T' (N, t)
+        moved_targets = moved_targets if targets is None else targets(moved_targets)
         per_frame = lambda rows: rows.new_zeros(codes.shape[0], rows.shape[1]).index_add_(0, frame_of, rows)  # noqa: E731
         free_pixels = torch.nn.functional.pad(torch.cat([per_frame(free).mT @ values,
                                                          free.sum(0).unsqueeze(1) * constant], 1), (0, 1))
@@ -212,9 +215,10 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
                                                 (0, 0, 0, 1))
         if total is None:
             f, q = free.shape[1], kept_index.numel()
+            t = moved_targets.shape[1]
             total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
-                               free_targets=free.new_zeros(f, n), pixel_gram=free.new_zeros(q, q),
-                               pixel_targets=free.new_zeros(q, n), targets_sq=0.0,
+                               free_targets=free.new_zeros(f, t), pixel_gram=free.new_zeros(q, q),
+                               pixel_targets=free.new_zeros(q, t), targets_sq=0.0,
                                num_samples=len(copies) * samples, kept=kept)
         total.free_gram += free.mT @ free
         total.free_pixels += free_pixels[:, columns]

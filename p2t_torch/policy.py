@@ -73,6 +73,8 @@ class OutputFeedbackPolicy(nn.Module):
             raise OptionError(f"limit: expected a number > 0 or None, found {limit!r}")
         self.limit = float(limit) if limit is not None else math.inf  # a float: TorchScript-friendly
         self.register_buffer("estimate", like.new_zeros(0, n), persistent=False)
+        # what the observer carries between steps (the estimate itself, or a lifted state it reads x̂ from)
+        self.register_buffer("carried", like.new_zeros(0, int(observer.carried_dim)), persistent=False)
         self.register_buffer("last_control", like.new_zeros(0, controls), persistent=False)
         self.register_buffer("stack", like.new_zeros(0, self.obs_dim), persistent=False)  # the last frames
 
@@ -87,6 +89,7 @@ class OutputFeedbackPolicy(nn.Module):
                                  f"{tuple(initial_estimate.shape)}")
             check_finite(initial_estimate, "initial_estimate")
         self.estimate = initial_estimate.to(self.K)
+        self.carried = self.observer.lift_estimate(self.estimate)
         self.stack = self.K.new_zeros(0, self.obs_dim)
         self._clock(True)
         self.last_control = self._torque(self.estimate)
@@ -120,7 +123,8 @@ class OutputFeedbackPolicy(nn.Module):
             else:
                 self.stack = torch.cat([self.stack[:, self.frame_dim:], intensities], dim=1)
             intensities = self.stack
-        self.estimate = self.observer.advance(self.estimate, self.last_control, intensities)
+        self.carried = self.observer.advance(self.carried, self.last_control, intensities)
+        self.estimate = self.observer.read_estimate(self.carried)
         self._clock(False)
         self.last_control = self._torque(self.estimate)
         return self.last_control

@@ -162,7 +162,7 @@ class SwingUpConfig(Settings):
     ridge: float = 1e-2
     ridge_dynamics: float = 0.0
     deep_steps: int = 250
-    deep_lrs: list[float] = field(default_factory=lambda: [3e-3, 1e-2, 3e-2])
+    deep_lrs: list[float] = field(default_factory=lambda: [3e-3, 1e-2, 3e-2, 1e-1])
     deep_batch: int = 512
     workers: int = 2
     seed: int = 0

@@ -116,10 +116,25 @@ class Observer(nn.Module):
     # -- what each observer implements ------------------------------------------------------------
 
     def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
-        """The update on checked inputs: ``x (B, n)``, ``u (B, m)`` (ignored when folded), intensities
-        ``y_next (B, p)`` of the parameters' dtype; returns ``x̂_{k+1} (B, n)``. Mark it
+        """The update of the carried state on checked inputs: ``x (B, n')`` (the estimate itself, ``n' = n``,
+        unless the observer carries more, :attr:`carried_dim`), ``u (B, m)`` (ignored when folded), intensities
+        ``y_next (B, p)`` of the parameters' dtype; returns the next carried state ``(B, n')``. Mark it
         ``@torch.jit.export`` in a subclass: the exported policy runs it."""
         raise NotImplementedError
+
+    @property
+    def carried_dim(self) -> int:
+        """``n'``, the width of what the observer carries from step to step: ``n``, the estimate itself, unless
+        a subclass carries more (a Koopman observer propagated in its lifted space carries ``z``)."""
+        return self.state_dim
+
+    def lift_estimate(self, x: torch.Tensor) -> torch.Tensor:
+        """The carried state ``(B, n')`` that starts from the estimate ``x (B, n)`` (the estimate itself here)."""
+        return x
+
+    def read_estimate(self, carried: torch.Tensor) -> torch.Tensor:
+        """The estimate ``x̂ (B, n)`` in a carried state ``(B, n')`` (the carried state itself here)."""
+        return carried
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
             **options) -> Observer:
@@ -233,7 +248,8 @@ class Observer(nn.Module):
                 (read as ``code / 255``, see :mod:`p2t_torch.pixels`).
 
         Returns:
-            ``x̂_{k+1}``, shape ``(B, n)``.
+            ``x̂_{k+1}``, shape ``(B, n)``: from the state carried from ``x̂_k`` (:meth:`lift_estimate`), one
+            update, read back (:meth:`read_estimate`); the update itself for an observer that carries ``x̂``.
         """
         x = check_floating(check_shape(x, (None, self.state_dim), "x"), "x")
         y_next = check_pixel_values(check_shape(y_next, (x.shape[0], self.obs_dim), "y_next"), "y_next")
@@ -244,7 +260,8 @@ class Observer(nn.Module):
         like = self.parameter_like()
         if u is None:
             u = x.new_zeros(x.shape[0], 0)
-        return self.advance(x, u, as_intensities(y_next, like.dtype))
+        carried = self.advance(self.lift_estimate(x), u, as_intensities(y_next, like.dtype))
+        return self.read_estimate(carried)
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor) -> torch.Tensor:
         """Run the observer along trajectories.
@@ -255,16 +272,20 @@ class Observer(nn.Module):
             observations: ``y_1..y_T``, shape ``(B, T, p)``; ``y_1`` is not used.
 
         Returns:
-            ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``.
+            ``x̂_1..x̂_T``, shape ``(B, T, n)``, with ``x̂_1 = x0``; the carried state is propagated (for an
+            observer that carries more than ``x̂``, :attr:`carried_dim`, what the policy runs).
         """
         observations = check_shape(observations, (None, None, self.obs_dim), "observations")
         batch, horizon = self._check_observations(observations, "observations")
-        x0 = check_shape(x0, (batch, self.state_dim), "x0")
+        x0 = check_floating(check_shape(x0, (batch, self.state_dim), "x0"), "x0")
         inputs = self._check_inputs(inputs, batch, horizon)
-        estimates = [x0]
+        like = self.parameter_like()
+        carried, estimates = self.lift_estimate(x0), [x0]
         for k in range(horizon - 1):
-            u = inputs[:, k] if inputs is not None else None
-            estimates.append(self(estimates[-1], u, observations[:, k + 1]))
+            u = inputs[:, k] if inputs is not None else x0.new_zeros(batch, 0)
+            y_next = check_pixel_values(observations[:, k + 1], "observations")
+            carried = self.advance(carried, u, as_intensities(y_next, like.dtype))
+            estimates.append(self.read_estimate(carried))
         return torch.stack(estimates, dim=1)
 
     # -- the template fit ----------------------------------------------------------------------------
@@ -299,11 +320,12 @@ class Observer(nn.Module):
 
     def fit_on_copies(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
                       copies, *, ridge: float, gain: torch.Tensor | None, features: Callable,
-                      free_blocks: list[tuple[str, int, float]]) -> Observer:
+                      free_blocks: list[tuple[str, int, float]], targets: Callable | None = None) -> Observer:
         """The closed form on the union of ``copies`` of the data, from their sufficient statistics
         (:func:`~p2t_torch.copies.copy_statistics`): ``min Σ ||Z' a + Y' b - T'||^2 + Σ_b r_b ||a_b||^2
         + ridge ||b||^2`` over every copy, ``Z' = features(x', u') (N, f)``, its columns the ``free_blocks``
-        ``(name, width, r_b)`` in order (the names :meth:`load_solution` reads). Returns ``self``."""
+        ``(name, width, r_b)`` in order (the names :meth:`load_solution` reads); ``T' = targets(x̂'_{k+1})``
+        (default the estimates themselves). Returns ``self``."""
         started = time.perf_counter()
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         check_finite(observations, "observations")
@@ -311,7 +333,7 @@ class Observer(nn.Module):
         if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
             raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
         inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
-        statistics = copy_statistics(states, inputs, observations, list(copies), features)
+        statistics = copy_statistics(states, inputs, observations, list(copies), features, targets)
         free_ridge = torch.cat([torch.full((width,), float(weight), dtype=torch.float64)
                                 for _, width, weight in free_blocks])
         free, gains, value = solve_statistics(statistics, ridge, free_ridge if bool((free_ridge > 0).any()) else None)

@@ -2,13 +2,20 @@
 
     z_k = φ(x̂_k),   x̂_{k+1} = G (A_z z_k + B_z u_k + Σ_i u_k^i C_{z,i} z_k + L_z y_{k+1} + d_z)
 
-re-lifting the estimate at every step, as the authors' code does. Since only ``G z_{k+1}``, the state rows
-of the lifted update, is ever kept, the observer holds those rows alone: ``A = G A_z (n, z)``,
-``B = G B_z (n, m)``, ``C_i = G C_{z,i} (n, z)``, ``L = G L_z (n, p)``, ``d = G d_z (n,)``, and fits them by
-regressing ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]``. The lifted rows the authors also fit
-(44 of 48 for their lifting) never reach the output; each target row is its own regression (the penalties
-are separable), so the state rows fitted alone are exactly the state rows of the every-row fit, at a
+re-lifting the estimate at every step, as the authors' code does (``propagate="relift"``, the default). Since only
+``G z_{k+1}``, the state rows of the lifted update, is ever kept, the observer holds those rows alone: ``A = G A_z
+(n, z)``, ``B = G B_z (n, m)``, ``C_i = G C_{z,i} (n, z)``, ``L = G L_z (n, p)``, ``d = G d_z (n,)``, and fits them
+by regressing ``x̂_{k+1}`` on ``[φ(x̂_k), u_k, u_k ⊗ φ(x̂_k), y_{k+1}, 1]``. The lifted rows the authors also fit
+(44 of 48 for their lifting) never reach the output; each target row is its own regression (the penalties are
+separable), so the state rows fitted alone are exactly the state rows of the every-row fit, at a
 ``n / z`` share of its cost.
+
+With ``propagate="lifted"`` the observer instead carries the lifted state and never re-lifts it::
+
+    z_0 = φ(x̂_0),   z_{k+1} = A_z z_k + B_z u_k + Σ_i u_k^i C_{z,i} z_k + L_z y_{k+1} + d_z,   x̂_k = G z_k
+
+so every lifted row acts: it holds all ``z`` rows, fitted by regressing ``φ(x̂_{k+1})`` on the same regressors
+(the authors' every-row fit), and its policy carries ``z`` (:attr:`carried_dim`).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from p2t_torch.regression import BallConstraint, Penalised, RegressionProblem, R
 from p2t_torch.validation import check_finite, check_floating, check_nonnegative, check_shape
 
 DYNAMICS_BLOCKS = ("lifted", "inputs", "bilinear", "offset")
+PROPAGATIONS = ("relift", "lifted")
 
 
 @register_observer("koopman")
@@ -33,39 +41,49 @@ class KoopmanObserver(Observer):
     Parameters (registered, starting at zero so it runs and trains right after construction), ``n`` the
     state, ``z`` the lifting's width, ``m`` the controls: ``A (n, z)``, ``B (n, m)``, ``C (n, m z)`` (the
     bilinear gains side by side, ``C[:, i z:(i+1) z] = C_i``; empty when ``bilinear=False`` or ``m = 0``),
-    ``L (n, p)``, ``d (n,)``. Parameter count: ``n (z + m + m z + p + 1)``.
+    ``L (n, p)``, ``d (n,)``. Parameter count: ``n (z + m + m z + p + 1)`` (``z (...)`` propagated in the lifted
+    space: every row).
 
     Args:
         lifting: a :class:`~p2t_torch.lifting.Lifting` that holds the state first (``StateLifting(n) + ...``).
         obs_dim: ``p``, pixels per image (flattened row-major).
         input_dim: ``m``; 0 for the folded form (the teacher's feedback inside ``A``).
         bilinear: whether to learn the ``u_i C_i φ(x)`` terms.
+        propagate: ``"relift"`` (re-lift the estimate every step; the ``n`` state rows) or ``"lifted"`` (carry
+            ``z`` and read ``x̂ = G z``; all ``z`` rows, the parameters above with ``z`` rows instead of ``n``).
     """
 
     takes_stability_constraint = True
+    propagate, lifted = "relift", False  # what observers pickled before the option read
 
-    def __init__(self, *, lifting: Lifting, obs_dim: int, input_dim: int = 0, bilinear: bool = True):
+    def __init__(self, *, lifting: Lifting, obs_dim: int, input_dim: int = 0, bilinear: bool = True,
+                 propagate: str = "relift"):
         if not isinstance(lifting, Lifting):
             raise OptionError(f"lifting: expected a Lifting (StateLifting(n) + ...), found {type(lifting).__name__}")
         if not lifting.includes_state:
             raise OptionError("lifting: must hold the state first (StateLifting(n) + ...) so that x = G z")
         if not isinstance(bilinear, bool):
             raise OptionError(f"bilinear: expected True or False, found {bilinear!r}")
+        if propagate not in PROPAGATIONS:
+            raise OptionError(f"propagate: expected one of {list(PROPAGATIONS)}, found {propagate!r}")
         super().__init__(state_dim=lifting.state_dim, obs_dim=obs_dim, input_dim=input_dim)
         self.lifting = lifting
         self.lifted_dim = z = lifting.output_dim
         self.bilinear = bilinear
-        n = self.state_dim
+        self.propagate = propagate
+        self.lifted = propagate == "lifted"
+        rows = z if self.lifted else self.state_dim
         self.bilinear_inputs = input_dim if bilinear else 0
-        self.A = nn.Parameter(torch.zeros(n, z))
-        self.B = nn.Parameter(torch.zeros(n, input_dim))
-        self.C = nn.Parameter(torch.zeros(n, self.bilinear_inputs * z))
-        self.L = nn.Parameter(torch.zeros(n, obs_dim))
-        self.d = nn.Parameter(torch.zeros(n))
+        self.A = nn.Parameter(torch.zeros(rows, z))
+        self.B = nn.Parameter(torch.zeros(rows, input_dim))
+        self.C = nn.Parameter(torch.zeros(rows, self.bilinear_inputs * z))
+        self.L = nn.Parameter(torch.zeros(rows, obs_dim))
+        self.d = nn.Parameter(torch.zeros(rows))
 
     def spec(self) -> dict:
-        return {"kind": self.kind, "lifting": self.lifting.spec(), "obs_dim": self.obs_dim,
+        spec = {"kind": self.kind, "lifting": self.lifting.spec(), "obs_dim": self.obs_dim,
                 "input_dim": self.input_dim, "bilinear": self.bilinear}
+        return spec if not self.lifted else {**spec, "propagate": self.propagate}
 
     @classmethod
     def build(cls, **fields) -> KoopmanObserver:
@@ -75,6 +93,8 @@ class KoopmanObserver(Observer):
         """Reads observers saved with every lifted row (``A (z, z)``, ``C (m, z, z)``, ...): their state rows are
         the whole of what they ran."""
         n, z = self.state_dim, self.lifted_dim
+        if self.lifted:
+            n = z  # every row runs
         for name in ("A", "B", "L", "d"):
             value = state_dict.get(prefix + name)
             if value is not None and value.ndim >= 1 and value.shape[0] == z != n:
@@ -85,13 +105,28 @@ class KoopmanObserver(Observer):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def bilinear_gains(self) -> torch.Tensor:
-        """``C_i`` stacked, shape ``(m', n, z)`` (``m' = 0`` without bilinear terms), detached."""
-        return self.C.detach().reshape(self.state_dim, self.bilinear_inputs, self.lifted_dim).permute(1, 0, 2)
+        """``C_i`` stacked, shape ``(m', rows, z)`` (``m' = 0`` without bilinear terms), detached."""
+        return self.C.detach().reshape(self.A.shape[0], self.bilinear_inputs, self.lifted_dim).permute(1, 0, 2)
+
+    @property
+    def carried_dim(self) -> int:
+        return self.lifted_dim if self.lifted else self.state_dim
+
+    @torch.jit.export
+    def lift_estimate(self, x: torch.Tensor) -> torch.Tensor:
+        """``φ(x̂)`` when propagated in the lifted space, else ``x̂``."""
+        return self.lifting(x) if self.lifted else x
+
+    @torch.jit.export
+    def read_estimate(self, carried: torch.Tensor) -> torch.Tensor:
+        """``G z``, the state rows, when propagated in the lifted space, else the carried estimate."""
+        return carried[:, :self.state_dim] if self.lifted else carried
 
     @torch.jit.export
     def advance(self, x: torch.Tensor, u: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
-        """``A φ(x) + B u + Σ_i u_i C_i φ(x) + L y + d`` on checked inputs."""
-        z = self.lifting(x)
+        """``A φ(x) + B u + Σ_i u_i C_i φ(x) + L y + d`` on checked inputs (``A z + ...`` on a carried ``z`` when
+        propagated in the lifted space)."""
+        z = x if self.lifted else self.lifting(x)
         x_next = z @ self.A.t() + y_next @ self.L.t() + self.d
         if self.input_dim > 0:
             x_next = x_next + u @ self.B.t()
@@ -164,6 +199,9 @@ class KoopmanObserver(Observer):
                  weight: torch.Tensor | None = None) -> KoopmanObserver:
         """Project in place onto ``||P^{1/2} J P^{-1/2}||_2 <= max_norm`` (for projected gradient) by moving the
         state columns of ``A`` alone: ``A_x ← A_x + (Π(J) - J)``, ``Π`` the clip of the weighted singular values."""
+        if self.lifted:
+            raise OptionError("max_norm: the ball is on the re-lifted map's goal Jacobian; an observer propagated in "
+                              "the lifted space takes none")
         gain, weight = self._check_constraint(max_norm, gain, weight)
         jacobian = self.goal_jacobian(gain).to(torch.float64)
         eye = torch.eye(self.state_dim, dtype=torch.float64, device=self.A.device)
@@ -176,10 +214,30 @@ class KoopmanObserver(Observer):
     def projection(self) -> KoopmanObserver:
         return self
 
+    def lifted_goal_jacobian(self, gain: torch.Tensor | None = None) -> torch.Tensor:
+        """``∂z_{k+1}/∂z_k (z, z)`` of the lifted-space map at the goal ``z* = φ(0)`` with ``u = -K G z``::
+
+            J_z = A - B K G - [C_1 z*, ..., C_m z*] K G
+
+        (``A`` alone without a gain). Detached, in the parameters' dtype; propagated in the lifted space only."""
+        z = self.lifted_dim
+        a = self.A.detach().to(torch.float64)
+        if gain is None or self.input_dim == 0:
+            return a.to(self.A.dtype)
+        gain = self._check_feedback_gain(gain).to(a)
+        read = gain @ torch.eye(self.state_dim, z, dtype=torch.float64, device=a.device)  # K G (m, z)
+        jacobian = a - self.B.detach().to(a) @ read
+        if self.bilinear_inputs > 0:
+            goal = self.lifting(torch.zeros(1, self.state_dim, dtype=self.A.dtype, device=self.A.device))[0]
+            at_goal = torch.einsum("irj,j->ri", self.bilinear_gains().to(a), goal.detach().to(a))  # (z, m)
+            jacobian = jacobian - at_goal @ read
+        return jacobian.to(self.A.dtype)
+
     def internal_dynamics(self, gain: torch.Tensor | None = None) -> torch.Tensor:
-        """The Jacobian of the policy's own step at the goal ``x̂ = 0``, ``u = 0`` (:meth:`goal_jacobian`),
-        shape ``(n, n)``: what ``certify`` judges (the local stability of the estimate the policy holds)."""
-        return self.goal_jacobian(gain)
+        """The Jacobian of the policy's own step at the goal ``x̂ = 0``, ``u = 0``: what ``certify`` judges (the
+        local stability of what the policy carries). ``(n, n)`` re-lifted (:meth:`goal_jacobian`), ``(z, z)``
+        propagated in the lifted space (:meth:`lifted_goal_jacobian`)."""
+        return self.lifted_goal_jacobian(gain) if self.lifted else self.goal_jacobian(gain)
 
     def fit(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor, *,
             l1: float = 0.0, l1_dynamics: float = 0.0, ridge: float = 0.0, ridge_dynamics: float = 0.0,
@@ -221,7 +279,8 @@ class KoopmanObserver(Observer):
             blocks = [("lifted", self.lifted_dim, shrink), ("inputs", self.input_dim, shrink),
                       ("bilinear", self.bilinear_inputs * self.lifted_dim, shrink), ("offset", 1, 0.0)]
             return self.fit_on_copies(states, inputs, observations, copies, ridge=check_nonnegative(ridge, "ridge"),
-                                      gain=gain, features=self.dynamics_regressors, free_blocks=blocks)
+                                      gain=gain, features=self.dynamics_regressors, free_blocks=blocks,
+                                      targets=self.lift_estimate)
         return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
                                    l1=l1, l1_dynamics=l1_dynamics, ridge=ridge, ridge_dynamics=ridge_dynamics,
                                    max_norm=max_norm, gain=gain, weight=weight)
@@ -239,7 +298,7 @@ class KoopmanObserver(Observer):
         for parameter, value in ((self.A, coefficients["lifted"]), (self.B, coefficients["inputs"]),
                                  (self.C, coefficients["bilinear"]), (self.L, pixel_gain), (self.d, offset[:, 0])):
             parameter.copy_(value.to(parameter))
-        return self.goal_jacobian(context.get("gain")).to(pixel_gain)
+        return self.internal_dynamics(context.get("gain")).to(pixel_gain)
 
     def pixel_gains(self) -> list[nn.Parameter]:
         return [self.L]
@@ -259,6 +318,9 @@ class KoopmanObserver(Observer):
         if l1_dynamics > 0 and l1 == 0:
             raise OptionError("l1: with l1_dynamics > 0 the pixel gain needs an L1 weight too (the iterative "
                               "solvers certify only problems with L1 on every penalised block)")
+        if max_norm is not None and self.lifted:
+            raise OptionError("max_norm: the ball is on the re-lifted map's goal Jacobian; an observer propagated in "
+                              "the lifted space takes none")
         gain, weight = self._check_constraint(max_norm, gain, weight)
         if max_norm is not None and (l1_dynamics > 0 or ridge_dynamics > 0):
             raise OptionError("max_norm: the ball on the goal Jacobian takes free dynamics blocks (l1_dynamics = 0, "
@@ -294,6 +356,7 @@ class KoopmanObserver(Observer):
                                         weight=weight.to(**work) if weight is not None else None,
                                         feedback={name: -value.to(**work) for name, value in maps.items()
                                                   if name != "states" and value.shape[0] > 0})
-        problem = RegressionProblem(targets=states[:, 1:].reshape(samples, -1), blocks=blocks, pixels=pixels,
+        targets = self.lift_estimate(states[:, 1:].reshape(samples, -1))  # φ(x̂_{k+1}) when every row runs
+        problem = RegressionProblem(targets=targets, blocks=blocks, pixels=pixels,
                                     penalised=penalised, constraint=constraint)
         return Regression(problem, kept, {"gain": None if gain is None else gain.to(**work), "max_norm": max_norm})

@@ -168,3 +168,66 @@ def test_a_bad_goal_or_gain_for_the_jacobian_is_refused_by_name():
         observer.goal_jacobian(goal=torch.tensor([0.0, float("nan")], **f64))
     with pytest.raises(ShapeError, match=r"gain: expected shape \(1, 2\)"):
         observer.internal_dynamics(torch.zeros(1, 3, **f64))
+
+
+def _authors_like_lifting():
+    return (StateLifting(4) + FourierLifting(orders=[1, 2], periods=[4.0, 6.0], components=[0, 1])
+            + ChebyshevLifting(orders=[2, 3], ranges=[(-5.0, 5.0)], components=[2]))
+
+
+def test_propagated_in_the_lifted_space_every_row_is_fitted_and_runs():
+    states, inputs, images, _ = _known_bilinear_data(n=4, m=1, p=12)
+    lifting = _authors_like_lifting()
+    z = lifting.output_dim
+    lifted = KoopmanObserver(lifting=lifting, obs_dim=12, input_dim=1, propagate="lifted").double()
+    lifted.fit(states, inputs, images, ridge=0.1, ridge_dynamics=1e-2)
+    relifted = KoopmanObserver(lifting=lifting, obs_dim=12, input_dim=1).double()
+    relifted.fit(states, inputs, images, ridge=0.1, ridge_dynamics=1e-2)
+    assert lifted.A.shape == (z, z) and lifted.L.shape == (z, 12) and lifted.carried_dim == z
+    # the rows are separable: its state rows are the re-lifted observer's; every row regresses φ(x̂_{k+1})
+    for mine, theirs in zip(lifted.linear_head(), relifted.linear_head(), strict=True):
+        torch.testing.assert_close(mine[:4], theirs, rtol=1e-9, atol=1e-10)
+    regressors = lifted.regressors(states[:, :-1].reshape(-1, 4), inputs.reshape(-1, 1),
+                                   images[:, 1:].reshape(-1, 12))
+    design, target = regressors.numpy(), lifting(states[:, 1:].reshape(-1, 4)).numpy()
+    penalty = np.concatenate([np.full(z + 1 + z, 1e-2), np.full(12, 0.1), [0.0]])  # A, B, C | L | d
+    by_hand = np.linalg.solve(design.T @ design + np.diag(penalty), design.T @ target).T
+    head = torch.cat([block.detach().reshape(z, -1) for block in lifted.linear_head()], dim=1).numpy()
+    np.testing.assert_allclose(head, by_hand, rtol=1e-7, atol=1e-9)
+    # one step from the teacher's estimate is the re-lifted step; a rollout carries z and differs
+    torch.testing.assert_close(lifted(states[:, 3], inputs[:, 3], images[:, 4]),
+                               relifted(states[:, 3], inputs[:, 3], images[:, 4]), rtol=1e-9, atol=1e-9)
+    carried = lifted.lifting(states[:, 0])
+    for k in range(5):
+        carried = lifted.advance(carried, inputs[:, k], images[:, k + 1])
+    torch.testing.assert_close(lifted.rollout(states[:, 0], inputs, images)[:, 5], carried[:, :4])
+    assert not torch.allclose(lifted.rollout(states[:, 0], inputs, images),
+                              relifted.rollout(states[:, 0], inputs, images), atol=1e-6)
+
+
+def test_the_lifted_space_policy_carries_z_exports_and_is_certified_on_its_own_jacobian(tmp_path):
+    states, inputs, images, _ = _known_bilinear_data(n=4, m=1, p=12)
+    observer = KoopmanObserver(lifting=_authors_like_lifting(), obs_dim=12, input_dim=1, propagate="lifted").double()
+    observer.fit(states, inputs, images, ridge=0.1, ridge_dynamics=1e-2)
+    gain = torch.tensor([[-1.0, 20.0, -2.0, 3.0]], **f64)
+    policy = OutputFeedbackPolicy(observer, gain, limit=10.0)
+    image = images[:1, 3]
+    step = lambda z: policy.observer.advance(z[None], policy._torque(z[None, :4]), image)[0]  # noqa: E731
+    goal = observer.lifting(torch.zeros(1, 4, **f64))[0]
+    expected = torch.autograd.functional.jacobian(step, goal)  # (z, z), at the goal z* = φ(0)
+    torch.testing.assert_close(observer.internal_dynamics(gain), expected, rtol=0, atol=1e-10)
+    torch.testing.assert_close(certify(observer, gain).spectral_radius, certify_dynamics(expected).spectral_radius)
+    policy.reset(states[:, 0])
+    torques = [policy.step(images[:, k + 1]) for k in range(4)]
+    assert policy.carried.shape == (6, observer.lifted_dim) and policy.estimate.shape == (6, 4)
+    torch.testing.assert_close(policy.estimate, policy.carried[:, :4])
+    loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")))
+    loaded.reset(states[:, 0])
+    again = [loaded.step(images[:, k + 1]) for k in range(4)]
+    torch.testing.assert_close(torch.stack(again), torch.stack(torques))
+    rebuilt = KoopmanObserver.from_spec(observer.spec())
+    assert rebuilt.propagate == "lifted" and rebuilt.A.shape == observer.A.shape
+    with pytest.raises(OptionError, match="propagate: expected one of"):
+        KoopmanObserver(lifting=StateLifting(4), obs_dim=12, propagate="lift")
+    with pytest.raises(OptionError, match="lifted space takes none"):
+        observer.fit(states, inputs, images, max_norm=0.9, gain=gain)
