@@ -42,6 +42,14 @@ def koopman_authors(obs_dim: int, config) -> tuple[Observer, dict]:
             {"ridge_dynamics": config.ridge_dynamics})
 
 
+@SWINGUP_STUDENTS.register("koopman-lifted")
+def koopman_lifted(obs_dim: int, config) -> tuple[Observer, dict]:
+    """The bilinear Koopman observer on the authors' 48-dim lifting, propagated in the lifted space (it carries
+    ``z`` and never re-lifts; every row of ``A, B, C, L, d`` runs)."""
+    return (KoopmanObserver(lifting=authors_lifting(SWING_UP_RANGES), obs_dim=obs_dim, input_dim=1,
+                            propagate="lifted"), {"ridge_dynamics": config.ridge_dynamics})
+
+
 @SWINGUP_STUDENTS.register("koopman-paper")
 def koopman_paper(obs_dim: int, config) -> tuple[Observer, dict]:
     """The bilinear Koopman observer on the paper's 56-dim lifting."""
@@ -63,9 +71,12 @@ def linear(obs_dim: int, config) -> tuple[Observer, dict]:
 
 
 # A "+balance" or "+dagger" student is a registered one fitted on other data; a deep one is trained, not fitted
-# (p2t.experiments.swingup.deep), and left out of the default students (minutes of training each).
+# (p2t.experiments.swingup.deep). The deep and the lifted-space students are asked for by name (the default
+# students are the main job's).
 DEEP_STUDENTS = ("keypoints-koopman",)
-STUDENTS = (*SWINGUP_STUDENTS.names(), *("koopman-authors" + suffix for suffix in SUFFIXES), *DEEP_STUDENTS)
+STUDENTS = (*SWINGUP_STUDENTS.names(), *("koopman-authors" + suffix for suffix in SUFFIXES),
+            "koopman-lifted" + WITH_RELABEL, *DEEP_STUDENTS)
+BY_NAME_ONLY = ("koopman-lifted", "koopman-lifted" + WITH_RELABEL, *DEEP_STUDENTS)
 
 
 def student_recipe(name: str):
@@ -101,7 +112,8 @@ class SwingUpConfig(Settings):
         test_hold: test steps after the reference (150: 5 s held upright).
         sizes: demonstrations of the success-against-data sweep (the main student only);
             size: demonstrations of every student's row (the paper's 20).
-        students: which of :data:`STUDENTS` to fit and score (default: all but the deep ones).
+        students: which of :data:`STUDENTS` to fit and score (default: all but :data:`BY_NAME_ONLY`, the deep
+            and the lifted-space ones).
         balance_demos, balance_scale: for the ``"+balance"`` students, this many demonstrations of the
             stabilisation teacher (LQG at the swing-up rate) from the balance box ×``balance_scale``, added
             to the swing-up ones: swing-ups alone show the camera little of the pole near upright, and
@@ -147,7 +159,7 @@ class SwingUpConfig(Settings):
     test_hold: int = 150
     sizes: list[int] = field(default_factory=lambda: [5, 10, 20, 40])
     size: int = 20
-    students: list[str] = field(default_factory=lambda: [name for name in STUDENTS if name not in DEEP_STUDENTS])
+    students: list[str] = field(default_factory=lambda: [name for name in STUDENTS if name not in BY_NAME_ONLY])
     balance_demos: int = 40
     balance_scale: float = 1.0
     dagger_rounds: int = 6

@@ -136,7 +136,8 @@ def test_bad_reference_options_and_a_balance_student_without_its_data():
 
 @pytest.mark.parametrize("student, ridge_dynamics, path", [("linear", 0.0, "lstsq/sufficient-statistics"),
                                                             ("koopman-authors", 1e-2, "lstsq/sufficient-statistics"),
-                                                            ("koopman-authors", 0.0, "lstsq")])
+                                                            ("koopman-authors", 0.0, "lstsq"),
+                                                            ("koopman-lifted", 1e-2, "lstsq/sufficient-statistics")])
 def test_a_moved_student_is_fitted_on_its_demonstrations_and_their_moved_copies(student, ridge_dynamics, path):
     import torch
     from p2t.envs.demonstrations import Demonstrations
