@@ -1,4 +1,5 @@
-"""Swing-up from demonstrations alone: plain, relabelled and moved, exactly hanging and from the box, two seeds.
+"""Swing-up from demonstrations alone: plain, relabelled and moved, propagated in the lifted space, and the deep
+row, exactly hanging and from the box, two seeds.
 
 Reads the run folders that ``p2t swingup`` wrote for ``koopman-authors`` and ``koopman-authors+relabel`` on 20
 demonstrations (``--runs``, default :data:`RUNS`, copied from ``runs/`` without their data) and writes one
@@ -7,7 +8,10 @@ table into ``BENCHMARKS.md``. The runs (``--swing_excitation 1 --hold_excitation
 
     p2t swingup --preset paper --students '[koopman-authors, koopman-authors+relabel]' --sizes '[20]' \\
         --seed 0|1 --start_noise 0|1 [--swing_excitation 1 --hold_excitation 1] [--relabel_draws 6] \\
-        [--translate 2|4|6|8] --out runs/...
+        [--translate 2|4|6|8] [--size 10 --sizes '[10]'] --out runs/...
+    p2t swingup --preset paper --students '[koopman-lifted, koopman-authors]' --seed 0|1 ...
+    p2t swingup --preset paper --students '[koopman-lifted+relabel]' --translate 6 ...
+    p2t swingup --preset paper --students '[keypoints-koopman]' --seed 0|1 --start_noise 0|1 ...
     python benchmarks/swingup_relabel.py
 """
 
@@ -35,7 +39,11 @@ RUNS = ["results/swingup-paper-relabel", "results/swingup-paper-relabel-seed1", 
           for kind in ("plain", "moved4")),
         *(f"results/swingup-paper-relabel-moved{k}-seed{seed}{box}" for k in (2, 4, 6, 8) for box in ("", "-box")
           for seed in (0, 1)),
-        *(f"results/swingup-excited-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1))]
+        *(f"results/swingup-excited-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
+        *(f"results/swingup-paper-relabel-moved6-size10-seed{seed}" for seed in (0, 1)),
+        *(f"results/swingup-paper-lifted-seed{seed}" for seed in (0, 1)),
+        *(f"results/swingup-paper-lifted-relabel-moved6-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
+        *(f"results/swingup-paper-deep-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1))]
 
 
 def main() -> None:
