@@ -41,6 +41,7 @@ RUNS = ["results/swingup-paper-relabel", "results/swingup-paper-relabel-seed1", 
           for seed in (0, 1)),
         *(f"results/swingup-excited-moved2-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
         *(f"results/swingup-paper-relabel-moved6-size10-seed{seed}" for seed in (0, 1)),
+        "results/swingup-paper-relabel-moved6-converged-seed0",
         *(f"results/swingup-paper-lifted-seed{seed}" for seed in (0, 1)),
         *(f"results/swingup-paper-lifted-relabel-moved6-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1)),
         *(f"results/swingup-paper-deep-seed{seed}{box}" for box in ("", "-box") for seed in (0, 1))]
