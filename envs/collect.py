@@ -89,12 +89,17 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     seeds, horizon, env, teacher, package versions), it is returned as it is, without collecting.
     """
     config = config or PixelCartPoleConfig()
+    if not isinstance(config, PixelCartPoleConfig):
+        raise OptionError(f"config: expected a PixelCartPoleConfig (PixelCartPoleConfig.from_dict for a mapping), "
+                          f"found {type(config).__name__}")
     teacher = teacher or LQGRecipe()
     if not isinstance(getattr(teacher, "identity", None), str) or not callable(getattr(teacher, "build", None)):
         raise OptionError(f"teacher: expected a recipe with build(config) and identity (LQGRecipe, SwingUpRecipe), "
                           f"found {type(teacher).__name__}")
     initial_states, seeds = _check_jobs(initial_states, seeds, horizon, workers)
     path = check_path(path, "path")
+    if path.is_dir():  # before any trajectory is collected
+        raise OptionError(f"path: {path} is a directory; give a file name, e.g. {path / 'demonstrations.npz'}")
     made_by = {"env": config.to_dict(), "teacher": teacher.identity, "horizon": horizon,
                "initial_states": np.asarray(initial_states).tolist(), "seeds": seeds, "versions": package_versions()}
     finished = _finished_collection(path, made_by)

@@ -248,6 +248,11 @@ class Pipeline:
     """
 
     def __init__(self, ops: list[ImageOp] | tuple[ImageOp, ...] = (), seed: int = 0):
+        if isinstance(ops, ImageOp):
+            raise OptionError(f"ops: expected a sequence of image operations, found one {type(ops).__name__}; "
+                              f"wrap it in a list: [{type(ops).__name__}(...)]")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise OptionError(f"seed: expected a whole number >= 0, found {seed!r}")
         for op in ops:
             if not isinstance(op, ImageOp):
                 raise OptionError(f"ops: expected image operations from envs.image_ops, found {type(op).__name__}")

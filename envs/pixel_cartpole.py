@@ -63,6 +63,10 @@ class PixelCartPoleConfig:
                 raise OptionError(f"{name}: expected a name, found {getattr(self, name)!r}")
         check_choice(self.task, ("balance", "swingup"), "task")
         check_choice(self.look, LOOKS, "look")  # the camera is checked against the model when it is built
+        if isinstance(self.image_ops, ImageOp) or not isinstance(self.image_ops, list | tuple):
+            found = type(self.image_ops).__name__
+            raise OptionError(f"image_ops: expected a sequence of image operations, found {found}"
+                              + (f"; wrap it in a list: [{found}(...)]" if isinstance(self.image_ops, ImageOp) else ""))
 
     @property
     def observation_shape(self) -> tuple[int, int]:

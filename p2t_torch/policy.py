@@ -150,7 +150,11 @@ class OutputFeedbackPolicy(nn.Module):
         with warnings.catch_warnings():  # TorchScript is deprecated upstream but is what loads without us
             warnings.simplefilter("ignore", FutureWarning)
             scripted = torch.jit.script(self)
-        scripted.save(str(path))
+        try:
+            scripted.save(str(path))
+        except (RuntimeError, OSError) as error:
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise OptionError(f"path: cannot write {path} ({reason[:120]})") from None
         return path
 
 

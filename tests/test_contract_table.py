@@ -20,7 +20,7 @@ from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t.envs.closed_loop import run_closed_loop
 from p2t.envs.collect import collect
 from p2t.envs.demonstrations import Demonstrations
-from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, PixelNoise
+from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, Pipeline, PixelNoise
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.experiments.balance.config import ExperimentConfig
@@ -87,6 +87,7 @@ CASES = [
     Case("LinearObserver", "wrong type (bool)", lambda f: LinearObserver(state_dim=4, obs_dim=3, input_dim=True),
          "input_dim"),
     Case("LinearObserver", "wrong type (str)", lambda f: LinearObserver(state_dim="4", obs_dim=3), "state_dim"),
+    Case("LinearObserver", "too large to allocate", lambda f: LinearObserver(state_dim=4, obs_dim=10**13), "obs_dim"),
     # LinearObserver.fit
     Case("fit", "NaN", lambda f: f.observer.fit(_with(f.states, (0, 1, 2), NAN), f.inputs, f.images), "states"),
     Case("fit", "Inf", lambda f: f.observer.fit(f.states, f.inputs, _with(f.images, (1, 2, 3), math.inf)),
@@ -97,6 +98,7 @@ CASES = [
     Case("fit", "wrong dtype", lambda f: f.observer.fit(f.states, f.inputs, f.images.to(torch.int32)), "observations"),
     Case("fit", "empty", lambda f: f.observer.fit(f.states[:, :1], f.inputs[:, :0], f.images[:, :1]), "observations"),
     Case("fit", "negative weight", lambda f: f.observer.fit(f.states, f.inputs, f.images, l1=-1.0), "l1"),
+    Case("fit", "no trajectory", lambda f: f.observer.fit(f.states[:0], f.inputs[:0], f.images[:0]), "observations"),
     Case("fit", "wrong type", lambda f: f.observer.fit(f.states, [[0.0]], f.images), "inputs"),
     Case("fit", "negative option", lambda f: f.observer.fit(f.states, f.inputs, f.images, l1=1e-3, max_iter=-5),
          "max_iter"),
@@ -169,6 +171,7 @@ CASES = [
     Case("policy.export", "unwritable place (a file as folder)", lambda f: f.policy.export(f.corrupt / "policy.pt"),
          "path"),
     Case("policy.export", "wrong type", lambda f: f.policy.export(3), "path"),
+    Case("policy.export", "a place the system refuses", lambda f: f.policy.export("/proc/policy.pt"), "path"),
     Case("policy.export", "empty", lambda f: f.policy.export(""), "path"),
     # control toolkit
     Case("dlqr", "NaN", lambda f: dlqr(_with(f.a, (0, 0), NAN), f.b, f.q, f.r), "A"),
@@ -264,6 +267,8 @@ CASES = [
     Case("PixelCartPoleConfig", "NaN", lambda f: PixelCartPoleConfig(mass_scale=NAN), "mass_scale"),
     Case("PixelCartPoleConfig", "unknown look", lambda f: PixelCartPoleConfig(look="shiny"), "look"),
     Case("PixelCartPoleConfig", "unknown task", lambda f: PixelCartPoleConfig(task="spin"), "task"),
+    Case("PixelCartPoleConfig", "one op, not a sequence", lambda f: PixelCartPoleConfig(image_ops=GaussianBlur(5)),
+         "image_ops"),
     Case("PixelCartPole", "unknown camera", lambda f: PixelCartPole(PixelCartPoleConfig(camera="side")), "camera"),
     Case("PixelCartPole", "tracking camera", lambda f: PixelCartPole(PixelCartPoleConfig(camera="lookatcart")),
          "camera"),
@@ -284,6 +289,9 @@ CASES = [
     Case("PixelCartPole.step", "empty", lambda f: f.env.step(np.ones(0)), "force"),
     Case("collect", "too few seeds", lambda f: collect(f.tmp / "c.npz", np.zeros((2, 4)), [0], horizon=5), "seeds"),
     Case("collect", "zero horizon", lambda f: collect(f.tmp / "c.npz", np.zeros((1, 4)), [0], horizon=0), "horizon"),
+    Case("collect", "a folder as the file", lambda f: collect(f.tmp, np.zeros((1, 4)), [0], horizon=5), "path"),
+    Case("collect", "a mapping as the config", lambda f: collect(f.tmp / "c.npz", np.zeros((1, 4)), [0], horizon=5,
+                                                                 config={"height": 10}), "config"),
     Case("collect", "NaN", lambda f: collect(f.tmp / "c.npz", np.full((1, 4), NAN), [0], horizon=5),
          "initial_states"),
     Case("collect", "wrong shape", lambda f: collect(f.tmp / "c.npz", np.zeros((1, 3)), [0], horizon=5),
@@ -318,6 +326,7 @@ CASES = [
     Case("image ops", "NaN", lambda f: PixelNoise(NAN), "std"),
     Case("image ops", "wrong type", lambda f: CameraShift(0.5, 1), "rows"),
     Case("image ops", "zero count", lambda f: Occlusion(count=0), "count"),
+    Case("image ops", "a seed that is not a number", lambda f: Pipeline([GaussianBlur(3)], seed="x"), "seed"),
     # train
     Case("ExperimentConfig", "negative weight", lambda f: ExperimentConfig(ridge=-5.0), "ridge"),
     Case("ExperimentConfig", "wrong type", lambda f: ExperimentConfig(seed="x"), "seed"),

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from p2t_torch.copies import Copy, copy_statistics, solve_statistics
-from p2t_torch.errors import NotFittedError, OptionError
+from p2t_torch.errors import NotFittedError, OptionError, ShapeError
 from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.fit_report import FitReport
@@ -41,6 +41,9 @@ from p2t_torch.validation import check_choice, check_finite, check_floating, che
 
 _REGISTRY: dict[str, type[Observer]] = {}
 ObserverType = TypeVar("ObserverType", bound="type[Observer]")
+
+
+MAX_GAIN_ENTRIES = 2**32  # a pixel gain beyond this (16 GiB in float32) is a mistake, not a model
 
 
 def register_observer(kind: str) -> Callable[[ObserverType], ObserverType]:
@@ -104,6 +107,10 @@ class Observer(nn.Module):
         super().__init__()
         self.state_dim = check_int(state_dim, "state_dim", low=1)
         self.obs_dim = check_int(obs_dim, "obs_dim", low=1)
+        if self.state_dim * self.obs_dim > MAX_GAIN_ENTRIES:
+            entries = self.state_dim * self.obs_dim
+            raise OptionError(f"obs_dim: {self.obs_dim:,} pixels give a pixel gain of {entries:,} entries, above "
+                              f"{MAX_GAIN_ENTRIES:,} (16 GiB in float32); crop or downsample the frames")
         self.input_dim = check_int(input_dim, "input_dim", low=0)
         self.frames = 1
         self._fit_report: FitReport | None = None
@@ -405,6 +412,8 @@ class Observer(nn.Module):
         """``(states, inputs, observations, batch, horizon)`` checked for a fit: shapes, dtypes, finiteness
         of the states and inputs (the images' finiteness is checked by :meth:`_pixel_block`)."""
         observations = check_shape(observations, (None, None, self.obs_dim), "observations")
+        if observations.shape[0] == 0:
+            raise ShapeError(f"observations: expected at least one trajectory, found shape {tuple(observations.shape)}")
         batch, horizon = self._check_observations(observations, "observations")
         states = check_floating(check_shape(states, (batch, horizon, self.state_dim), "states"), "states")
         inputs = self._check_inputs(inputs, batch, horizon)
