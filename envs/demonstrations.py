@@ -22,7 +22,7 @@ import torch
 from p2t.envs.rendering import to_float
 
 from p2t_torch.copies import Copy
-from p2t_torch.errors import DatasetError, OptionError, ShapeError
+from p2t_torch.errors import DatasetError, NonFiniteError, OptionError, ShapeError
 from p2t_torch.validation import check_path
 
 FORMAT = "p2t_torch.demonstrations/1"
@@ -76,6 +76,10 @@ class Demonstrations:
                 raise ShapeError(f"{name}: expected shape {shape}, found {found}")
         if self.images.dtype != np.uint8:
             raise ShapeError(f"images: expected uint8 frames, found {self.images.dtype}")
+        for name in ("estimates", "true_states", "commanded", "applied"):
+            bad = int((~np.isfinite(getattr(self, name))).sum())
+            if bad:
+                raise NonFiniteError(f"{name}: {bad} non-finite value(s); a demonstration holds finite numbers only")
 
     def __len__(self) -> int:
         return self.estimates.shape[0]
@@ -280,5 +284,5 @@ class Demonstrations:
             raise DatasetError(f"{path}: truncated or corrupt demonstrations file ({error})") from error
         try:
             return cls(**arrays, config=header.get("config", {}))
-        except ShapeError as error:
+        except (ShapeError, NonFiniteError) as error:
             raise DatasetError(f"{path}: inconsistent arrays: {error}") from error

@@ -209,6 +209,9 @@ class PixelCartPole:
         The motor saturates at ±10 N (:attr:`saturated` records it); the process noise is an external
         force on the cart, outside the motor's limit.
         """
+        if self.episodes == 0:
+            raise OptionError("step: no episode is running; call reset(state) first (the model's default state is "
+                              "no start of ours)")
         try:
             force = float(force)
         except (TypeError, ValueError):

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from p2t_torch.errors import NotFittedError, OptionError, ShapeError, UnstableError
+from p2t_torch.errors import NonFiniteError, NotFittedError, OptionError, ShapeError, UnstableError
 from p2t_torch.linalg import solve_discrete_lyapunov, spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.base import Observer
 from p2t_torch.validation import as_tensor, check_finite, check_floating
@@ -81,4 +81,9 @@ def certify(observer: Observer, gain: torch.Tensor | None = None) -> Certificate
         if all(not bool(parameter.detach().ne(0).any()) for parameter in observer.parameters()):
             raise NotFittedError("observer: still holds its initial values (all zero); fit or train it "
                                  "before certifying it") from None
-    return certify_dynamics(observer.internal_dynamics(gain))
+    dynamics = observer.internal_dynamics(gain)
+    bad = int((~torch.isfinite(dynamics)).sum())
+    if bad:
+        raise NonFiniteError(f"observer: its internal dynamics ({type(observer).__name__}) hold {bad} non-finite "
+                             f"value(s); its parameters are not finite (a diverged training or a corrupt file?)")
+    return certify_dynamics(dynamics)

@@ -7,6 +7,7 @@ new public entry point gets its rows here, at least five kinds each (``test_ever
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 from collections import defaultdict
@@ -69,6 +70,18 @@ class Fixtures:
         self.corrupt.write_bytes(b"not a zip file at all")
 
 
+def _diverged(observer):
+    broken = copy.deepcopy(observer)
+    with torch.no_grad():
+        broken.A[0, 0] = NAN
+    return broken
+
+
+def _step_before_reset():
+    with PixelCartPole(PixelCartPoleConfig(height=8, width=10), seed=0) as env:
+        return env.step(0.0)
+
+
 def running_policy(f):
     f.policy.reset(torch.zeros(2, 4, **f64))
     return f.policy
@@ -98,6 +111,8 @@ CASES = [
     Case("fit", "wrong dtype", lambda f: f.observer.fit(f.states, f.inputs, f.images.to(torch.int32)), "observations"),
     Case("fit", "empty", lambda f: f.observer.fit(f.states[:, :1], f.inputs[:, :0], f.images[:, :1]), "observations"),
     Case("fit", "negative weight", lambda f: f.observer.fit(f.states, f.inputs, f.images, l1=-1.0), "l1"),
+    Case("rollout", "NaN start", lambda f: f.observer.rollout(_with(f.states[:, 0], (0, 1), NAN), f.inputs, f.images),
+         "x0"),
     Case("fit", "no trajectory", lambda f: f.observer.fit(f.states[:0], f.inputs[:0], f.images[:0]), "observations"),
     Case("fit", "wrong type", lambda f: f.observer.fit(f.states, [[0.0]], f.images), "inputs"),
     Case("fit", "negative option", lambda f: f.observer.fit(f.states, f.inputs, f.images, l1=1e-3, max_iter=-5),
@@ -136,6 +151,7 @@ CASES = [
     Case("certify", "wrong shape", lambda f: certify(f.observer, torch.ones(1, 3, **f64)), "gain"),
     Case("certify", "wrong type", lambda f: certify(f.observer, "K"), "gain"),
     Case("certify", "unfitted", lambda f: certify(LinearObserver(state_dim=4, obs_dim=3)), "observer"),
+    Case("certify", "NaN parameters", lambda f: certify(_diverged(f.observer), f.gain), "observer"),
     Case("certify", "NaN", lambda f: certify(f.observer, _with(f.gain, (0, 0), NAN)), "gain"),
     Case("certify", "wrong dtype", lambda f: certify(f.observer, torch.ones(1, 4, dtype=torch.bool)), "gain"),
     Case("certify_dynamics", "NaN", lambda f: certify_dynamics(_with(torch.eye(2), (0, 0), NAN)), "dynamics"),
@@ -283,6 +299,7 @@ CASES = [
     Case("PixelCartPole.reset", "empty", lambda f: f.env.reset(np.zeros(0)), "state"),
     Case("PixelCartPole.reset", "Inf", lambda f: f.env.reset(np.array([math.inf, 0.0, 0.0, 0.0])), "state"),
     Case("PixelCartPole.step", "NaN", lambda f: f.env.step(NAN), "force"),
+    Case("PixelCartPole.step", "before reset", lambda f: _step_before_reset(), "reset"),
     Case("PixelCartPole.step", "Inf", lambda f: f.env.step(math.inf), "force"),
     Case("PixelCartPole.step", "wrong type", lambda f: f.env.step("1 N"), "force"),
     Case("PixelCartPole.step", "wrong shape", lambda f: f.env.step(np.ones(3)), "force"),

@@ -284,7 +284,7 @@ class Observer(nn.Module):
         """
         observations = check_shape(observations, (None, None, self.obs_dim), "observations")
         batch, horizon = self._check_observations(observations, "observations")
-        x0 = check_floating(check_shape(x0, (batch, self.state_dim), "x0"), "x0")
+        x0 = check_finite(check_floating(check_shape(x0, (batch, self.state_dim), "x0"), "x0"), "x0")
         inputs = self._check_inputs(inputs, batch, horizon)
         like = self.parameter_like()
         carried, estimates = self.lift_estimate(x0), [x0]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from p2t.envs.demonstrations import Demonstrations
 
-from p2t_torch.errors import DatasetError, OptionError, ShapeError
+from p2t_torch.errors import DatasetError, NonFiniteError, OptionError, ShapeError
 
 
 def _demos(batch=3, horizon=5, seed=0):
@@ -143,3 +143,20 @@ def test_saved_files_get_the_usual_mode_not_mkstemps_0600(tmp_path):
         assert path.stat().st_mode & 0o777 == 0o640
     finally:
         os.umask(previous)
+
+
+def test_non_finite_estimates_are_refused_on_construction_and_on_load(tmp_path):
+    demos = _demos()
+    fields = {k: getattr(demos, k) for k in ("estimates", "true_states", "commanded", "applied", "saturated",
+                                             "images", "seeds")}
+    broken = fields["estimates"].copy()
+    broken[1, 2, 0] = np.nan
+    with pytest.raises(NonFiniteError, match="estimates: 1 non-finite"):
+        Demonstrations(**{**fields, "estimates": broken})
+    path = demos.save(tmp_path / "demos.npz")
+    with np.load(path, allow_pickle=False) as archive:
+        arrays = {name: archive[name] for name in archive.files}
+    arrays["estimates"] = broken
+    np.savez(path, **arrays)
+    with pytest.raises(DatasetError, match="estimates: 1 non-finite"):
+        Demonstrations.load(path)

@@ -61,6 +61,9 @@ def test_bad_input():
     env = PixelCartPole(PixelCartPoleConfig(height=20, width=24))
     with pytest.raises(OptionError, match="expected 4 finite numbers"):
         env.reset(np.array([0.0, math.nan, 0.0, 0.0]))
+    with pytest.raises(OptionError, match="call reset"):
+        env.step(0.0)  # before any start: the model's default state is not one of ours
+    env.reset(np.zeros(4))
     with pytest.raises(OptionError, match="force: expected a finite number"):
         env.step(math.inf)
 
