@@ -22,6 +22,8 @@ import numpy as np
 
 from p2t_torch.errors import OptionError
 
+MAX_SIDE = 8192  # pixels: a frame side (or a shift) beyond this is a typo, not a camera
+
 
 def _check_frame(frame: np.ndarray) -> np.ndarray:
     if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 2:
@@ -79,6 +81,10 @@ class OtsuThreshold(ImageOp):
     high: int = 255
     kind: ClassVar[str] = "otsu"
 
+    def __post_init__(self):
+        if isinstance(self.high, bool) or not isinstance(self.high, int) or not 1 <= self.high <= 255:
+            raise OptionError(f"high: expected the grey of the lit pixels, an int in [1, 255], found {self.high!r}")
+
     def apply(self, frame, episode, rng):
         if int(frame.min()) == int(frame.max()):
             return np.zeros_like(frame)
@@ -123,8 +129,8 @@ class Resize(ImageOp):
 
     def __post_init__(self):
         for name in ("height", "width"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise OptionError(f"{name}: expected an int >= 1, found {getattr(self, name)!r}")
+            if not isinstance(getattr(self, name), int) or not 1 <= getattr(self, name) <= MAX_SIDE:
+                raise OptionError(f"{name}: expected an int in [1, {MAX_SIDE}] pixels, found {getattr(self, name)!r}")
 
     def output_shape(self, shape):
         return self.height, self.width
@@ -227,8 +233,9 @@ class CameraShift(ImageOp):
 
     def __post_init__(self):
         for name in ("rows", "columns"):
-            if not isinstance(getattr(self, name), int):
-                raise OptionError(f"{name}: expected an int number of pixels, found {getattr(self, name)!r}")
+            if not isinstance(getattr(self, name), int) or abs(getattr(self, name)) > MAX_SIDE:
+                raise OptionError(f"{name}: expected an int number of pixels within ±{MAX_SIDE}, found "
+                                  f"{getattr(self, name)!r}")
 
     def apply(self, frame, episode, rng):
         matrix = np.float32([[1, 0, self.columns], [0, 1, self.rows]])

@@ -21,7 +21,7 @@ from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t.envs.closed_loop import run_closed_loop
 from p2t.envs.collect import collect
 from p2t.envs.demonstrations import Demonstrations
-from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, Pipeline, PixelNoise
+from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, OtsuThreshold, Pipeline, PixelNoise, Resize
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.experiments.balance.config import ExperimentConfig
@@ -80,6 +80,13 @@ def _diverged(observer):
 def _step_before_reset():
     with PixelCartPole(PixelCartPoleConfig(height=8, width=10), seed=0) as env:
         return env.step(0.0)
+
+
+def _ilqr(f, *, dynamics=None, x0=None, U0=None, x_ref=None):  # noqa: N803
+    """A good swing-up-sized iLQR call with one argument spoilt."""
+    return ilqr(dynamics or f.step_fn, torch.zeros(4, **f64) if x0 is None else x0,
+                torch.zeros(5, 1, **f64) if U0 is None else U0, torch.eye(4, **f64), 0.1, torch.eye(4, **f64),
+                torch.zeros(4, **f64) if x_ref is None else x_ref, max_iter=2)
 
 
 def running_policy(f):
@@ -246,6 +253,11 @@ CASES = [
     Case("ilqr", "not definite", lambda f: ilqr(f.step_fn, torch.zeros(4, **f64), torch.zeros(5, 1, **f64),
                                                 torch.eye(4, **f64), 0.0, torch.eye(4, **f64), torch.zeros(4, **f64)),
          "R"),
+    Case("ilqr", "no steps", lambda f: _ilqr(f, U0=torch.zeros(0, 1, **f64)), "U0"),
+    Case("ilqr", "wrong shape (goal)", lambda f: _ilqr(f, x_ref=torch.zeros(3, **f64)), "x_ref"),
+    Case("ilqr", "dynamics of the wrong shape", lambda f: _ilqr(f, dynamics=lambda x, u: x[:3]), "dynamics"),
+    Case("ilqr", "float32 start, float64 dynamics", lambda f: _ilqr(f, x0=torch.zeros(4), dynamics=lambda x, u:
+                                                                      f.step_fn(x.double(), u.double())), "dynamics"),
     Case("ilqr", "zero limit", lambda f: ilqr(f.step_fn, torch.zeros(4, **f64), torch.zeros(5, 1, **f64),
                                               torch.eye(4, **f64), 0.1, torch.eye(4, **f64), torch.zeros(4, **f64),
                                               control_limit=0.0), "control_limit"),
@@ -343,6 +355,9 @@ CASES = [
     Case("image ops", "NaN", lambda f: PixelNoise(NAN), "std"),
     Case("image ops", "wrong type", lambda f: CameraShift(0.5, 1), "rows"),
     Case("image ops", "zero count", lambda f: Occlusion(count=0), "count"),
+    Case("image ops", "a shift larger than any frame", lambda f: CameraShift(0, 10**6), "columns"),
+    Case("image ops", "a frame larger than any camera", lambda f: Resize(10**5, 10**5), "height"),
+    Case("image ops", "a grey above 255", lambda f: OtsuThreshold(high=300), "high"),
     Case("image ops", "a seed that is not a number", lambda f: Pipeline([GaussianBlur(3)], seed="x"), "seed"),
     # train
     Case("ExperimentConfig", "negative weight", lambda f: ExperimentConfig(ridge=-5.0), "ridge"),

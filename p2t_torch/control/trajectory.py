@@ -113,7 +113,16 @@ def ilqr(dynamics: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], x0: tor
         check_finite(tensor, name)
     if control_limit is not None and not control_limit > 0:
         raise OptionError(f"control_limit: expected a number > 0, found {control_limit!r}")
-    reference = x_ref.expand(horizon + 1, n) if x_ref.ndim == 1 else check_shape(x_ref, (horizon + 1, n), "x_ref")
+    if horizon == 0 or m == 0:
+        raise ShapeError(f"U0: expected controls of at least one step and one input, found shape {tuple(U0.shape)}")
+    reference = (check_shape(x_ref, (n,), "x_ref").expand(horizon + 1, n) if x_ref.ndim == 1
+                 else check_shape(x_ref, (horizon + 1, n), "x_ref"))
+    probe = dynamics(x0, U0[0])  # one step, so a wrong shape or dtype is named here, not deep in autograd
+    if not isinstance(probe, torch.Tensor) or probe.shape != x0.shape or probe.dtype != x0.dtype:
+        found = (f"shape {tuple(probe.shape)}, {probe.dtype}" if isinstance(probe, torch.Tensor)
+                 else type(probe).__name__)
+        raise ShapeError(f"dynamics: expected x_next of shape {tuple(x0.shape)} and x0's dtype {x0.dtype}, found "
+                         f"{found}")
     if control_limit is not None:
         inner = (U0 / control_limit).clamp(-0.999, 0.999)
         V = control_limit * torch.atanh(inner)
