@@ -8,6 +8,7 @@ force limit and a free-form ``info`` mapping (the fit's facts).
 from __future__ import annotations
 
 import pickle
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,9 +71,22 @@ class SavedObserver:
             observer.load_state_dict(state)
         except (KeyError, RuntimeError, ValueError, TypeError, EOFError, StopIteration,
                 pickle.UnpicklingError) as error:
-            raise DatasetError(f"observer: {path} is not a saved observer ({str(error).splitlines()[0]})") from None
+            raise DatasetError(f"observer: {path} is not a saved observer ({_reason(error)})") from None
         return cls(observer=observer, gain=saved["gain"], image_shape=(height, width), info=saved["info"],
                    limit=saved.get("limit"))
+
+
+def _reason(error: Exception) -> str:
+    """One plain line for why ``torch.load`` refused a file: its first line without terminal codes, or, for a
+    pickle that needs code to load (the ``weights_only`` refusal), that alone."""
+    if isinstance(error, pickle.UnpicklingError) or "weights_only" in str(error):
+        return "a pickle that needs code to load, not the plain data SavedObserver.save writes"
+    if isinstance(error, KeyError) and not isinstance(error.args[0] if error.args else None, str):
+        return "not a torch file"  # torch's reader fails on the first byte of a file of another kind
+    if isinstance(error, KeyError):
+        return f"no {error.args[0]!r} entry"
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(error)).strip()
+    return (text.splitlines()[0] if text else type(error).__name__)[:160]
 
 
 __all__ = ["SavedObserver"]

@@ -1,5 +1,6 @@
 """The p2t CLI: a tiny sweep end to end with every artefact; reloading; bad input as one-line errors."""
 
+import argparse
 import json
 import subprocess
 import sys
@@ -132,7 +133,13 @@ def test_a_failed_command_leaves_the_run_and_its_config_as_they_were(tiny_run, t
     garbage = tmp_path / "bad.pt"
     garbage.write_bytes(b"not a saved observer")
     one_line_error(capsys, ["evaluate", "--preset", "tiny", "--out", str(run), "--observer", str(garbage)],
-                   "is not a saved observer")
+                   "is not a saved observer (not a torch file)")
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"model": argparse.Namespace(kind="not plain data")}, pickled)  # needs code to unpickle
+    assert main(["evaluate", "--preset", "tiny", "--out", str(run), "--observer", str(pickled)]) != 0
+    err = capsys.readouterr().err
+    assert "is not a saved observer (a pickle that needs code to load" in err and len(err.strip().splitlines()) == 1
+    assert "weights_only" not in err and "\x1b[" not in err  # none of torch's advice, no terminal codes
     assert (run / "config.yaml").read_text() == before
 
 
