@@ -45,6 +45,10 @@ class OutputFeedbackPolicy(nn.Module):
     controller does (fit such an observer on the teacher's clipped commands). The folded form cannot
     represent saturation: its ``A - B K`` assumes the unclipped ``u``.
 
+    An observer that was never fitted nor trained is accepted (its zero parameters hold the estimate at ``d = 0``):
+    gradient training validates its policy from the first step, before any update. :func:`~p2t_torch.certify`
+    refuses such an observer.
+
     Args:
         observer: a (fitted) observer.
         gain: ``K``, shape ``(m_u, n)``, with ``u = -K x̂``; ``m_u`` must equal ``input_dim`` unless folded.

@@ -103,3 +103,15 @@ def test_policy_reads_uint8_images_as_code_over_255(known_system, known_data, tm
     policy.reset(states[:, 0])
     with pytest.raises(ShapeError, match="image: expected floating-point intensities or uint8 codes"):
         policy.step(codes.to(torch.int32))
+
+
+def test_a_policy_around_an_unfitted_observer_runs_at_zero_and_certify_refuses_it():
+    from p2t_torch.errors import NotFittedError
+
+    observer = LinearObserver(state_dim=4, obs_dim=6, input_dim=1).double()  # never fitted nor trained
+    policy = OutputFeedbackPolicy(observer, torch.ones(1, 4, dtype=torch.float64))  # accepted, as documented
+    policy.reset(torch.ones(2, 4, dtype=torch.float64))
+    torques = policy.step(torch.rand(2, 6, dtype=torch.float64))
+    assert torch.equal(torques, torch.zeros(2, 1, dtype=torch.float64))  # x̂ = d = 0 after one step
+    with pytest.raises(NotFittedError, match="observer: still holds its initial values"):
+        certify(observer, torch.ones(1, 4, dtype=torch.float64))
