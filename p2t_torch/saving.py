@@ -77,10 +77,12 @@ class SavedObserver:
 
 
 def _reason(error: Exception) -> str:
-    """One plain line for why ``torch.load`` refused a file: its first line without terminal codes, or, for a
-    pickle that needs code to load (the ``weights_only`` refusal), that alone."""
-    if isinstance(error, pickle.UnpicklingError) or "weights_only" in str(error):
+    """One plain line for why ``torch.load`` refused a file: a pickle that needs code to load (the ``weights_only``
+    refusal of a class), not a torch file at all, a missing entry, or torch's first line without terminal codes."""
+    if "Unsupported global" in str(error):  # torch's weights_only refusal of a class it would have to import
         return "a pickle that needs code to load, not the plain data SavedObserver.save writes"
+    if isinstance(error, pickle.UnpicklingError) or "weights_only" in str(error):
+        return "not a torch file"
     if isinstance(error, KeyError) and not isinstance(error.args[0] if error.args else None, str):
         return "not a torch file"  # torch's reader fails on the first byte of a file of another kind
     if isinstance(error, KeyError):
