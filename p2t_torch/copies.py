@@ -138,8 +138,10 @@ def distinct_frames(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
 def weighted_pixel_gram(values: torch.Tensor, codes: torch.Tensor | None, counts: torch.Tensor) -> torch.Tensor:
     """``Σ_i c_i y_i y_i^T (k, k)`` over the rows of ``values (U, k)`` with counts ``c (U,)``: one
     :func:`~p2t_torch.pixels.pixel_gram` per distinct count, so a uint8 Gram stays exact."""
-    total = None
-    for count in torch.unique(counts).tolist():
+    total, distinct = None, torch.unique(counts).tolist()
+    if len(distinct) == 1:  # every frame as often (no repeats, or relabelled copies): one Gram, no gather
+        return pixel_gram(values, codes).mul_(distinct[0])
+    for count in distinct:
         rows = (counts == count).nonzero().squeeze(1)
         part = pixel_gram(values[rows], None if codes is None else codes[rows]).mul_(count)
         total = part if total is None else total.add_(part)
