@@ -3,11 +3,11 @@
     p2t collect    [--preset NAME] [--config FILE] [--KEY VALUE ...]   teacher demonstrations (DIR/data/train.npz)
     p2t fit        ... --size 40 --variant none --l1 1e-3              fit one observer
     p2t evaluate   ... --observer DIR/observers/none_40.pt             score a fitted observer in closed loop
-    p2t sweep      ...                                                 the sweep, analysis, plots, robustness, report
+    p2t sweep      ... [--resume]                                      the sweep, analysis, plots, robustness, report
     p2t report     ...                                                 (re)write DIR/report.md from DIR/metrics.json
-    p2t swingup    ...                                                 the pixel swing-up (Koopman observers), report
+    p2t swingup    ... [--resume]                                      the pixel swing-up (Koopman observers), report
     p2t compare    ... [--resume]                                      the linear observer against deep baselines
-    p2t robustness ...                                                 plain against robust (marginalised) observers
+    p2t robustness ... [--resume]                                      plain against robust (marginalised) observers
     p2t train      --preset linear | --config FILE                     gradient training in Lightning
 
 Every command takes the same options, built from its settings dataclass (:mod:`p2t.experiments.settings`):
@@ -47,21 +47,22 @@ class Command:
     settings: type[Settings]
     help: str
     prefix: str = ""
-    resumable: bool = False  # finished work kept with --resume (rows, checkpoints); collections always resume
+    resumable: bool = False  # finished work kept with --resume (rows, units, checkpoints); collections always resume
 
 
 COMMANDS: dict[str, Command] = {
     "collect": Command(ExperimentConfig, "collect teacher demonstrations"),
     "fit": Command(ExperimentConfig, "fit one observer"),
     "evaluate": Command(ExperimentConfig, "score a fitted observer in closed loop"),
-    "sweep": Command(ExperimentConfig, "the data-efficiency sweep, analysis, plots, robustness and report"),
+    "sweep": Command(ExperimentConfig, "the data-efficiency sweep, analysis, plots, robustness and report",
+                     resumable=True),
     "report": Command(ExperimentConfig, "write report.md from a run's metrics.json"),
     "swingup": Command(SwingUpConfig, "the pixel swing-up experiment: teacher, Koopman and linear students",
-                       "swingup-"),
+                       "swingup-", resumable=True),
     "compare": Command(CompareConfig, "the closed-form linear observer against deep baselines, report", "compare-",
                        resumable=True),
     "robustness": Command(RobustnessConfig, "the plain observer against robust (marginalised) fits under occlusion, "
-                                            "noise and camera shift, report", "robustness-"),
+                                            "noise and camera shift, report", "robustness-", resumable=True),
 }
 RUN_FOLDER_CONFIG = {"evaluate", "report"}  # read the run folder's config.yaml when no preset or file is given
 
@@ -223,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
               else f"p2t: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("p2t: interrupted (collections resume where they stopped)", file=sys.stderr)
+        print("p2t: interrupted (collections resume where they stopped; rerun with --resume to keep finished work)",
+              file=sys.stderr)
         return 130
 
 

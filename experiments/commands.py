@@ -14,7 +14,7 @@ def run_swingup_command(run: argparse.Namespace, config) -> int:
     from p2t.experiments.swingup.report import swingup_headline, write_swingup_report
     from p2t.experiments.swingup.run import run_swingup
 
-    metrics = run_swingup(config, run.out, progress=not run.quiet)
+    metrics = run_swingup(config, run.out, progress=not run.quiet, resume=run.resume)
     print(f"report: {write_swingup_report(run.out)}")
     for line in swingup_headline(metrics):
         print(line)
@@ -37,7 +37,7 @@ def run_compare_command(run: argparse.Namespace, config) -> int:
 def run_robustness_command(run: argparse.Namespace, config) -> int:
     from p2t.experiments.robustness.run import robustness_headline, run_robustness
 
-    metrics = run_robustness(config, run.out, progress=not run.quiet)
+    metrics = run_robustness(config, run.out, progress=not run.quiet, resume=run.resume)
     print(f"report: {run.out / 'report.md'}")
     chosen = metrics["chosen"]
     print(f"chosen: occlusion area {chosen['area']:g} in {chosen['probability']:g} of the frames, noise σ "
@@ -89,7 +89,7 @@ def run_balance_command(name: str, run: argparse.Namespace, config) -> int:
         print(f"{run.observer.name}: success {summary['successes']}/{summary['rollouts']}, "
               f"error median {summary['error_median']:.3f}")
     elif name == "sweep":
-        metrics = sweep.run_sweep(config, out, progress=progress)
+        metrics = sweep.run_sweep(config, out, progress=progress, resume=run.resume)
         print(f"report: {report.write_report(out)}")
         for line in report.headline(metrics):
             print(line)

@@ -17,6 +17,7 @@ Run folder::
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ from p2t.experiments.balance.pipeline import (
     load_training_data,
     teacher_gain,
 )
+from p2t.experiments.finished import FinishedWork
 from p2t.experiments.robustness.config import RobustnessConfig
 from tqdm import tqdm
 
@@ -56,11 +58,15 @@ def _write(out: Path, metrics: dict) -> None:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
 
 
-def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True) -> dict:
-    """Fit, choose and score the plain and the robust observer; writes ``metrics.json`` after every phase."""
+def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
+    """Fit, choose and score the plain and the robust observer; writes ``metrics.json`` after every phase.
+
+    The plain fit, each candidate and each test condition are kept in ``out/finished/`` as they finish
+    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     config.save(out / "config.yaml")
+    finished = FinishedWork(out, config, resume)
     experiment = config.experiment_config()
     seconds: dict[str, float] = {}
     started = time.perf_counter()
@@ -82,18 +88,22 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True) -
         return {"mean_success": sum(s["success_rate"] for s in scores.values()) / len(scores),
                 **{label: s["success_rate"] for label, s in scores.items()}}
 
+    def plain_fit():
+        plain = fit_student(demos, **fit)
+        return plain, validate(plain)
+
+    def candidate(area: float, probability: float, std: float) -> dict:
+        student = fit_student(demos, **fit, disturbances=disturbance_models(area, std, shape, probability))
+        return {"area": area, "probability": probability, "std": std, "fit_seconds": student.info["seconds"],
+                "validation": validate(student), "student": student}
+
     started = time.perf_counter()
-    plain = fit_student(demos, **fit)
+    plain, plain_validation = finished.run("plain", plain_fit)
     seconds["plain fit"] = plain.info["seconds"]
-    plain_validation = validate(plain)
-    candidates = []
     grid = [(area, probability, std) for area in config.areas for probability in config.probabilities
             for std in config.stds]
-    for area, probability, std in tqdm(grid, desc="robust candidates", unit="fit", disable=not progress):
-        student = fit_student(demos, **fit, disturbances=disturbance_models(area, std, shape, probability))
-        candidates.append({"area": area, "probability": probability, "std": std,
-                           "fit_seconds": student.info["seconds"], "validation": validate(student),
-                           "student": student})
+    candidates = [finished.run(f"candidate-{index}", functools.partial(candidate, *point)) for index, point in
+                  enumerate(tqdm(grid, desc="robust candidates", unit="fit", disable=not progress))]
     seconds["candidates"] = time.perf_counter() - started
     # the best mean validation success; ties go to the weakest disturbance model
     chosen = max(candidates, key=lambda c: (c["validation"]["mean_success"], -c["area"] * c["probability"],
@@ -106,13 +116,17 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True) -
                "finished": False}
     _write(out, metrics)
     started = time.perf_counter()
-    for curve, label, strength, ops in tqdm(conditions(config), desc="test conditions", unit="condition",
-                                            disable=not progress):
+
+    def test_row(curve: str, label: str, strength: float, ops: tuple) -> dict:
         disturbed = env.replace(image_ops=(*ops, *env.image_ops))
         row = {"curve": curve, "condition": label, "strength": strength}
         for name, student in (("plain", plain), ("robust", chosen["student"])):
             row[name] = evaluate_student(student, experiment, purpose="test", env=disturbed).score.summary()
-        metrics["curves"].append(row)
+        return row
+
+    for index, condition in enumerate(tqdm(conditions(config), desc="test conditions", unit="condition",
+                                           disable=not progress)):
+        metrics["curves"].append(finished.run(f"condition-{index}", functools.partial(test_row, *condition)))
         _write(out, metrics)
     seconds["test"] = time.perf_counter() - started
     metrics["finished"] = True

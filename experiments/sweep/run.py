@@ -13,6 +13,7 @@ Layout of a run folder::
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -34,6 +35,7 @@ from p2t.experiments.balance.pipeline import (
     write_json,
 )
 from p2t.experiments.balance.plots import belief_frames, gain_heatmaps, sweep_plot
+from p2t.experiments.finished import FinishedWork, compute_now
 from tqdm import tqdm
 
 from p2t_torch.errors import OptionError
@@ -119,9 +121,13 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
     return student, row, {"best": students[best], "sparsest": students[sparsest]}
 
 
-def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dict:
-    """Collect (or reuse) the data, run every (size, variant) cell, the analysis, plots and robustness."""
+def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
+    """Collect (or reuse) the data, run every (size, variant) cell, the analysis, plots and robustness.
+
+    Each cell, the teacher's loops and each robustness case are kept in ``out/finished/`` as they finish
+    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
     prepare_run(config, out)
+    finished = FinishedWork(out, config, resume)
     timer = Timer()
     started = time.perf_counter()
     demos = collect_training_data(config, out / "data" / "train.npz", progress=progress)
@@ -133,15 +139,19 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     cells = [(size, variant) for size in config.sizes for variant in config.variants]
     reuse: dict = {}
     candidates: dict = {}
-    for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
+    def cell(size: int, variant: str):
         student, row, alternatives = choose_and_test(config, demos, size, variant, gain, timer, reuse)
         row["analysis"] = linear_analysis(student, demos, env)
+        return student, row, alternatives
+
+    for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
+        student, row, alternatives = finished.run(f"cell-{variant}-{size}", functools.partial(cell, size, variant))
         student.save(out / "observers" / f"{variant}_{size}.pt")
         rows.append(row)
         students[(size, variant)] = student
         candidates[(size, variant)] = alternatives
     started = time.perf_counter()
-    teacher = evaluate_teacher(config)
+    teacher = finished.run("teacher", functools.partial(evaluate_teacher, config))
     timer.add("evaluation", started)
     outside = ~demos_within_limits(demos)
     metrics = {"sweep": rows, "prediction": prediction_agreement(rows), "teacher": teacher.score.summary(),
@@ -158,7 +168,8 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True) -> dic
     if config.robustness:
         started = time.perf_counter()
         tested = next(r["test"] for r in rows if (r["size"], r["variant"]) == (largest, best_variant))
-        metrics["robustness"] = robustness(best, config, out, best_variant, progress, tested=tested)
+        metrics["robustness"] = robustness(best, config, out, best_variant, progress, tested=tested,
+                                           finished=finished)
         timer.add("robustness", started)
     metrics["seconds"] = timer.seconds
     metrics["best"] = {"size": largest, "variant": best_variant}
@@ -218,25 +229,36 @@ def gain_reading_figures(alternatives: dict[str, SavedObserver], demos, config: 
 
 
 def robustness(student: SavedObserver, config: ExperimentConfig, out: Path, variant: str, progress: bool,
-               tested: dict | None = None) -> list[dict]:
+               tested: dict | None = None, finished: FinishedWork | None = None) -> list[dict]:
     """Test success under image disturbances (the student unchanged), and with dm-control's default look
     (data collected, fitted and tested in that look, since a clean-look observer cannot read it). ``tested``: the
-    student's undisturbed test summary when the sweep has it already (the same starts and seeds: not rerun)."""
+    student's undisturbed test summary when the sweep has it already (the same starts and seeds: not rerun);
+    ``finished``: where each case is kept as it finishes."""
+    run = finished.run if finished is not None else compute_now
     env = config.env_config()
     results = []
     base = tested if tested is not None else evaluate_student(student, config, purpose="test").score.summary()
     results.append({"condition": "none (clean look)", **base})
-    for name, ops in tqdm(ROBUSTNESS, desc="robustness", unit="case", disable=not progress):
+
+    def disturbed_summary(ops: tuple) -> dict:
         disturbed = env.replace(image_ops=ops + tuple(env.image_ops))  # on the camera's image, then preprocessing
-        summary = evaluate_student(student, config, env=disturbed).score.summary()
+        return evaluate_student(student, config, env=disturbed).score.summary()
+
+    for index, (name, ops) in enumerate(tqdm(ROBUSTNESS, desc="robustness", unit="case", disable=not progress)):
+        summary = run(f"robustness-{index}", functools.partial(disturbed_summary, ops))
         results.append({"condition": name, **summary})
     default_env = env.replace(look="default")
     # The default look's floor and rails stay put when the cart moves: no translations there.
     default_config = dataclasses.replace(config, env=default_env.to_dict(), translate=0)
-    demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
-    refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"], ridge=config.ridge,
-                        form=config.form, gain=student.gain, disturbances=config.disturbances(), mirror=config.mirror)
-    summary = evaluate_student(refit, default_config).score.summary()
+
+    def default_look() -> dict:
+        demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
+        refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"],
+                            ridge=config.ridge, form=config.form, gain=student.gain,
+                            disturbances=config.disturbances(), mirror=config.mirror)
+        return evaluate_student(refit, default_config).score.summary()
+
+    summary = run("robustness-default_look", default_look)
     condition = "default dm-control look (refitted" + (", without translations)" if config.translate else ")")
     results.append({"condition": condition, **summary})
     return results

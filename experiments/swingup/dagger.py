@@ -23,6 +23,7 @@ from p2t.envs.pixel_cartpole import encoder_readings
 from p2t.envs.scoring import off_rail, score_swing_up
 from p2t.envs.swing_up import SwingUpReference
 from p2t.envs.teachers import filter_along, swing_up_teacher
+from p2t.experiments.finished import compute_now
 from p2t.experiments.swingup.config import SwingUpConfig
 from tqdm import tqdm
 
@@ -87,10 +88,13 @@ def learnable_lengths(states: np.ndarray, steps: np.ndarray, reference_steps: in
 
 
 def fit_with_dagger(observer_factory, demos: Demonstrations, config: SwingUpConfig, reference: SwingUpReference,
-                    policy_factory, progress: bool = True) -> tuple[Observer, dict]:
+                    policy_factory, progress: bool = True, keep=compute_now, key: str = "dagger"
+                    ) -> tuple[Observer, dict]:
     """Fit ``observer_factory()`` on ``demos``, then ``config.dagger_rounds`` rounds of rollouts of
     ``policy_factory(observer)`` labelled by the teacher, refitting on everything after each.
 
+    ``keep(name, compute)`` keeps each round's labelled rollouts as it finishes (``"<key>-round-<i>"``; a
+    :meth:`~p2t.experiments.finished.FinishedWork.run`): a resumed run refits from them instead of rolling out again.
     Returns the last observer and what it cost: rounds, rollouts, labelled transitions, each round's
     closed-loop success on its own rollouts, seconds rolling out and fitting.
     """
@@ -113,16 +117,21 @@ def fit_with_dagger(observer_factory, demos: Demonstrations, config: SwingUpConf
 
     observer = refit()
     for index in tqdm(range(config.dagger_rounds), desc="dagger", unit="round", disable=not progress, leave=False):
-        started = time.perf_counter()
-        loop, estimates, kept = labelled_rollouts(policy_factory(observer), config, reference, index)
-        info["rollout_seconds"] += time.perf_counter() - started
-        info["rollouts"] += len(kept)
-        info["round_success"].append(int(loop.score.success.sum()))
-        flat = loop.images.reshape(*loop.images.shape[:2], -1)
-        states.append(estimates)
-        inputs.append(loop.forces[:, :, None])
-        images.append(flat)
-        lengths.append(kept)
+        def labelled(policy) -> dict:
+            started = time.perf_counter()
+            loop, estimates, kept = labelled_rollouts(policy, config, reference, index)  # noqa: B023 - run now
+            return {"estimates": estimates, "forces": loop.forces[:, :, None], "kept": kept,
+                    "images": loop.images.reshape(*loop.images.shape[:2], -1),
+                    "success": int(loop.score.success.sum()), "seconds": time.perf_counter() - started}
+
+        rolled = keep(f"{key}-round-{index}", functools.partial(labelled, policy_factory(observer)))
+        info["rollout_seconds"] += rolled["seconds"]
+        info["rollouts"] += len(rolled["kept"])
+        info["round_success"].append(rolled["success"])
+        states.append(rolled["estimates"])
+        inputs.append(rolled["forces"])
+        images.append(rolled["images"])
+        lengths.append(rolled["kept"])
         observer = refit()
     return observer, info
 

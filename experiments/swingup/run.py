@@ -29,6 +29,7 @@ from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.swing_up import SwingUpReference, swing_up_reference
 from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
 from p2t.experiments.balance.pipeline import FORCE_LIMIT, symmetry_copies, translations, write_json
+from p2t.experiments.finished import FinishedWork, compute_now
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
     DEEP_STUDENTS,
@@ -99,10 +100,10 @@ def collect_balance_demonstrations(config: SwingUpConfig, horizon: int, out: Pat
 
 def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpConfig,
                  balance: Demonstrations | None = None, reference: SwingUpReference | None = None,
-                 progress: bool = False) -> tuple[Observer, dict]:
+                 progress: bool = False, keep=compute_now) -> tuple[Observer, dict]:
     """Fit student ``name`` on the first ``size`` demonstrations (and on ``balance`` for a ``"+balance"``
     student; then on its own rollouts labelled by the teacher along ``reference`` for a ``"+dagger"`` one),
-    in closed form with ridge; returns it and its cost."""
+    in closed form with ridge; returns it and its cost. ``keep``: where a DAgger student's rounds are kept."""
     data = demos.select(range(size))
     moved = {"translate": config.translate} if config.translate else {}
     if name in DEEP_STUDENTS:
@@ -123,7 +124,7 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
         observer, dagger = fit_with_dagger(functools.partial(make_observer, name, obs_dim), _moved(data, config),
                                            config, reference,
                                            functools.partial(tracking_policy, reference=reference, limit=FORCE_LIMIT),
-                                           progress=progress)
+                                           progress=progress, keep=keep, key=f"student-{name}-{size}")
         info = {"student": name, "size": size, "demonstrations": size, "fit_seconds": time.perf_counter() - started,
                 "parameters": sum(p.numel() for p in observer.parameters()),
                 "kept_pixels": observer.fit_report.kept_pixels, "samples": observer.fit_report.num_samples,
@@ -178,11 +179,15 @@ def _moved(data: Demonstrations, config: SwingUpConfig) -> Demonstrations:
     return translations(data, config.translate) if config.translate else data
 
 
-def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict:
-    """The whole experiment into ``out``; returns the metrics (also in ``out/metrics.json``)."""
+def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
+    """The whole experiment into ``out``; returns the metrics (also in ``out/metrics.json``).
+
+    The teacher's loops, each student (fit and test) and each DAgger round are kept in ``out/finished/`` as they
+    finish (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     config.save(out / "swingup.yaml")
+    finished = FinishedWork(out, config, resume)
     seconds: dict[str, float] = {}
     started = time.perf_counter()
     reference = load_or_plan_reference(config, out)
@@ -195,18 +200,23 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True) -> dict
     seconds["collect"] = time.perf_counter() - started
     limit = FORCE_LIMIT
     started = time.perf_counter()
-    teacher_loop = evaluate(swing_up_teacher(reference, substeps=config.env_config().substeps), config, reference,
-                            observe="encoders")
+    teacher_loop = finished.run("teacher", lambda: evaluate(
+        swing_up_teacher(reference, substeps=config.env_config().substeps), config, reference, observe="encoders"))
     seconds["teacher"] = time.perf_counter() - started
     rows, loops = [], {}
     students_started = time.perf_counter()
     jobs = [(name, config.size) for name in config.students]
     jobs += [(config.students[0], size) for size in config.sizes if size != config.size]
-    for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
-        observer, info = fit_observer(name, demos, size, config, balance, reference, progress)
+
+    def student(name: str, size: int):
+        observer, info = fit_observer(name, demos, size, config, balance, reference, progress, keep=finished.run)
         started = time.perf_counter()
         loop = evaluate(tracking_policy(observer, reference, limit), config, reference, observe="pixels")
         info["evaluate_seconds"] = time.perf_counter() - started
+        return observer, info, loop
+
+    for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
+        observer, info, loop = finished.run(f"student-{name}-{size}", functools.partial(student, name, size))
         rows.append({**info, "test": loop.score.summary(), "success": loop.score.success.tolist()})
         loops[(name, size)] = (observer, loop)
     seconds["students"] = time.perf_counter() - students_started

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 
@@ -12,6 +13,7 @@ from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.cli import main
 
 from p2t_torch.saving import SavedObserver
+from tests.experiments.interrupted import assert_same_metrics, finished_units, kill_and_resume
 
 
 @pytest.fixture(scope="module")
@@ -164,3 +166,25 @@ def test_config_values_are_checked_when_read(tmp_path, setting, message):
     path.write_text(yaml.safe_dump(setting))
     with pytest.raises(OptionError, match=message.replace("(", r"\(").replace("[", r"\[")):
         ExperimentConfig.load(path, base=ExperimentConfig.preset("tiny"))
+
+
+def test_a_sweep_killed_part_way_resumes_to_the_uninterrupted_metrics(tiny_run, tmp_path):
+    part = tmp_path / "part"
+    shutil.copytree(tiny_run / "data", part / "data")  # the same collection: the finished units are what is tested
+    command = ["sweep", "--preset", "tiny", "--out", str(part), "--quiet"]
+    kept, resumed = kill_and_resume(command, part, lambda: len(finished_units(part)) >= 2)
+    assert any(name.startswith("cell-") for name in kept) and len(resumed) > len(kept)
+    ours, theirs = (json.loads((out / "metrics.json").read_text()) for out in (part, tiny_run))
+    assert_same_metrics(ours, theirs)
+
+
+def test_a_resume_with_other_settings_is_refused_and_a_fresh_run_starts_over(tiny_run, tmp_path, capsys):
+    part = tmp_path / "part"
+    shutil.copytree(tiny_run / "finished", part / "finished")
+    assert main(["sweep", "--preset", "tiny", "--out", str(part), "--quiet", "--resume", "--ridge", "0.5"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "resume:" in error and "other settings (ridge)" in error and "\n" not in error
+    from p2t.experiments.finished import FinishedWork
+
+    FinishedWork(part, ExperimentConfig.preset("tiny"), resume=False)  # no --resume: nothing kept
+    assert finished_units(part) == {}

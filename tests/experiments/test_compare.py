@@ -3,6 +3,7 @@ rates searched by held-out error at the first seed and reused at the others, the
 settings are named."""
 
 import json
+import shutil
 
 import pytest
 import yaml
@@ -11,6 +12,7 @@ from p2t.experiments.compare.run import COMPARE_STUDENTS, CompareConfig, held_ou
 from p2t.experiments.compare.students import StudentContext, Trained, closed_form
 
 from p2t_torch import LinearObserver
+from tests.experiments.interrupted import assert_same_metrics, kill_when
 
 
 def test_the_tiny_comparison_runs_every_student_and_writes_its_report(tmp_path, capsys):
@@ -114,6 +116,29 @@ def test_a_resumed_comparison_keeps_the_finished_rows_and_trains_the_rest(tmp_pa
     assert main([*command, "--resume"]) == 2
     error = capsys.readouterr().err.strip()
     assert "resume:" in error and "other settings (steps)" in error and "\n" not in error
+
+
+def test_a_comparison_killed_part_way_resumes_to_the_uninterrupted_metrics(tmp_path):
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "seeds": [0, 1]}))
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    assert main(["compare", "--preset", "tiny", "--out", str(whole), "--config", str(path), "--quiet"]) == 0
+    shutil.copytree(whole / "data", part / "data")
+    command = ["compare", "--preset", "tiny", "--out", str(part), "--config", str(path), "--quiet", "--resume"]
+
+    def rows_written() -> int:
+        try:
+            return len(json.loads((part / "metrics.json").read_text())["rows"])
+        except (OSError, ValueError, KeyError):  # not there yet, or being replaced
+            return 0
+
+    kill_when(command, lambda: rows_written() >= 2)
+    kept = json.loads((part / "metrics.json").read_text())["rows"]
+    assert 2 <= len(kept) < 3
+    assert main(command) == 0
+    ours, theirs = (json.loads((out / "metrics.json").read_text()) for out in (part, whole))
+    assert ours["rows"][:len(kept)] == kept  # kept as they were, not trained again
+    assert_same_metrics({k: v for k, v in ours.items() if k != "out"}, {k: v for k, v in theirs.items() if k != "out"})
 
 
 def test_resuming_a_folder_without_its_settings_is_refused(tmp_path):

@@ -1,16 +1,25 @@
 """``p2t robustness``: the tiny experiment through the CLI writes its report; bad settings are named."""
 
 import json
+import shutil
 
 import pytest
 import yaml
 from p2t.experiments.cli import main
 from p2t.experiments.robustness.run import RobustnessConfig, conditions, disturbance_models
 
+from tests.experiments.interrupted import assert_same_metrics, finished_units, kill_and_resume, run_keeping_output
 
-def test_the_tiny_robustness_run_chooses_scores_and_reports(tmp_path, capsys):
-    out = tmp_path / "robust"
-    assert main(["robustness", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+
+@pytest.fixture(scope="module")
+def tiny_robustness(tmp_path_factory):
+    out = tmp_path_factory.mktemp("robust")
+    run_keeping_output(["robustness", "--preset", "tiny", "--out", str(out), "--quiet"], out)
+    return out
+
+
+def test_the_tiny_robustness_run_chooses_scores_and_reports(tiny_robustness):
+    out = tiny_robustness
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["finished"]
     assert metrics["chosen"] == {"area": 0.1, "probability": 1.0, "std": 10.0}  # the only candidate
@@ -21,7 +30,17 @@ def test_the_tiny_robustness_run_chooses_scores_and_reports(tmp_path, capsys):
     assert set(candidate["validation"]) == {"mean_success", "clean", "occlusion 10%", "noise σ=10"}
     report = (out / "report.md").read_text()
     assert "| occlusion 10% |" in report and (out / "plots" / "robustness.png").is_file()
-    assert "chosen: occlusion area 0.1 in 1 of the frames, noise σ 10" in capsys.readouterr().out
+    assert "chosen: occlusion area 0.1 in 1 of the frames, noise σ 10" in (out / "printed.txt").read_text()
+
+
+def test_a_robustness_run_killed_part_way_resumes_to_the_uninterrupted_metrics(tiny_robustness, tmp_path):
+    part = tmp_path / "part"
+    shutil.copytree(tiny_robustness / "data", part / "data")
+    command = ["robustness", "--preset", "tiny", "--out", str(part), "--quiet"]
+    _, resumed = kill_and_resume(command, part, lambda: "candidate-0.pkl" in finished_units(part))
+    assert "condition-3.pkl" in resumed
+    ours, theirs = (json.loads((out / "metrics.json").read_text()) for out in (part, tiny_robustness))
+    assert_same_metrics(ours, theirs)
 
 
 def test_the_models_and_conditions_of_a_config():

@@ -1,6 +1,7 @@
 """The swing-up experiment runs tiny end to end through the CLI, and refuses bad settings."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -20,11 +21,19 @@ from p2t.experiments.swingup.run import (
 )
 
 from p2t_torch.errors import OptionError
+from tests.experiments.interrupted import assert_same_metrics, finished_units, kill_and_resume, run_keeping_output
 
 
-def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+@pytest.fixture(scope="module")
+def tiny_swingup(tmp_path_factory):
+    out = tmp_path_factory.mktemp("swingup")
+    run_keeping_output(["swingup", "--preset", "tiny", "--out", str(out), "--quiet"], out)
+    shutil.copy(out / "metrics.json", out / "uninterrupted.json")  # a test below runs again in this folder
+    return out
+
+
+def test_swingup_runs_tiny_and_writes_its_report(tiny_swingup, capsys):
+    out = tiny_swingup
     metrics = json.loads((out / "metrics.json").read_text())
     config = SwingUpConfig.preset("tiny")
     students = [(row["student"], row["size"]) for row in metrics["students"]]
@@ -50,7 +59,7 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert "| koopman-authors+relabel | 3 (+ 1 relabelled copy) |" in report  # the tiny preset: 1 draw
     for name in ("fig5", "filmstrip", "success"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
-    assert "teacher (EKF on encoders): success" in capsys.readouterr().out
+    assert "teacher (EKF on encoders): success" in (out / "printed.txt").read_text()
     for purpose, count in (("train", config.demonstrations), ("test", config.test)):
         starts, seeds = hanging_starts(config, purpose, count)
         assert metrics["rollouts"][purpose] == {"starts": starts.tolist(), "seeds": seeds}
@@ -66,6 +75,20 @@ def test_swingup_runs_tiny_and_writes_its_report(tmp_path, capsys):
     assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--students", "[linear]",
                  "--sizes", "[3]", "--translate", "1"]) == 2
     assert "would move lit pixels off the frame" in capsys.readouterr().err
+
+
+def test_a_swingup_killed_after_a_dagger_round_resumes_to_the_uninterrupted_metrics(tiny_swingup, tmp_path):
+    part = tmp_path / "part"
+    shutil.copytree(tiny_swingup / "data", part / "data")
+    for name in ("reference.npz", "reference.json"):
+        shutil.copy(tiny_swingup / name, part / name)
+    command = ["swingup", "--preset", "tiny", "--out", str(part), "--quiet"]
+    _, resumed = kill_and_resume(command, part,
+                                 lambda: "student-koopman-authors+dagger-3-round-0.pkl" in finished_units(part))
+    assert "student-koopman-authors-2.pkl" in resumed
+    ours = json.loads((part / "metrics.json").read_text())
+    theirs = json.loads((tiny_swingup / "uninterrupted.json").read_text())
+    assert_same_metrics(ours, theirs)
 
 
 def test_one_rollout_alone_is_that_rollout_of_the_whole_row(tmp_path):

@@ -11,6 +11,8 @@ from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.cli import main
 from p2t.experiments.gradient.cli import CONFIGS
 
+from tests.experiments.interrupted import kill_when
+
 
 @pytest.fixture(autouse=True)
 def _quiet():
@@ -70,6 +72,23 @@ def test_resume_continues_to_the_uninterrupted_result(tmp_path):
     theirs = torch.load(whole / "run" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
     for key, value in theirs.items():
         torch.testing.assert_close(ours[key], value, rtol=0, atol=1e-6, msg=key)
+
+
+def test_a_run_killed_after_a_checkpoint_resumes_to_the_uninterrupted_result(tmp_path):
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    assert main(["train", "--config", str(_config(whole, epochs=6))]) == 0
+    part = tmp_path / "part"
+    part.mkdir()
+    config = _config(part, epochs=6)
+    last = part / "run" / "checkpoints" / "last.ckpt"
+    kill_when(["train", "--config", str(config)], last.is_file)
+    assert main(["train", "--config", str(config), "--resume"]) == 0
+    ours = torch.load(last, weights_only=False)
+    theirs = torch.load(whole / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ours["epoch"] == theirs["epoch"] == 5
+    for key, value in theirs["state_dict"].items():
+        torch.testing.assert_close(ours["state_dict"][key], value, rtol=0, atol=1e-6, msg=key)
 
 
 @pytest.mark.parametrize("extra,message", [
