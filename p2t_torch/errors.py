@@ -37,3 +37,8 @@ class SolverError(P2TError, RuntimeError):
 
 class DatasetError(P2TError, OSError):
     """A dataset file is missing, truncated, corrupt or not one of ours."""
+
+
+class BlindFitWarning(UserWarning):
+    """A fit whose images carry nothing to read: no pixel varies over the frames fitted, so ``L = 0`` and the
+    observer predicts from its dynamics alone (an open-loop model, not an observer)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
@@ -29,7 +30,7 @@ import torch
 from torch import nn
 
 from p2t_torch.copies import Copy, copy_statistics, solve_statistics
-from p2t_torch.errors import NotFittedError, OptionError, ShapeError
+from p2t_torch.errors import BlindFitWarning, NotFittedError, OptionError, ShapeError
 from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_norm
 from p2t_torch.observers.fit_report import FitReport
@@ -73,6 +74,13 @@ class Regression:
     kept: torch.Tensor
     context: dict[str, Any] = field(default_factory=dict)
 
+
+
+def warn_if_blind(kept: torch.Tensor, frames: int) -> None:
+    """A :class:`~p2t_torch.errors.BlindFitWarning` when no pixel of ``kept (p,)`` varies over the ``frames`` fitted."""
+    if not bool(kept.any()):
+        warnings.warn(f"observations: no pixel varies over the {frames} frames fitted, so the observer ignores "
+                      "the camera (L = 0) and predicts from its dynamics alone", BlindFitWarning, stacklevel=3)
 
 class Observer(nn.Module):
     """Base class of the observers: dimensions, checked ``forward``, ``rollout``, the fit report, specs.
@@ -341,6 +349,7 @@ class Observer(nn.Module):
             raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
         inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
         statistics = copy_statistics(states, inputs, observations, list(copies), features, targets)
+        warn_if_blind(statistics.kept, statistics.num_samples)
         free_ridge = torch.cat([torch.full((width,), float(weight), dtype=torch.float64)
                                 for _, width, weight in free_blocks])
         free, gains, value = solve_statistics(statistics, ridge, free_ridge if bool((free_ridge > 0).any()) else None)
@@ -381,6 +390,7 @@ class Observer(nn.Module):
         kept = varying_pixels(future_images)
         if kept is None or not bool(torch.isfinite(observations[:, 0]).all()):
             check_finite(observations, "observations")  # raises, naming the first bad index
+        warn_if_blind(kept, batch * (horizon - 1))
         kept_index = kept.nonzero().squeeze(1)
         kept_images = torch.gather(future_images, 2, kept_index.expand(batch, horizon - 1, -1))
         kept_images = kept_images.reshape(batch * (horizon - 1), -1)

@@ -1,12 +1,23 @@
 """Every bad input gives a clear error from p2t_torch.errors."""
 
 import math
+import warnings
 
 import pytest
 import torch
 
-from p2t_torch import LinearObserver
-from p2t_torch.errors import NonFiniteError, NotFittedError, OptionError, P2TError, ShapeError, SolverError
+from p2t_torch import KoopmanObserver, LinearObserver
+from p2t_torch.copies import Copy
+from p2t_torch.errors import (
+    BlindFitWarning,
+    NonFiniteError,
+    NotFittedError,
+    OptionError,
+    P2TError,
+    ShapeError,
+    SolverError,
+)
+from p2t_torch.lifting import authors_lifting
 from p2t_torch.validation import check_shape
 
 
@@ -180,3 +191,24 @@ def test_policy_refuses_what_must_not_reach_the_actuator(tmp_path):
         policy.export(tmp_path)
     with pytest.raises(OptionError, match="path: the folder .* does not exist"):
         policy.export(tmp_path / "missing" / "policy.pt")
+
+
+@pytest.mark.parametrize("make", [lambda: LinearObserver(state_dim=2, obs_dim=6, input_dim=1),
+                                  lambda: KoopmanObserver(lifting=authors_lifting(), obs_dim=6, input_dim=1)],
+                         ids=["linear", "koopman"])
+def test_a_fit_on_images_that_never_change_warns_that_the_camera_is_ignored(make, data):
+    generator = torch.Generator().manual_seed(1)
+    states = torch.rand(3, 10, 4, generator=generator, dtype=torch.float64)[..., :make().state_dim]
+    _, inputs, images = data
+    still = images[:1, :1].expand_as(images).contiguous()  # every frame the first one: no pixel varies
+    observer = make().double()
+    with pytest.warns(BlindFitWarning, match=r"observations: no pixel varies over the 27 frames fitted"):
+        observer.fit(states, inputs, still)
+    assert observer.fit_report.kept_pixels == 0 and not bool(observer.L.any())
+    identity = Copy(torch.arange(6), torch.eye(states.shape[-1], dtype=torch.float64),
+                    torch.zeros(states.shape[-1], dtype=torch.float64), torch.eye(1, dtype=torch.float64))
+    with pytest.warns(BlindFitWarning, match="ignores the camera"):  # the sufficient-statistics path too
+        make().double().fit(states, inputs, still, copies=[identity])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BlindFitWarning)
+        make().double().fit(states, inputs, images)  # images that vary: no warning
