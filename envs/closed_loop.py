@@ -112,7 +112,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
         dtype = dict(dtype=torch.float64)
         x0 = torch.tensor(np.stack([start_estimate(env, initial_estimate) for env in envs])
                           if given_estimate is None else given_estimate, **dtype)
-        command = policy.reset(x0.to(_policy_dtype(policy)))
+        command = policy.reset(x0.to(policy_dtype(policy)))
         states = np.zeros((batch, horizon, 4))
         states[:, 0] = [env.state for env in envs]
         forces, saturated = np.zeros((batch, horizon - 1)), np.zeros((batch, horizon - 1), dtype=bool)
@@ -142,7 +142,7 @@ def run_closed_loop(policy, initial_states: np.ndarray, seeds, *, config: PixelC
                 observations.append(env.encoders() if observe == "encoders" else frames[b])
             if images is not None:
                 images[:, k] = frames
-            command = policy.step(_observation_batch(observations, observe, _policy_dtype(policy)))
+            command = policy.step(observation_batch(observations, observe, policy_dtype(policy)))
             estimates[:, k] = _estimate(policy, None, estimates[:, k])
             if stop_outside:
                 left = active & outside(states[:, k])
@@ -198,7 +198,8 @@ def run_closed_loops(policy, initial_states: np.ndarray, seeds, *, config: Pixel
                       estimates=join("estimates"))
 
 
-def _policy_dtype(policy) -> torch.dtype:
+def policy_dtype(policy) -> torch.dtype:
+    """The dtype a policy computes in: its first floating parameter's or buffer's (float64 for a plain object)."""
     if not isinstance(policy, torch.nn.Module):
         return torch.float64
     for tensor in list(policy.parameters()) + list(policy.buffers()):
@@ -207,7 +208,9 @@ def _policy_dtype(policy) -> torch.dtype:
     return torch.float64
 
 
-def _observation_batch(observations: list[np.ndarray], observe: Observe, dtype: torch.dtype) -> torch.Tensor:
+def observation_batch(observations: list[np.ndarray], observe: Observe, dtype: torch.dtype) -> torch.Tensor:
+    """What a policy steps on: frames ``(H, W)`` uint8 as intensities (:func:`~p2t.envs.rendering.to_float`),
+    flattened row-major, ``(B, H*W)``; or the encoders ``(B, 2)``."""
     stacked = np.stack(observations)
     if observe == "pixels":
         flat = to_float(stacked).reshape(len(observations), -1)  # row-major flattening, as everywhere here
@@ -223,4 +226,5 @@ def _estimate(policy, fallback: torch.Tensor | None, like: np.ndarray) -> np.nda
     return estimate.detach().to(torch.float64).numpy()
 
 
-__all__ = ["ClosedLoop", "make_envs", "run_closed_loop", "run_closed_loops", "start_estimate"]
+__all__ = ["ClosedLoop", "make_envs", "observation_batch", "policy_dtype", "run_closed_loop", "run_closed_loops",
+           "start_estimate"]

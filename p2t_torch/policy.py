@@ -144,9 +144,16 @@ class OutputFeedbackPolicy(nn.Module):
         """Same as :meth:`step`."""
         return self.step(image)
 
-    def export(self, path: str | Path) -> Path:
-        """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed."""
+    def export(self, path: str | Path, extra_files: dict[str, str] | None = None) -> Path:
+        """Save as TorchScript; ``torch.jit.load(path)`` runs it without this package installed.
+
+        ``extra_files``: ``{name: text}`` stored in the same file (read back with
+        ``torch.jit.load(path, _extra_files={name: ""})``): a deployment's preprocessing and metadata.
+        """
         path = check_path(path, "path")
+        if extra_files is not None and not (isinstance(extra_files, dict) and all(
+                isinstance(k, str) and k and isinstance(v, str) for k, v in extra_files.items())):
+            raise OptionError(f"extra_files: expected a mapping of names to text, found {extra_files!r:.80}")
         if path.is_dir():
             raise OptionError(f"path: {path} is a directory; give a file name, e.g. {path / 'policy.pt'}")
         if not path.parent.is_dir():
@@ -155,7 +162,7 @@ class OutputFeedbackPolicy(nn.Module):
             warnings.simplefilter("ignore", FutureWarning)
             scripted = torch.jit.script(self)
         try:
-            scripted.save(str(path))
+            scripted.save(str(path), _extra_files=dict(extra_files or {}))
         except (RuntimeError, OSError) as error:
             reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise OptionError(f"path: cannot write {path} ({reason[:120]})") from None
