@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,10 +103,11 @@ def load_deployment(path: str | Path) -> Deployment:
         raise DatasetError(f"path: no such deployment file {str(path)!r}")
     extra = {METADATA: ""}
     try:
-        policy = torch.jit.load(str(path), _extra_files=extra)
-    except (RuntimeError, ValueError) as error:
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise DatasetError(f"path: {path} is not a TorchScript file ({reason[:100]})") from None
+        with warnings.catch_warnings():  # TorchScript is deprecated upstream but is what loads without us
+            warnings.simplefilter("ignore", FutureWarning)
+            policy = torch.jit.load(str(path), _extra_files=extra)
+    except (RuntimeError, ValueError):
+        raise DatasetError(f"path: {path} is not a TorchScript file (torch.jit.load cannot read it)") from None
     try:
         metadata = json.loads(extra[METADATA])
     except ValueError:

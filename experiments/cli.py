@@ -9,6 +9,7 @@
     p2t compare    ... [--resume]                                      the linear observer against deep baselines
     p2t robustness ... [--resume]                                      plain against robust (marginalised) observers
     p2t train      --preset linear | --config FILE                     gradient training in Lightning
+    p2t run        --policy FILE (--camera 0 | --video FILE)            a deployed policy on a camera, fixed rate
 
 Every command takes the same options, built from its settings dataclass (:mod:`p2t.experiments.settings`):
 ``--preset NAME`` (a YAML file of ``experiments/presets/<command>/``; ``p2t train``'s are
@@ -32,6 +33,7 @@ from typing import Any, Literal
 from jsonargparse import ActionConfigFile, ActionYesNo, ArgumentParser
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
 from p2t.experiments.balance.config import VARIANTS, ExperimentConfig
+from p2t.experiments.camera.config import CameraRunConfig
 from p2t.experiments.compare.config import CompareConfig
 from p2t.experiments.robustness.config import RobustnessConfig
 from p2t.experiments.settings import Settings
@@ -63,6 +65,8 @@ COMMANDS: dict[str, Command] = {
                        resumable=True),
     "robustness": Command(RobustnessConfig, "the plain observer against robust (marginalised) fits under occlusion, "
                                             "noise and camera shift, report", "robustness-", resumable=True),
+    "run": Command(CameraRunConfig, "a deployed policy on a camera or a video at a fixed rate (Ctrl-C stops it "
+                                    "and sends the actuator zero)", "camera-"),
 }
 RUN_FOLDER_CONFIG = {"evaluate", "report"}  # read the run folder's config.yaml when no preset or file is given
 

@@ -47,8 +47,19 @@ def run_robustness_command(run: argparse.Namespace, config) -> int:
     return 0
 
 
+def run_camera_command(run: argparse.Namespace, config) -> int:
+    from p2t.experiments.camera.run import run_camera
+
+    summary = run_camera(config, run.out)
+    print(f"{summary['ticks']} ticks at {summary['achieved_hz']:.1f} Hz (asked {summary['rate_hz']:g}), latency p50 "
+          f"{summary['latency_ms_p50']:.2f} ms, p99 {summary['latency_ms_p99']:.2f} ms, {summary['overruns']} "
+          f"overrun(s), stopped: {summary['stopped']}; {run.out / 'run.json'}")
+    return 0
+
+
 def run_balance_command(name: str, run: argparse.Namespace, config) -> int:
     """``collect``, ``fit``, ``evaluate``, ``sweep`` and ``report`` on the stabilisation task."""
+    from p2t.envs.deploy import export_deployment
     from p2t.experiments.balance import pipeline
     from p2t.experiments.sweep import report
     from p2t.experiments.sweep import run as sweep
@@ -78,8 +89,11 @@ def run_balance_command(name: str, run: argparse.Namespace, config) -> int:
                                        translate=config.translate)
         path = student.save(out / "observers" / f"{run.variant}_{run.size}.pt")
         pipeline.write_json(path.with_suffix(".json"), student.info)
+        deployed = export_deployment(student.policy(), path.with_suffix(".deploy.pt"), env,
+                                     fit_report=student.info)
         print(f"fitted {path}: ρ(A-BK) {student.info['spectral_radius']:.3f}, ‖A-BK‖₂ "
-              f"{student.info['spectral_norm']:.2f}, {student.info['nonzero_L']} non-zero gains")
+              f"{student.info['spectral_norm']:.2f}, {student.info['nonzero_L']} non-zero gains; deployment "
+              f"{deployed}")
     elif name == "evaluate":
         student = SavedObserver.load(run.observer)
         sweep.prepare_run(config, out)
@@ -105,6 +119,8 @@ def run_command(name: str, run: argparse.Namespace, config: Settings) -> int:
         return run_compare_command(run, config)
     if name == "robustness":
         return run_robustness_command(run, config)
+    if name == "run":
+        return run_camera_command(run, config)
     return run_balance_command(name, run, config)
 
 

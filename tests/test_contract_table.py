@@ -21,9 +21,18 @@ from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t.envs.closed_loop import run_closed_loop
 from p2t.envs.collect import collect
 from p2t.envs.demonstrations import Demonstrations
+from p2t.envs.deploy import export_deployment, load_deployment
 from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, OtsuThreshold, Pipeline, PixelNoise, Resize
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t.envs.realtime import (
+    LoopReport,
+    RealtimeLoop,
+    SimulatedActuator,
+    SimulatedCamera,
+    VideoCamera,
+    demonstrations_from,
+)
 from p2t.experiments.balance.config import ExperimentConfig
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
@@ -370,7 +379,102 @@ CASES = [
     Case("ExperimentConfig.load", "unknown key", lambda f: ExperimentConfig.load(_yaml(f, "ridges: 1\n")), "ridges"),
     Case("ExperimentConfig.load", "wrong type", lambda f: ExperimentConfig.load(_yaml(f, "- 1\n- 2\n")), "config"),
     Case("ExperimentConfig.load", "bad value", lambda f: ExperimentConfig.load(_yaml(f, "ridge: big\n")), "ridge"),
+    Case("RealtimeLoop", "a camera without read", lambda f: RealtimeLoop(object(), f.policy, print, 60.0), "camera"),
+    Case("RealtimeLoop", "a policy without step", lambda f: RealtimeLoop(_Frames(), object(), print, 60.0), "policy"),
+    Case("RealtimeLoop", "an actuator that is no callable", lambda f: RealtimeLoop(_Frames(), f.policy, 3.0, 60.0),
+         "actuator"),
+    Case("RealtimeLoop", "zero rate", lambda f: RealtimeLoop(_Frames(), f.policy, print, 0.0), "rate_hz"),
+    Case("RealtimeLoop", "a rate beyond any clock", lambda f: RealtimeLoop(_Frames(), f.policy, print, 1e9), "rate_hz"),
+    Case("RealtimeLoop", "sensors that are no callable",
+         lambda f: RealtimeLoop(_Frames(), f.policy, print, 60.0, sensors=[0.0, 0.0]), "sensors"),
+    Case("RealtimeLoop.run", "frames of another size than the policy reads",
+         lambda f: _loop(f, _Frames((8, 10))).run(np.zeros(4), steps=2), "camera"),
+    Case("RealtimeLoop.run", "no frame at all", lambda f: _loop(f, _Frames(count=0)).run(np.zeros(4)), "camera"),
+    Case("RealtimeLoop.run", "NaN start", lambda f: _loop(f, _Frames()).run(np.full(4, NAN)), "initial_estimate"),
+    Case("RealtimeLoop.run", "zero steps", lambda f: _loop(f, _Frames()).run(np.zeros(4), steps=0), "steps"),
+    Case("RealtimeLoop.run", "negative duration", lambda f: _loop(f, _Frames()).run(np.zeros(4), duration=-1.0),
+         "duration"),
+    Case("VideoCamera", "a bool as the index", lambda f: VideoCamera(True), "source"),
+    Case("VideoCamera", "a negative index", lambda f: VideoCamera(-1), "source"),
+    Case("VideoCamera", "a float", lambda f: VideoCamera(0.5), "source"),
+    Case("VideoCamera", "a missing file", lambda f: VideoCamera(f.tmp / "no.mkv"), "source"),
+    Case("VideoCamera", "a file that is no video", lambda f: VideoCamera(f.corrupt), "source"),
+    Case("SimulatedCamera", "no cart-pole", lambda f: SimulatedCamera(None), "env"),
+    Case("SimulatedCamera", "its settings instead", lambda f: SimulatedCamera(f.env.config), "env"),
+    Case("SimulatedCamera", "its renderer instead", lambda f: SimulatedCamera(f.env.renderer), "env"),
+    Case("SimulatedCamera", "a mapping", lambda f: SimulatedCamera({"height": 8}), "env"),
+    Case("SimulatedCamera", "a camera", lambda f: SimulatedCamera(_Frames()), "env"),
+    Case("SimulatedActuator", "no cart-pole", lambda f: SimulatedActuator(None), "env"),
+    Case("SimulatedActuator", "its settings instead", lambda f: SimulatedActuator(f.env.config), "env"),
+    Case("SimulatedActuator", "a callable", lambda f: SimulatedActuator(print), "env"),
+    Case("SimulatedActuator", "a mapping", lambda f: SimulatedActuator({"force": 1.0}), "env"),
+    Case("SimulatedActuator", "a cart-pole never reset", lambda f: _unreset_actuator(), "env"),
+    Case("export_deployment", "an observer instead of its policy",
+         lambda f: export_deployment(f.observer, f.tmp / "d.pt", _five_by_six()), "policy"),
+    Case("export_deployment", "a mapping as the camera",
+         lambda f: export_deployment(f.policy, f.tmp / "d.pt", {"height": 5, "width": 6}), "config"),
+    Case("export_deployment", "a camera of another size",
+         lambda f: export_deployment(f.policy, f.tmp / "d.pt", PixelCartPoleConfig(height=8, width=10)), "config"),
+    Case("export_deployment", "zero rate",
+         lambda f: export_deployment(f.policy, f.tmp / "d.pt", _five_by_six(), rate_hz=0.0), "rate_hz"),
+    Case("export_deployment", "a short start",
+         lambda f: export_deployment(f.policy, f.tmp / "d.pt", _five_by_six(), initial_estimate=[0.0]),
+         "initial_estimate"),
+    Case("export_deployment", "a NaN start",
+         lambda f: export_deployment(f.policy, f.tmp / "d.pt", _five_by_six(), initial_estimate=[NAN] * 4),
+         "initial_estimate"),
+    Case("load_deployment", "a missing file", lambda f: load_deployment(f.tmp / "none.pt"), "path"),
+    Case("load_deployment", "a folder", lambda f: load_deployment(f.tmp), "path"),
+    Case("load_deployment", "a file that is no TorchScript", lambda f: load_deployment(f.corrupt), "path"),
+    Case("load_deployment", "a policy exported without metadata",
+         lambda f: load_deployment(f.policy.export(f.tmp / "plain.pt")), "path"),
+    Case("load_deployment", "a number as the path", lambda f: load_deployment(3), "path"),
+    Case("demonstrations_from", "no run", lambda f: demonstrations_from([], _five_by_six(), "t"), "reports"),
+    Case("demonstrations_from", "a run not recorded",
+         lambda f: demonstrations_from([_report(record=False)], _five_by_six(), "t"), "reports"),
+    Case("demonstrations_from", "something else than a run",
+         lambda f: demonstrations_from([{"torques": []}], _five_by_six(), "t"), "reports"),
+    Case("demonstrations_from", "one tick", lambda f: demonstrations_from([_report(ticks=1)], _five_by_six(), "t"),
+         "reports"),
+    Case("demonstrations_from", "frames of another size",
+         lambda f: demonstrations_from([_report()], PixelCartPoleConfig(height=8, width=10), "t"), "reports"),
+    Case("demonstrations_from", "a policy that keeps no estimate",
+         lambda f: demonstrations_from([_report(estimates=NAN)], _five_by_six(), "t"), "reports"),
 ]
+
+
+class _Frames:
+    """A camera of ``count`` black ``shape`` frames."""
+
+    def __init__(self, shape=(5, 6), count=3):
+        self.shape, self.count = shape, count
+
+    def read(self):
+        self.count -= 1
+        return np.zeros(self.shape, np.uint8) if self.count >= 0 else None
+
+    def close(self):
+        pass
+
+
+def _loop(f, camera):
+    return RealtimeLoop(camera, f.policy, lambda force: None, 60.0, pace=False)
+
+
+def _five_by_six():
+    return PixelCartPoleConfig(height=5, width=6)
+
+
+def _unreset_actuator():
+    with PixelCartPole(PixelCartPoleConfig(height=8, width=10), seed=0) as env:
+        return SimulatedActuator(env)(1.0)
+
+
+def _report(record=True, ticks=3, estimates=0.0):
+    zeros = np.zeros(ticks)
+    return LoopReport(torques=zeros, applied=zeros, estimates=np.full((ticks, 4), estimates), starts=zeros,
+                      scheduled=zeros, latencies=zeros, overruns=np.zeros(0, int), rate_hz=60.0, stopped="steps",
+                      frames=np.zeros((ticks, 5, 6), np.uint8) if record else None)
 
 
 def _yaml(f, text):

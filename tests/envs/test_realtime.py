@@ -1,6 +1,7 @@
 """The camera loop without hardware: a rendered video replayed through OpenCV commands the simulated closed loop's
 torques; overruns, Ctrl-C and the end of a stream are reported; a teacher's recorded run is a demonstration."""
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -201,3 +202,55 @@ def test_the_deployment_loads_with_torch_alone_and_keeps_its_preprocessing(fitte
     assert deployment.preprocessing == tuple(CONFIG.image_ops) and deployment.rate_hz == 60.0
     assert deployment.camera_shape == (24, 32) and deployment.metadata["force_limit"] == 10.0
     assert deployment.metadata["fit_report"]["kept_pixels"] > 0
+
+
+def test_p2t_run_replays_a_video_through_the_deployment_and_writes_its_report(fitted, tmp_path, capsys):
+    from p2t.experiments.cli import main
+
+    _, policy, loop = fitted
+    video = rendered_video(tmp_path / "run.mkv", loop.states[0])
+    deployed = export_deployment(policy, tmp_path / "policy.deploy.pt", CONFIG, initial_estimate=loop.estimates[0, 0])
+    out = tmp_path / "camera"
+    assert main(["run", "--policy", str(deployed), "--video", str(video), "--pace", "false", "--out", str(out)]) == 0
+    summary = json.loads((out / "run.json").read_text())
+    assert summary["ticks"] == 60 and summary["stopped"] == "end of stream" and summary["rate_hz"] == 60.0
+    torques = np.loadtxt(out / "ticks.csv", delimiter=",", skiprows=1)[:, 3]
+    np.testing.assert_allclose(torques[:-1], loop.forces[0], rtol=0, atol=1e-8)  # printed to 9 digits
+    assert "60 ticks at" in capsys.readouterr().out
+    # a camera of another size: refused before the policy runs, and read through --resize
+    big = tmp_path / "big.mkv"
+    writer = cv2.VideoWriter(str(big), cv2.VideoWriter_fourcc(*"FFV1"), 60.0, (64, 48), isColor=False)
+    with VideoCamera(video) as camera:
+        for _ in range(5):
+            writer.write(cv2.resize(camera.read(), (64, 48)))
+    writer.release()
+    command = ["run", "--policy", str(deployed), "--video", str(big), "--pace", "false", "--out", str(out)]
+    assert main(command) == 2
+    assert "camera: its 48x64 frames give 48x64 = 3072 pixels after preprocessing; the policy reads 768" in (
+        capsys.readouterr().err)
+    assert main([*command, "--resize", "true"]) == 0
+    assert json.loads((out / "run.json").read_text())["ticks"] == 5
+
+
+@pytest.mark.parametrize("extra,message", [
+    ([], "policy: give the deployment file to run"),
+    (["--policy", "{deployed}", "--video", "/nonexistent.mkv"], "source: no such video file '/nonexistent.mkv'"),
+    (["--policy", "{deployed}", "--video", "{video}", "--actuator", "no_such_module:send"],
+     "actuator: cannot import module 'no_such_module'"),
+    (["--policy", "{deployed}", "--video", "{video}", "--actuator", "math:no_such_function"],
+     "actuator: module 'math' has no callable 'no_such_function'"),
+    (["--policy", "{video}", "--video", "{video}"], "is not a TorchScript file"),
+    (["--policy", "{deployed}", "--video", "{video}", "--steps", "0"], "steps: expected"),
+    (["--policy", "{deployed}", "--video", "{video}", "--initial_estimate", "[0, 0]"],
+     "initial_estimate: expected 4 numbers"),
+    (["--policy", "{deployed}", "--video", "{video}", "--actuator", "send"], "actuator: expected 'module:function'"),
+])
+def test_bad_run_settings_end_in_one_line(fitted, tmp_path, capsys, extra, message):
+    from p2t.experiments.cli import main
+
+    _, policy, loop = fitted
+    names = {"deployed": str(export_deployment(policy, tmp_path / "p.deploy.pt", CONFIG)),
+             "video": str(rendered_video(tmp_path / "v.mkv", loop.states[0, :3]))}
+    assert main(["run", "--out", str(tmp_path / "out"), *[word.format(**names) for word in extra]]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and message in error[0], error
