@@ -15,14 +15,18 @@ rate and per-tick latency (grab to actuator return) are reported (:class:`LoopRe
 video and any error stop the loop; the actuator is sent zero in every case.
 
 Cameras: :class:`VideoCamera` (OpenCV ``VideoCapture``: a device index, a video file or an image sequence
-``frames/%06d.png``) and :class:`SimulatedCamera` (the cart-pole's renderer); actuators: any callable
-``force -> applied force or None``, and :class:`SimulatedActuator` (steps the simulated cart-pole).
+``frames/%06d.png``; OpenCV's video writers round frames to an even size, so record odd-sized frames as an image
+sequence, even-sized ones also as a lossless FFV1 video) and :class:`SimulatedCamera` (the cart-pole's renderer);
+actuators: any callable ``force -> applied force or None``, and :class:`SimulatedActuator` (steps the simulated
+cart-pole). A TorchScript policy profiles and optimises itself on its first calls (measured: one 34 ms tick at
+60 Hz, an overrun): the loop makes ``warmup`` of them on the first frame before its clock starts, then resets it.
 With ``record=True`` the report keeps every preprocessed frame: a teacher's run becomes
 :class:`~p2t.envs.demonstrations.Demonstrations` (:func:`demonstrations_from`) that ``p2t fit`` reads.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -199,6 +203,7 @@ class RealtimeLoop:
         record: keep every preprocessed frame in the report.
         pace: keep the rate (sleep to each tick); ``False`` runs ticks back to back (a replay, a benchmark).
         image_seed: seeds any random image operation (an episode of the :class:`~p2t.envs.image_ops.Pipeline`).
+        warmup: steps a TorchScript policy makes on the first frame before the clock starts (then it is reset).
     """
 
     camera: Camera
@@ -210,6 +215,7 @@ class RealtimeLoop:
     record: bool = False
     pace: bool = True
     image_seed: int = 0
+    warmup: int = 3
     clock: Callable[[], float] = field(default=time.perf_counter, repr=False)
     sleep: Callable[[float], None] = field(default=time.sleep, repr=False)
 
@@ -228,6 +234,7 @@ class RealtimeLoop:
         self.rate_hz = check_number(self.rate_hz, "rate_hz", low=0.0, strict=True)
         if self.rate_hz > MAX_RATE_HZ:
             raise OptionError(f"rate_hz: expected at most {MAX_RATE_HZ:g} ticks a second, found {self.rate_hz:g}")
+        check_int(self.warmup, "warmup", low=0)
         self.pipeline = Pipeline(list(self.preprocessing), seed=self.image_seed)
         self.dtype = policy_dtype(self.policy)
 
@@ -241,6 +248,16 @@ class RealtimeLoop:
             readings = np.asarray(self.sensors(), dtype=np.float64).reshape(1, -1)
             return torch.from_numpy(readings).to(self.dtype), seen
         return observation_batch([seen], "pixels", self.dtype), seen
+
+    def _warm_up(self, x0: torch.Tensor, frame: np.ndarray) -> None:
+        """``warmup`` steps of a TorchScript policy on the first frame (its profiling runs); the tick resets it."""
+        if isinstance(self.policy, torch.jit.ScriptModule) and self.warmup:
+            seen = copy.deepcopy(self.pipeline)(frame)  # a copy: random image operations draw as if it never ran
+            observation = observation_batch([seen], "pixels", self.dtype) if self.sensors is None else (
+                torch.from_numpy(np.asarray(self.sensors(), dtype=np.float64).reshape(1, -1)).to(self.dtype))
+            self.policy.reset(x0.to(self.dtype))
+            for _ in range(self.warmup):
+                self.policy.step(observation)
 
     def _check_first(self, frame: np.ndarray | None) -> np.ndarray:
         if frame is None:
@@ -268,9 +285,11 @@ class RealtimeLoop:
         torques, applied, estimates, starts, scheduled, latencies, overruns, frames = [], [], [], [], [], [], [], []
         stopped = "steps"
         clock, period = self.clock, self.period
-        anchor, tick = clock(), 0
-        began = anchor
+        anchor = began = tick = 0
         try:
+            first = self._check_first(self.camera.read())  # grabbed, checked and warmed up on before the clock starts
+            self._warm_up(x0, first)
+            anchor = began = clock()
             while True:
                 due = anchor + tick * period
                 if self.pace:
@@ -278,10 +297,8 @@ class RealtimeLoop:
                     if wait > 0:
                         self.sleep(wait)
                 started = clock()
-                frame = self.camera.read()
-                if tick == 0:
-                    frame = self._check_first(frame)
-                elif frame is None:
+                frame = first if tick == 0 else self.camera.read()
+                if frame is None:
                     stopped = "end of stream"
                     break
                 else:
