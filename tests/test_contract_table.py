@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import torch
+from p2t.envs.authors_logs import import_authors_log
 from p2t.envs.cartpole_model import CartPoleParameters, discrete_cartpole
 from p2t.envs.closed_loop import run_closed_loop
 from p2t.envs.collect import collect
@@ -438,6 +439,16 @@ CASES = [
          "reports"),
     Case("demonstrations_from", "frames of another size",
          lambda f: demonstrations_from([_report()], PixelCartPoleConfig(height=8, width=10), "t"), "reports"),
+    Case("import_authors_log", "a missing file", lambda f: import_authors_log(f.tmp / "none.npz"), "path"),
+    Case("import_authors_log", "a file that is no .npz", lambda f: import_authors_log(f.corrupt), "path"),
+    Case("import_authors_log", "an .npz of other arrays", lambda f: import_authors_log(_authors_log(f, drop="frames")),
+         "path"),
+    Case("import_authors_log", "states of another length than the frames",
+         lambda f: import_authors_log(_authors_log(f, est_states_encoder=np.zeros((4, 9)))), "path"),
+    Case("import_authors_log", "a horizon longer than a snippet",
+         lambda f: import_authors_log(_authors_log(f), horizon=50), "horizon"),
+    Case("import_authors_log", "a horizon of one step", lambda f: import_authors_log(_authors_log(f), horizon=1),
+         "horizon"),
     Case("demonstrations_from", "a policy that keeps no estimate",
          lambda f: demonstrations_from([_report(estimates=NAN)], _five_by_six(), "t"), "reports"),
 ]
@@ -459,6 +470,15 @@ class _Frames:
 
 def _loop(f, camera):
     return RealtimeLoop(camera, f.policy, lambda force: None, 60.0, pace=False)
+
+
+def _authors_log(f, drop=None, **changes):
+    arrays = {"frames": np.zeros((2, 3, 20), np.uint8), "est_states_encoder": np.zeros((4, 20)),
+              "controls_encoder": np.zeros(20), "traj_snippet_start_indices": np.array([0]),
+              "traj_snippet_end_indices": np.array([12]), **changes}
+    arrays.pop(drop, None)
+    np.savez(f.tmp / "authors.npz", **arrays)
+    return f.tmp / "authors.npz"
 
 
 def _five_by_six():
