@@ -16,8 +16,9 @@ Every command takes the same options, built from its settings dataclass (:mod:`p
 ``experiments/gradient/configs/``), ``--config FILE`` (YAML over what came before), ``--KEY VALUE`` for any
 setting (``--sizes [20,40]``, ``--env.height 24``), applied left to right; ``--print_config`` prints the
 resolved settings as YAML, which ``--config`` reads back to the same run; ``--out DIR`` (the run folder,
-default the preset's), ``--quiet`` (no progress bars) and ``--resume`` (keep an interrupted run's finished
-work). Bad input ends with a one-line message on stderr and exit status 2, never a traceback.
+default the preset's), ``--quiet`` (no progress bars), ``--executor local|ray`` (where the closed loops,
+collections and trainings run) and ``--resume`` (keep an interrupted run's finished work). Bad input ends with
+a one-line message on stderr and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -141,6 +142,9 @@ def command_parser(name: str) -> ArgumentParser:
     parser.add_argument("--out", type=Path | None, default=None,
                         help=f"run folder (default: runs/{command.prefix}<preset>)")
     parser.add_argument("--quiet", action=ActionYesNo, default=False, help="no progress bars")
+    parser.add_argument("--executor", type=Literal["local", "ray"], default="local",
+                        help="where the closed loops, collections and trainings run: local spawned processes, or Ray "
+                             "(RAY_ADDRESS's cluster, else a local Ray of `workers` CPUs; pip install -e '.[ray]')")
     if command.resumable:
         parser.add_argument("--resume", action=ActionYesNo, default=False,
                             help="keep the finished work an interrupted run of the same settings left in --out")
@@ -219,7 +223,10 @@ def main(argv: list[str] | None = None) -> int:
         return train_main(argv[1:])
     try:
         name, run, settings = parse(argv)
+        from p2t.envs.worker_pool import use_executor
         from p2t.experiments.commands import run_command
+
+        use_executor(run.executor)
 
         return run_command(name, run, settings)
     except (P2TError, OSError, argparse.ArgumentError) as error:

@@ -55,3 +55,19 @@ SLOW_FIRST = ("tests/test_readme.py", "tests/experiments/test_cli.py", "tests/ex
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: index for index, name in enumerate(SLOW_FIRST)}
     items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))  # stable: the rest in order
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray of 2 CPUs for a test module, stopped after it (the shared pools handed back to local ones)."""
+    import ray
+    from p2t.envs import worker_pool
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             object_store_memory=200 * 1024 * 1024)
+    try:
+        yield ray
+    finally:
+        worker_pool.shutdown_shared_pools()
+        worker_pool.use_executor("local")
+        ray.shutdown()

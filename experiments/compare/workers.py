@@ -14,13 +14,13 @@ import contextlib
 import ctypes
 import gc
 import logging
-import multiprocessing
 import warnings
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from p2t.envs.worker_pool import executor_kind, make_executor
 from p2t.experiments.balance.pipeline import load_training_data
 from p2t.experiments.compare.config import CompareConfig
 
@@ -91,8 +91,7 @@ class CompareWorkers:
         self.workers = 1 if training_on_gpu(config) else max(1, int(workers))
         self.pool: Executor | None = None
         if self.workers > 1:
-            self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_start, initargs=(config, str(data), 1))
+            self.pool = make_executor(self.workers, _start, (config, str(data), 1))
 
     def train(self, jobs: list[TrainingJob]) -> list[tuple]:
         if self.pool is None or len(jobs) < 2:
@@ -115,7 +114,8 @@ class CompareWorkers:
             return torch.cuda.get_device_name()
         if self.pool is None:
             return f"cpu ({torch.get_num_threads()} threads)"
-        return f"cpu ({self.workers} processes of 1 thread)"
+        where = "Ray tasks" if executor_kind() == "ray" else "processes"
+        return f"cpu ({self.workers} {where} of 1 thread)"
 
     def __enter__(self) -> CompareWorkers:
         return self

@@ -188,3 +188,11 @@ def test_a_resume_with_other_settings_is_refused_and_a_fresh_run_starts_over(tin
 
     FinishedWork(part, ExperimentConfig.preset("tiny"), resume=False)  # no --resume: nothing kept
     assert finished_units(part) == {}
+
+
+def test_a_sweep_on_ray_gives_the_local_runs_metrics(tiny_run, tmp_path, local_ray):
+    out = tmp_path / "ray"
+    shutil.copytree(tiny_run / "data", out / "data")
+    assert main(["sweep", "--preset", "tiny", "--out", str(out), "--quiet", "--workers", "2", "--executor", "ray"]) == 0
+    ours, theirs = (json.loads((folder / "metrics.json").read_text()) for folder in (out, tiny_run))
+    assert_same_metrics(ours, theirs)  # each rollout depends only on its start and seed: not on where it ran

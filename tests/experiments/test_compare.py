@@ -141,6 +141,20 @@ def test_a_comparison_killed_part_way_resumes_to_the_uninterrupted_metrics(tmp_p
     assert_same_metrics({k: v for k, v in ours.items() if k != "out"}, {k: v for k, v in theirs.items() if k != "out"})
 
 
+def test_a_comparison_on_ray_gives_the_local_processes_metrics(tmp_path, local_ray):
+    path = tmp_path / "settings.yaml"
+    path.write_text(yaml.safe_dump({"students": ["linear", "cloned-cnn"], "seeds": [0, 1], "workers": 2}))
+    runs = {}
+    for executor in ("local", "ray"):  # both: two worker processes of one thread each
+        runs[executor] = tmp_path / executor
+        assert main(["compare", "--preset", "tiny", "--out", str(runs[executor]), "--config", str(path), "--quiet",
+                     "--executor", executor]) == 0
+    ours, theirs = (json.loads((runs[name] / "metrics.json").read_text()) for name in ("ray", "local"))
+    assert [row.pop("device") for row in ours["rows"]] == ["cpu (2 Ray tasks of 1 thread)"] * 3  # where, not what
+    assert [row.pop("device") for row in theirs["rows"]] == ["cpu (2 processes of 1 thread)"] * 3
+    assert_same_metrics({k: v for k, v in ours.items() if k != "out"}, {k: v for k, v in theirs.items() if k != "out"})
+
+
 def test_resuming_a_folder_without_its_settings_is_refused(tmp_path):
     from p2t.experiments.compare.run import finished_rows
 
