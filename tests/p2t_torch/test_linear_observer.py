@@ -182,3 +182,21 @@ def test_numpy_arrays_are_taken_wherever_tensors_are(known_system, known_data):
     from_numpy.reset(np.zeros((2, 4)))
     from_tensors.reset(torch.zeros(2, 4, dtype=torch.float64))
     assert torch.equal(from_numpy.step(images[:2, 1].numpy()), from_tensors.step(images[:2, 1]))
+
+
+def test_a_ball_without_a_weight_is_the_plain_ball(noisy_small_problem):
+    """``max_norm`` with ``weight=None`` takes ``P = I`` (the documented default): the fit equals ``weight=I``'s."""
+    _, states, inputs, images = noisy_small_problem
+    fits = []
+    for weight in (None, torch.eye(states.shape[-1], dtype=torch.float64)):
+        observer = LinearObserver(state_dim=states.shape[-1], obs_dim=images.shape[-1],
+                                  input_dim=inputs.shape[-1]).double()
+        observer.fit(states, inputs, images, ridge=0.1, max_norm=0.5, gain=torch.zeros(inputs.shape[-1],
+                                                                                       states.shape[-1]),
+                     weight=weight)
+        fits.append(observer)
+    free = LinearObserver(state_dim=states.shape[-1], obs_dim=images.shape[-1], input_dim=inputs.shape[-1]).double()
+    free.fit(states, inputs, images, ridge=0.1)
+    assert fits[0].fit_report.spectral_norm <= 0.5 + 1e-6 < free.fit_report.spectral_norm  # the ball binds
+    for name in "ABLd":
+        torch.testing.assert_close(getattr(fits[0], name), getattr(fits[1], name), rtol=1e-9, atol=1e-9, msg=name)

@@ -3,8 +3,10 @@ seed_everything: 0
 trainer:
   default_root_dir: runs/train/cnn-linear
   max_epochs: 30
-  accelerator: cpu
-  devices: 1
+  accelerator: auto  # a GPU where there is one, else the CPU
+  devices: auto
+  num_nodes: 1
+  strategy: auto  # DDP across devices and nodes as Lightning starts it
   callbacks:
     - class_path: p2t.experiments.gradient.validation.ClosedLoopValidation
       init_args: {every_n_epochs: 5, starts: 10}

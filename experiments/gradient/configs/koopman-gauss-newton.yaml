@@ -7,8 +7,10 @@ seed_everything: 0
 trainer:
   default_root_dir: runs/train/koopman-gauss-newton
   max_epochs: 30
-  accelerator: cpu
-  devices: 1
+  accelerator: auto  # a GPU where there is one, else the CPU
+  devices: auto
+  num_nodes: 1
+  strategy: auto  # DDP across devices and nodes as Lightning starts it
 model:
   observer:
     class_path: p2t_torch.KoopmanObserver

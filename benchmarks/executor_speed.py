@@ -1,0 +1,86 @@
+"""The sweep's closed loops on a local Ray against local spawned processes, and 2 workers against 1, side by side.
+
+The paper sweep's time goes to closed loops (its evaluation and robustness phases; fitting is seconds). Each call
+here is one of its test evaluations: a student's closed loops from ``--starts`` of the paper's test starts, 601
+states each (10 s at 60 Hz), pixels rendered and read at every step. The student: the paper's linear observer
+fitted (ridge 1e-2) on ``--demonstrations`` teacher demonstrations of the paper preset, collected first. Rows:
+1 local process, 2 local processes (the shared pool), 2 Ray tasks (a local Ray of 2 CPUs); the executors take
+turns, ``--calls`` each, the best call kept, and their closed loops are checked equal.
+
+    python benchmarks/executor_speed.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from benchmarks.koopman_fit import cpu_facts  # noqa: E402
+from benchmarks.markdown import publish  # noqa: E402
+
+SECTION = "## The sweep's closed loops on Ray (`benchmarks/executor_speed.py`)"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--calls", type=int, default=2)
+    parser.add_argument("--starts", type=int, default=40)
+    parser.add_argument("--demonstrations", type=int, default=20)
+    args = parser.parse_args()
+    import ray
+    from p2t.envs import worker_pool
+    from p2t.envs.closed_loop import run_closed_loops
+    from p2t.experiments.balance.config import ExperimentConfig
+    from p2t.experiments.balance.pipeline import collect_training_data, fit_student, starts_and_seeds, teacher_gain
+
+    config = ExperimentConfig.preset("paper")
+    env = config.env_config()
+    with tempfile.TemporaryDirectory() as folder:
+        small = ExperimentConfig.from_mapping({"sizes": [args.demonstrations]}, base=config)
+        demos = collect_training_data(small, Path(folder) / "train.npz", progress=False)
+    student = fit_student(demos, size=args.demonstrations, variant="none", l1=0.0, ridge=1e-2, form=config.form,
+                          gain=teacher_gain(env))
+    starts, seeds = starts_and_seeds(config, "test", args.starts)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    cases = [("local processes", 1), ("local processes", 2), ("Ray tasks", 2)]
+    best, loops = {case: float("inf") for case in cases}, {}
+    for _ in range(args.calls):
+        for kind, workers in cases:
+            worker_pool.use_executor("ray" if kind == "Ray tasks" else "local")
+            if workers > 1:
+                worker_pool.shared_pool(workers)  # started before the clock, as a run's first call leaves it
+            started = time.perf_counter()
+            loops[(kind, workers)] = run_closed_loops(student.policy(), starts, seeds, config=env,
+                                                      horizon=config.test_horizon, observe="pixels", workers=workers)
+            best[(kind, workers)] = min(best[(kind, workers)], time.perf_counter() - started)
+    worker_pool.use_executor("local")
+    reference = loops[cases[0]]
+    for case in cases[1:]:
+        np.testing.assert_allclose(loops[case].states, reference.states, rtol=0, atol=1e-9)
+    one, two, on_ray = (best[case] for case in cases)
+    steps = int(reference.steps.sum())
+    rows = [f"| {kind} | {workers} | {best[(kind, workers)]:.1f} | {steps / best[(kind, workers)]:,.0f} | "
+            f"{best[(kind, workers)] / one:.2f}x | {best[(kind, workers)] / two:.2f}x |" for kind, workers in cases]
+    lines = [f"`python benchmarks/executor_speed.py` on {os.cpu_count()} cores ({cpu_facts()}): the paper preset's "
+             f"linear observer fitted on {args.demonstrations} demonstrations, closed loops from {args.starts} of its "
+             f"test starts ({steps:,} steps rendered and read), best of {args.calls} calls each, the executors in "
+             "turns; every row's closed loops equal the first's to 1e-9.", "",
+             "| executor | workers | seconds | steps/s | vs 1 process | vs 2 processes |", "|---|---|---|---|---|---|",
+             *rows, "", f"2 Ray tasks against 2 local processes: {on_ray / two:.2f}x (bar: at most 1.1x); 2 local "
+             f"processes against 1: {two / one:.2f}x, 2 Ray tasks against 1 process: {on_ray / one:.2f}x (bar: at "
+             "most 0.6x)."]
+    ray.shutdown()
+    publish(SECTION, lines)
+
+
+if __name__ == "__main__":
+    main()
