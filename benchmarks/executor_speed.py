@@ -4,8 +4,9 @@ The paper sweep's time goes to closed loops (its evaluation and robustness phase
 here is one of its test evaluations: a student's closed loops from ``--starts`` of the paper's test starts, 601
 states each (10 s at 60 Hz), pixels rendered and read at every step. The student: the paper's linear observer
 fitted (ridge 1e-2) on ``--demonstrations`` teacher demonstrations of the paper preset, collected first. Rows:
-1 local process, 2 local processes (the shared pool), 2 Ray tasks (a local Ray of 2 CPUs); the executors take
-turns, ``--calls`` each, the best call kept, and their closed loops are checked equal.
+1 local process, 2 local processes (the shared pool), 2 Ray tasks (a local Ray of 2 CPUs); each executor makes
+a first call (its workers start) and then ``--calls`` more back to back, the best kept; their closed loops are
+checked equal.
 
     python benchmarks/executor_speed.py
 """
@@ -32,7 +33,7 @@ SECTION = "## The sweep's closed loops on Ray (`benchmarks/executor_speed.py`)"
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--calls", type=int, default=2)
+    parser.add_argument("--calls", type=int, default=3)
     parser.add_argument("--starts", type=int, default=40)
     parser.add_argument("--demonstrations", type=int, default=20)
     args = parser.parse_args()
@@ -52,29 +53,35 @@ def main() -> None:
     starts, seeds = starts_and_seeds(config, "test", args.starts)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     cases = [("local processes", 1), ("local processes", 2), ("Ray tasks", 2)]
-    best, loops = {case: float("inf") for case in cases}, {}
-    for _ in range(args.calls):
-        for kind, workers in cases:
-            worker_pool.use_executor("ray" if kind == "Ray tasks" else "local")
-            if workers > 1:
-                worker_pool.shared_pool(workers)  # started before the clock, as a run's first call leaves it
+    best, first, loops = {case: float("inf") for case in cases}, {}, {}
+    for kind, workers in cases:  # each executor's calls back to back, as a run makes them
+        worker_pool.use_executor("ray" if kind == "Ray tasks" else "local")
+        for call in range(args.calls + 1):
             started = time.perf_counter()
             loops[(kind, workers)] = run_closed_loops(student.policy(), starts, seeds, config=env,
                                                       horizon=config.test_horizon, observe="pixels", workers=workers)
-            best[(kind, workers)] = min(best[(kind, workers)], time.perf_counter() - started)
+            seconds = time.perf_counter() - started
+            if call == 0:  # a run's first call: the workers start (and import torch and MuJoCo) in it
+                first[(kind, workers)] = seconds
+            else:
+                best[(kind, workers)] = min(best[(kind, workers)], seconds)
+        worker_pool.shutdown_shared_pools()
     worker_pool.use_executor("local")
     reference = loops[cases[0]]
     for case in cases[1:]:
         np.testing.assert_allclose(loops[case].states, reference.states, rtol=0, atol=1e-9)
     one, two, on_ray = (best[case] for case in cases)
     steps = int(reference.steps.sum())
-    rows = [f"| {kind} | {workers} | {best[(kind, workers)]:.1f} | {steps / best[(kind, workers)]:,.0f} | "
-            f"{best[(kind, workers)] / one:.2f}x | {best[(kind, workers)] / two:.2f}x |" for kind, workers in cases]
+    rows = [f"| {kind} | {workers} | {first[(kind, workers)]:.1f} | {best[(kind, workers)]:.1f} | "
+            f"{steps / best[(kind, workers)]:,.0f} | {best[(kind, workers)] / one:.2f}x | "
+            f"{best[(kind, workers)] / two:.2f}x |" for kind, workers in cases]
     lines = [f"`python benchmarks/executor_speed.py` on {os.cpu_count()} cores ({cpu_facts()}): the paper preset's "
              f"linear observer fitted on {args.demonstrations} demonstrations, closed loops from {args.starts} of its "
-             f"test starts ({steps:,} steps rendered and read), best of {args.calls} calls each, the executors in "
-             "turns; every row's closed loops equal the first's to 1e-9.", "",
-             "| executor | workers | seconds | steps/s | vs 1 process | vs 2 processes |", "|---|---|---|---|---|---|",
+             f"test starts ({steps:,} steps rendered and read). Each executor makes its calls back to back, as a run "
+             f"does: the first (its workers start in it) timed alone, then the best of {args.calls}; every row's "
+             "closed loops equal the first row's to 1e-9.", "",
+             "| executor | workers | first call (s) | seconds | steps/s | vs 1 process | vs 2 processes |",
+             "|---|---|---|---|---|---|---|",
              *rows, "", f"2 Ray tasks against 2 local processes: {on_ray / two:.2f}x (bar: at most 1.1x); 2 local "
              f"processes against 1: {two / one:.2f}x, 2 Ray tasks against 1 process: {on_ray / one:.2f}x (bar: at "
              "most 0.6x)."]

@@ -16,6 +16,7 @@ import uuid
 from concurrent.futures import Executor, Future
 
 from p2t_torch.errors import OptionError
+from p2t_torch.validation import check_int
 
 MAX_RETRIES = 3  # re-runs of a task whose worker died
 _INITIALISED: set[str] = set()  # in a Ray worker: the executors whose initializer ran in this process
@@ -42,6 +43,12 @@ class RayExecutor(Executor):
     """Calls as Ray tasks of one CPU each (see the module); ``workers``: the CPUs of a local Ray started here."""
 
     def __init__(self, workers: int, initializer=None, initargs: tuple = ()):
+        check_int(workers, "workers", low=1)
+        if initializer is not None and not callable(initializer):
+            raise OptionError(f"initializer: expected a callable or None, found {type(initializer).__name__}")
+        if not isinstance(initargs, tuple | list):
+            raise OptionError(f"initargs: expected a tuple of the initializer's arguments, found "
+                              f"{type(initargs).__name__}")
         ray = ray_module()
         if not ray.is_initialized():
             address = os.environ.get("RAY_ADDRESS")

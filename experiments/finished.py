@@ -42,6 +42,11 @@ class FinishedWork:
     """
 
     def __init__(self, out: Path, settings: Any, resume: bool = False):
+        if not dataclasses.is_dataclass(settings) or isinstance(settings, type):
+            raise OptionError(f"settings: expected a run's settings (a dataclass instance), found "
+                              f"{type(settings).__name__}")
+        if not isinstance(resume, bool):
+            raise OptionError(f"resume: expected True or False, found {resume!r}")
         self.folder = Path(out) / FOLDER
         # through YAML, as saved: tuples read back as lists
         mine = yaml.safe_load(yaml.safe_dump({k: v for k, v in dataclasses.asdict(settings).items()
@@ -63,12 +68,14 @@ class FinishedWork:
         self.reused: list[str] = []
 
     def path(self, key: str) -> Path:
-        if not key or "/" in key or key.startswith("."):
+        if not isinstance(key, str) or not key or "/" in key or key.startswith("."):
             raise OptionError(f"key: expected a plain file name, found {key!r}")
         return self.folder / f"{key}.pkl"
 
     def run(self, key: str, compute: Callable[[], T]) -> T:
         path = self.path(key)
+        if not callable(compute):
+            raise OptionError(f"compute: expected a callable that makes the unit, found {type(compute).__name__}")
         if path.is_file():
             with path.open("rb") as file:
                 value = pickle.load(file)

@@ -26,6 +26,7 @@ from p2t.envs.deploy import export_deployment, load_deployment
 from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, OtsuThreshold, Pipeline, PixelNoise, Resize
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
+from p2t.envs.ray_executor import RayExecutor
 from p2t.envs.realtime import (
     LoopReport,
     RealtimeLoop,
@@ -34,7 +35,9 @@ from p2t.envs.realtime import (
     VideoCamera,
     demonstrations_from,
 )
+from p2t.envs.worker_pool import use_executor
 from p2t.experiments.balance.config import ExperimentConfig
+from p2t.experiments.finished import FinishedWork
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
 from p2t_torch.control import KalmanFilter, LQGPolicy, dlqe, dlqr, ilqr, linearize, rk4, solve_dare, tvlqr
@@ -430,6 +433,28 @@ CASES = [
     Case("load_deployment", "a policy exported without metadata",
          lambda f: load_deployment(f.policy.export(f.tmp / "plain.pt")), "path"),
     Case("load_deployment", "a number as the path", lambda f: load_deployment(3), "path"),
+    Case("use_executor", "an unknown kind", lambda f: use_executor("dask"), "executor"),
+    Case("use_executor", "no kind", lambda f: use_executor(None), "executor"),
+    Case("use_executor", "a number", lambda f: use_executor(2), "executor"),
+    Case("use_executor", "a capitalised kind", lambda f: use_executor("Ray"), "executor"),
+    Case("use_executor", "a list of kinds", lambda f: use_executor(["local"]), "executor"),
+    Case("RayExecutor", "no workers", lambda f: RayExecutor(0), "workers"),
+    Case("RayExecutor", "a fraction of a worker", lambda f: RayExecutor(1.5), "workers"),
+    Case("RayExecutor", "workers as text", lambda f: RayExecutor("2"), "workers"),
+    Case("RayExecutor", "an initializer that is no callable", lambda f: RayExecutor(2, initializer=3), "initializer"),
+    Case("RayExecutor", "initializer arguments as a mapping", lambda f: RayExecutor(2, print, {"a": 1}), "initargs"),
+    Case("FinishedWork", "settings that are no dataclass", lambda f: FinishedWork(f.tmp / "w", {"ridge": 1}),
+         "settings"),
+    Case("FinishedWork", "a settings class, not settings", lambda f: FinishedWork(f.tmp / "w", ExperimentConfig),
+         "settings"),
+    Case("FinishedWork", "resume as text", lambda f: FinishedWork(f.tmp / "w", ExperimentConfig(), "yes"), "resume"),
+    Case("FinishedWork.run", "a key with a folder", lambda f: _finished(f).run("a/b", dict), "key"),
+    Case("FinishedWork.run", "an empty key", lambda f: _finished(f).run("", dict), "key"),
+    Case("FinishedWork.run", "a hidden key", lambda f: _finished(f).run(".tmp", dict), "key"),
+    Case("FinishedWork.run", "a number as the key", lambda f: _finished(f).run(3, dict), "key"),
+    Case("FinishedWork.run", "a value instead of its computation", lambda f: _finished(f).run("unit", 3), "compute"),
+    Case("FinishedWork", "a resume with other settings", lambda f: _other_settings(f), "resume"),
+    Case("FinishedWork", "no settings", lambda f: FinishedWork(f.tmp / "w", None), "settings"),
     Case("demonstrations_from", "no run", lambda f: demonstrations_from([], _five_by_six(), "t"), "reports"),
     Case("demonstrations_from", "a run not recorded",
          lambda f: demonstrations_from([_report(record=False)], _five_by_six(), "t"), "reports"),
@@ -479,6 +504,15 @@ def _authors_log(f, drop=None, **changes):
     arrays.pop(drop, None)
     np.savez(f.tmp / "authors.npz", **arrays)
     return f.tmp / "authors.npz"
+
+
+def _finished(f):
+    return FinishedWork(f.tmp / "finished-run", ExperimentConfig())
+
+
+def _other_settings(f):
+    FinishedWork(f.tmp / "other-run", ExperimentConfig())
+    return FinishedWork(f.tmp / "other-run", ExperimentConfig(ridge=0.5), resume=True)
 
 
 def _five_by_six():
