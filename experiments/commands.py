@@ -86,7 +86,7 @@ def run_balance_command(name: str, run: argparse.Namespace, config) -> int:
         student = pipeline.fit_student(demos, size=run.size, variant=run.variant, l1=run.l1, ridge=config.ridge,
                                        form=config.form, gain=pipeline.teacher_gain(env),
                                        disturbances=config.disturbances(), mirror=config.mirror,
-                                       translate=config.translate)
+                                       translate=config.translate, device=config.device)
         path = student.save(out / "observers" / f"{run.variant}_{run.size}.pt")
         pipeline.write_json(path.with_suffix(".json"), student.info)
         deployed = export_deployment(student.policy(), path.with_suffix(".deploy.pt"), env,

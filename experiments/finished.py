@@ -25,7 +25,7 @@ import yaml
 from p2t_torch.errors import OptionError
 
 T = TypeVar("T")
-EXECUTION = ("accelerator", "devices", "workers")  # where a run executes, not what it measures
+EXECUTION = ("accelerator", "devices", "workers", "device")  # where a run executes, not what it measures
 FOLDER = "finished"
 
 

@@ -21,6 +21,21 @@ PRESETS = Path(__file__).resolve().parent / "presets"
 RUN_KEYS = ("out",)  # what a preset file holds besides the settings: the run folder
 
 
+def check_device(value: Any, name: str = "device") -> str:
+    """``"cpu"``, ``"cuda"`` or ``"cuda:N"``, where torch sees that device (one line naming ``name`` otherwise)."""
+    import torch
+
+    if not isinstance(value, str) or not (value in ("cpu", "cuda") or (value.startswith("cuda:") and
+                                                                        value[5:].isdigit())):
+        raise OptionError(f"{name}: expected 'cpu', 'cuda' or 'cuda:N', found {value!r}")
+    if value != "cpu":
+        index = int(value[5:]) if ":" in value else 0
+        if not torch.cuda.is_available() or index >= torch.cuda.device_count():
+            raise OptionError(f"{name}: {value!r} asked, but torch sees {torch.cuda.device_count()} CUDA device(s) "
+                              "here")
+    return value
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """The mapping in a YAML file, with one-line errors for a missing file, bad YAML or a non-mapping."""
     path = Path(path)
@@ -97,4 +112,4 @@ class Settings:
         return cls.load(cls.preset_path(name))
 
 
-__all__ = ["PRESETS", "RUN_KEYS", "Settings", "read_yaml"]
+__all__ = ["PRESETS", "RUN_KEYS", "Settings", "check_device", "read_yaml"]

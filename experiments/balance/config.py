@@ -11,7 +11,7 @@ from typing import ClassVar, Literal, get_args
 
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
-from p2t.experiments.settings import Settings
+from p2t.experiments.settings import Settings, check_device
 
 from p2t_torch.errors import OptionError
 from p2t_torch.robust import NoiseModel
@@ -43,6 +43,8 @@ class ExperimentConfig(Settings):
         horizon: samples per demonstration (151: 2.5 s at 60 Hz); test_horizon: states per test rollout (601: 10 s).
         box_scale: the balance box, a scale of the paper's (see :mod:`~p2t.envs.initial_states`).
         workers: processes for collection and evaluation.
+        device: where the fits run (``"cpu"``, ``"cuda"``, ``"cuda:N"``); the fitted observers come back to the
+            CPU for the closed loops.
         seed: base of every seed (training, validation and test starts are drawn from distinct seeds).
         robustness: run the robustness table on the largest size's unconstrained observer.
         selection: how a cell's L1 weight is chosen on the validation starts: ``"best"`` (the highest
@@ -79,6 +81,7 @@ class ExperimentConfig(Settings):
     test_horizon: int = 601
     box_scale: float = 0.6
     workers: int = 2
+    device: str = "cpu"
     seed: int = 0
     robustness: bool = True
     selection: Selection = "best"
@@ -99,6 +102,7 @@ class ExperimentConfig(Settings):
             raise OptionError(f"sizes: expected positive whole numbers of trajectories, found {self.sizes!r}")
         for name in ("validation", "test", "workers"):
             check_int(getattr(self, name), name, low=1)
+        check_device(self.device)
         for name, low in (("horizon", 2), ("test_horizon", 31), ("seed", 0), ("translate", 0)):
             check_int(getattr(self, name), name, low=low)
         check_number(self.ridge, "ridge", low=0.0)

@@ -81,7 +81,8 @@ def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
 
 
 def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ridge: float, form: str,
-                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0) -> SavedObserver:
+                gain: torch.Tensor, disturbances=None, mirror: bool = False, translate: int = 0,
+                device: str = "cpu") -> SavedObserver:
     """Fit the observer on the first ``size`` demonstrations.
 
     ``variant``: ``"none"``; ``"spectral"`` (``||A - B K||_2 <= 1``); ``"lyapunov"``: the unconstrained
@@ -96,7 +97,8 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
     background), with the camera the demonstrations were taken with. The closed form (``l1 = 0``, variant
     ``"none"``, no disturbances) never writes the copies out: it sums their sufficient statistics
-    (:mod:`p2t_torch.copies`, the same observer); the other fits run on the copies written out.
+    (:mod:`p2t_torch.copies`, the same observer); the other fits run on the copies written out. ``device``: where
+    the fit runs (the data moved there, the solve on their device); the observer comes back to the CPU.
     """
     if size > len(demos):
         raise OptionError(f"size: {size} trajectories requested, the data hold {len(demos)}")
@@ -113,12 +115,12 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
             data = Demonstrations.concatenate([data, data.mirrored()])
         if translate:
             data = translations(data, translate)
-    states = torch.from_numpy(data.estimates)
-    images = torch.from_numpy(data.observation_codes())  # uint8, read as code / 255 by the fit
+    states = torch.from_numpy(data.estimates).to(device)
+    images = torch.from_numpy(data.observation_codes()).to(device)  # uint8, read as code / 255 by the fit
     folded = form == "folded"
-    inputs = None if folded else torch.from_numpy(data.commanded)
-    observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double()
-    constraint_gain = None if folded else gain
+    inputs = None if folded else torch.from_numpy(data.commanded).to(device)
+    observer = LinearObserver(state_dim=4, obs_dim=images.shape[-1], input_dim=0 if folded else 1).double().to(device)
+    constraint_gain = None if folded else torch.as_tensor(gain).to(device)
     started = time.perf_counter()
     options = dict(l1=l1, ridge=ridge, **({"disturbances": disturbances} if disturbances else {}))
     tolerance = dict(tol=1e-2)  # iterative solves only (the closed form takes no tolerance)
@@ -132,6 +134,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
         if variant == "lyapunov":
             refit_until_certified(observer, states, inputs, images, gain=constraint_gain, max_refits=3,
                                   **options, **tolerance)
+    observer = observer.cpu()  # the closed loops run on the CPU's processes
     report = observer.fit_report
     certificate = certify(observer, None if folded else gain)
     info = {"size": size, "variant": variant, "form": form, "l1": l1, "ridge": ridge,

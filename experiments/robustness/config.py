@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from p2t.experiments.balance.config import ExperimentConfig
-from p2t.experiments.settings import Settings
+from p2t.experiments.settings import Settings, check_device
 
 from p2t_torch.errors import OptionError
 
@@ -24,7 +24,7 @@ class RobustnessConfig(Settings):
             starts.
         occlusions, noises, shifts: the test curves: occluded fraction, noise σ, camera shift (px).
         validation_conditions: the disturbances the validation score averages over, beside the clean loops.
-        test, validation: closed-loop starts; ridge: on ``L``.
+        test, validation: closed-loop starts; ridge: on ``L``; device: where the fits run (``"cpu"``, ``"cuda:N"``).
         mirror, translate: both fits, plain and robust, also on the demonstrations' mirrors and moved copies
             (:attr:`ExperimentConfig.mirror`, :attr:`ExperimentConfig.translate`); off by default.
     """
@@ -48,8 +48,10 @@ class RobustnessConfig(Settings):
     seed: int = 0
     mirror: bool = False
     translate: int = 0
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
+        check_device(self.device)
         for name in ("areas", "occlusions"):
             values = getattr(self, name)
             if any(not isinstance(v, int | float) or not 0 <= v < 1 for v in values):
@@ -72,7 +74,7 @@ class RobustnessConfig(Settings):
             base.sizes = sorted(set(base.sizes) | {self.size})
         base.test, base.validation, base.seed, base.ridge = self.test, self.validation, self.seed, self.ridge
         # replace() checks the copies against the camera (translate needs the clean look) and their types
-        return dataclasses.replace(base, mirror=self.mirror, translate=self.translate)
+        return dataclasses.replace(base, mirror=self.mirror, translate=self.translate, device=self.device)
 
     @property
     def fitted_size(self) -> int:

@@ -76,7 +76,7 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, r
     env = experiment.env_config()
     gain, size, shape = teacher_gain(env), config.fitted_size, tuple(env.observation_shape)
     fit = dict(size=size, variant="none", l1=0.0, ridge=config.ridge, form=experiment.form, gain=gain,
-               mirror=experiment.mirror, translate=experiment.translate)
+               mirror=experiment.mirror, translate=experiment.translate, device=experiment.device)
     validation_envs = [("clean", env), (f"occlusion {config.validation_area:.0%}",
                                         env.replace(image_ops=(Occlusion(config.validation_area), *env.image_ops))),
                        (f"noise σ={config.validation_std:g}",

@@ -95,7 +95,7 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
         started = time.perf_counter()
         student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form, gain=gain,
                               disturbances=config.disturbances(), mirror=config.mirror,
-                              translate=config.translate)
+                              translate=config.translate, device=config.device)
         timer.add("fitting", started)
         key = (l1, tuple(np.asarray(student.observer.A.detach()).ravel()))
         started = time.perf_counter()
@@ -255,7 +255,7 @@ def robustness(student: SavedObserver, config: ExperimentConfig, out: Path, vari
         demos = collect_training_data(default_config, out / "data" / "train_default_look.npz", progress=progress)
         refit = fit_student(demos, size=student.info["size"], variant=variant, l1=student.info["l1"],
                             ridge=config.ridge, form=config.form, gain=student.gain,
-                            disturbances=config.disturbances(), mirror=config.mirror)
+                            disturbances=config.disturbances(), mirror=config.mirror, device=config.device)
         return evaluate_student(refit, default_config).score.summary()
 
     summary = run("robustness-default_look", default_look)

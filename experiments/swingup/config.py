@@ -8,7 +8,7 @@ from typing import ClassVar
 
 from p2t.envs.image_ops import GaussianBlur
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig
-from p2t.experiments.settings import Settings
+from p2t.experiments.settings import Settings, check_device
 from p2t.experiments.students import StudentRegistry
 
 from p2t_torch import KoopmanObserver, LinearObserver
@@ -143,6 +143,8 @@ class SwingUpConfig(Settings):
         deep_steps, deep_lrs, deep_batch: the deep students' training (:mod:`p2t.experiments.swingup.deep`):
             AdamW steps at each learning rate, the rates searched on held-out demonstrations, windows a batch.
         workers: processes for collection and evaluation; seed: base of every seed.
+        device: where the closed-form fits run (``"cpu"``, ``"cuda"``, ``"cuda:N"``; the deep student trains on the
+            CPU); the observers come back to the CPU for the closed loops.
     """
 
     PRESETS: ClassVar[str] = "swingup"
@@ -177,9 +179,11 @@ class SwingUpConfig(Settings):
     deep_lrs: list[float] = field(default_factory=lambda: [3e-3, 1e-2, 3e-2, 1e-1])
     deep_batch: int = 512
     workers: int = 2
+    device: str = "cpu"
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_device(self.device)
         for name in self.students:
             if name not in STUDENTS:
                 raise OptionError(f"students: unknown student {name!r}; expected some of {list(STUDENTS)}")

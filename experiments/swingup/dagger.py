@@ -109,8 +109,10 @@ def fit_with_dagger(observer_factory, demos: Demonstrations, config: SwingUpConf
         started = time.perf_counter()
         windows = [transition_windows(s, u, y, n) for s, u, y, n in zip(states, inputs, images, lengths, strict=True)]
         s, u, y = (torch.from_numpy(np.concatenate(part)) for part in zip(*windows, strict=True))
-        observer = observer_factory().double()
-        observer.fit(s, u, y, ridge=config.ridge, ridge_dynamics=config.ridge_dynamics)
+        observer = observer_factory().double().to(config.device)
+        observer.fit(s.to(config.device), u.to(config.device), y.to(config.device), ridge=config.ridge,
+                     ridge_dynamics=config.ridge_dynamics)
+        observer = observer.cpu()
         info["fit_seconds"] += time.perf_counter() - started
         info["transitions"] = int(s.shape[0] * (s.shape[1] - 1))
         return observer

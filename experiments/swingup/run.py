@@ -15,6 +15,7 @@ fitted on the teacher's demonstrations (its estimates, its clipped torques and t
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -163,9 +164,14 @@ def fit_observer(name: str, demos: Demonstrations, size: int, config: SwingUpCon
         states = torch.from_numpy(data.estimates)
         images = torch.from_numpy(data.observation_codes())
         inputs = torch.from_numpy(data.commanded)
-    observer = observer.double()
+    device = config.device
+    observer = observer.double().to(device)
+    if copies:
+        copies = {"copies": [dataclasses.replace(copy, **{name: getattr(copy, name).to(device) for name in (
+            "pixel_source", "state_matrix", "state_offset", "input_matrix")}) for copy in copies["copies"]]}
     started = time.perf_counter()
-    observer.fit(states, inputs, images, ridge=config.ridge, **options, **copies)
+    observer.fit(states.to(device), inputs.to(device), images.to(device), ridge=config.ridge, **options, **copies)
+    observer = observer.cpu()  # the closed loops run on the CPU's processes
     info = {"student": name, "size": size, "demonstrations": shown, "fit_seconds": time.perf_counter() - started,
             "parameters": sum(p.numel() for p in observer.parameters()), "kept_pixels": observer.fit_report.kept_pixels,
             "samples": observer.fit_report.num_samples, **moved}

@@ -165,3 +165,20 @@ def test_demonstrations_of_another_teacher_are_refused(tmp_path):
     with pytest.raises(DatasetError, match=r"demonstrated by lqg_teacher\(excitation=1\); this run's teacher is "
                                            r"lqg_teacher\(\)"):
         load_training_data(tmp_path / "train.npz", ExperimentConfig(env=env))
+
+
+@pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
+def test_a_student_fitted_on_a_device_comes_back_to_the_cpu_as_the_cpus_fit(device, tmp_path):
+    from p2t.envs.collect import collect
+    from p2t.experiments.balance.pipeline import fit_student
+
+    config = PixelCartPoleConfig(height=12, width=16)
+    starts = np.array([[0.05, 0.04, 0.0, 0.0], [-0.1, -0.03, 0.1, 0.0], [0.0, 0.06, 0.0, -0.1]])
+    demos = collect(tmp_path / "d.npz", starts, [1, 2, 3], horizon=30, config=config, progress=False)
+    gain = teacher_gain(config)
+    fits = [fit_student(demos, size=len(demos), variant="spectral", l1=0.0, ridge=1e-2, form="unfolded", gain=gain,
+                        device=where) for where in dict.fromkeys(["cpu", device])]
+    for name in "ABLd":
+        value = getattr(fits[-1].observer, name)
+        assert value.device.type == "cpu"
+        torch.testing.assert_close(value, getattr(fits[0].observer, name), rtol=1e-6, atol=1e-8)

@@ -87,3 +87,15 @@ def test_train_takes_the_same_preset_and_print_config(capsys, tmp_path):
     assert (CONFIGS / "linear.yaml").is_file()
     assert main(["train", "--preset", "nope"]) == 2
     assert "preset: unknown preset 'nope'; expected one of" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["sweep", "fit", "swingup", "robustness"])
+@pytest.mark.parametrize("device,message", [
+    ("cuda:99", "device: 'cuda:99' asked, but torch sees"),
+    ("gpu", "device: expected 'cpu', 'cuda' or 'cuda:N', found 'gpu'"),
+])
+def test_every_fitting_command_takes_a_device_and_refuses_one_torch_does_not_see(name, device, message, capsys):
+    _, _, settings = parse([name, "--device", "cpu"])
+    assert settings.device == "cpu"
+    assert main([name, "--device", device, "--out", "runs/never"]) == 2
+    assert message in capsys.readouterr().err

@@ -65,6 +65,35 @@ def test_shapes_dtype_and_device(name, dtype, device):
     assert step.shape == (3, 4)
 
 
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("fit", [dict(ridge=0.1), dict(l1=1e-3, ridge=0.1), dict(ridge=0.1, max_norm=0.8)],
+                         ids=["closed-form", "admm", "ball"])
+def test_fits_and_policies_run_where_the_data_are(device, fit, tmp_path):
+    """The closed form, ADMM and the ball fit on the data's device, uint8 frames included (the Gram path chosen
+    there); the policy steps there, and its TorchScript export loads onto it. The same observer as the CPU's."""
+    observers = {}
+    for where in dict.fromkeys(["cpu", device]):
+        observer = LinearObserver(state_dim=4, obs_dim=30, input_dim=1).double().to(where)
+        states, inputs, images = _inputs(observer, batch=4, horizon=20, dtype=torch.float64, device=where)
+        codes = (images * 255).round().to(torch.uint8)
+        gain = torch.ones(1, 4, dtype=torch.float64, device=where) if "max_norm" in fit else None
+        observer.fit(states, inputs, codes, **fit, **({"gain": gain} if gain is not None else {}))
+        assert observer.A.device.type == torch.device(where).type
+        observers[where] = observer
+    for name in "ABLd":
+        torch.testing.assert_close(getattr(observers[device], name).cpu(), getattr(observers["cpu"], name),
+                                   rtol=1e-6, atol=1e-8, msg=name)
+    policy = OutputFeedbackPolicy(observers[device], torch.ones(1, 4, dtype=torch.float64), limit=10.0)
+    x0 = torch.zeros(2, 4, dtype=torch.float64, device=device)
+    frames = torch.randint(0, 256, (2, 30), dtype=torch.uint8, device=device)
+    policy.reset(x0)
+    here = policy.step(frames)
+    loaded = torch.jit.load(str(policy.export(tmp_path / "policy.pt")), map_location=device)
+    loaded.reset(x0)
+    torch.testing.assert_close(loaded.step(frames), here)
+    assert here.device.type == torch.device(device).type
+
+
 @pytest.mark.parametrize("name", OBSERVER_FACTORIES)
 def test_runs_before_any_fit_from_documented_zeros(name):
     """Zero parameters: a regressed observer outputs 0; a sensor-filter (read-out 0) runs its model's filter on
