@@ -46,6 +46,7 @@ from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.validation import check_int, check_number
 
 MAX_RATE_HZ = 100_000.0
+SOURCE = "realtime loop"  # what a recorded run's demonstrations name as their source
 
 
 class Camera(Protocol):
@@ -372,9 +373,9 @@ def demonstrations_from(reports: Sequence[LoopReport], config: PixelCartPoleConf
                           saturated=np.abs(commanded[:, :, 0]) > force_limit,
                           images=np.stack([r.frames[:horizon] for r in reports]),
                           seeds=np.arange(len(reports)),
-                          config={"env": config.to_dict(), "teacher": teacher, "source": "realtime loop",
+                          config={"env": config.to_dict(), "teacher": teacher, "source": SOURCE,
                                   "rate_hz": reports[0].rate_hz})
 
 
-__all__ = ["Camera", "LoopReport", "RealtimeLoop", "SimulatedActuator", "SimulatedCamera", "VideoCamera",
+__all__ = ["SOURCE", "Camera", "LoopReport", "RealtimeLoop", "SimulatedActuator", "SimulatedCamera", "VideoCamera",
            "demonstrations_from", "grey"]

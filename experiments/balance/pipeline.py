@@ -21,6 +21,7 @@ from p2t.envs.collect import collect
 from p2t.envs.demonstrations import Demonstrations
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPoleConfig, rail_metres_per_pixel
+from p2t.envs.realtime import SOURCE as RECORDED_SOURCE
 from p2t.envs.teachers import LQGRecipe, lqg_teacher
 from p2t.experiments.balance.config import ExperimentConfig
 
@@ -62,12 +63,17 @@ def collect_training_data(config: ExperimentConfig, path: Path, progress: bool =
 def load_training_data(path: Path, config: ExperimentConfig) -> Demonstrations:
     """The demonstrations at ``path``, checked against ``config``'s camera and teacher.
 
+    A run recorded on a camera (:func:`~p2t.envs.realtime.demonstrations_from`, ``source: realtime loop``) keeps
+    whatever teacher drove it (a user's own controller on their robot): only its frame size is checked.
+
     Raises:
-        DatasetError: when their frames have another size, or another teacher made them (dithered or not).
+        DatasetError: when their frames have another size, or another teacher made a simulated collection
+            (dithered or not).
     """
     demos = Demonstrations.load(path)
     made_by = (demos.config or {}).get("teacher", LQGRecipe().identity)
-    if made_by != LQGRecipe(config.excitation).identity:
+    recorded = (demos.config or {}).get("source") == RECORDED_SOURCE
+    if not recorded and made_by != LQGRecipe(config.excitation).identity:
         raise DatasetError(f"data: {path} was demonstrated by {made_by}; this run's teacher is "
                            f"{LQGRecipe(config.excitation).identity}")
     env = config.env_config()

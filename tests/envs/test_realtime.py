@@ -178,6 +178,9 @@ def test_a_teachers_recorded_run_is_the_collected_demonstration_and_p2t_fit_read
     for name, value in from_file.state_dict().items():
         torch.testing.assert_close(in_memory.state_dict()[name], value, rtol=0, atol=0, msg=name)
         torch.testing.assert_close(again.state_dict()[name], value, rtol=1e-12, atol=1e-12, msg=name)
+    # a user's own teacher on their robot: the recording names it, and p2t fit reads it all the same
+    demonstrations_from(reports, CONFIG, "my robot's LQR").save(out / "data" / "train.npz")
+    assert main(["fit", "--preset", "tiny", "--out", str(out), "--size", "3", "--l1", "0", "--quiet"]) == 0
 
 
 def test_the_deployment_loads_with_torch_alone_and_keeps_its_preprocessing(fitted, tmp_path):
