@@ -87,6 +87,9 @@ class FinishedWork:
             pickle.dump(value, file, protocol=pickle.HIGHEST_PROTOCOL)
             file.flush()
             os.fsync(file.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)  # as any file the run writes (mkstemp's is private)
         os.replace(temporary, path)
         return value
 
