@@ -156,12 +156,15 @@ def test_a_teachers_recorded_run_is_the_collected_demonstration_and_p2t_fit_read
 
     recipe = LQGRecipe()
     reports = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as collect's rollouts run: the same sums in the teacher's filter
     for start, seed in zip(STARTS, SEEDS, strict=True):
         with PixelCartPole(CONFIG, seed=seed) as env:
             env.reset(start)
             loop = RealtimeLoop(SimulatedCamera(env), recipe.build(CONFIG, seed), SimulatedActuator(env), 60.0,
                                 preprocessing=CONFIG.image_ops, sensors=env.encoders, record=True, pace=False)
             reports.append(loop.run(np.concatenate([env.encoders(), np.zeros(2)]), steps=40))
+    torch.set_num_threads(threads)
     recorded = demonstrations_from(reports, CONFIG, recipe.identity)
     collected = collect(tmp_path / "c.npz", STARTS, SEEDS, horizon=40, config=CONFIG, progress=False)
     for name in ("estimates", "commanded", "applied", "images", "saturated"):
