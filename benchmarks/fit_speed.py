@@ -68,8 +68,7 @@ def fit_once(estimates, images):
         from p2t_torch.regression import objective
         from p2t_torch.solvers.conic import solve_cvxpy
         start = time.perf_counter()
-        problem, _, _ = observer._build_problem(estimates, None, images, l1=options["l1"], ridge=0.0,
-                                             max_norm=options["max_norm"], gain=None, weight=None)
+        problem = observer.regression(estimates, None, images, l1=options["l1"], max_norm=options["max_norm"]).problem
         every_pixel = images[:, 1:].reshape(problem.num_samples, -1)
         problem = dataclasses.replace(problem, pixels=dataclasses.replace(
             problem.pixels, values=as_intensities(every_pixel, torch.float64), codes=None))
