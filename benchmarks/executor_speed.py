@@ -8,13 +8,20 @@ fitted (ridge 1e-2) on ``--demonstrations`` teacher demonstrations of the paper 
 a first call (its workers start) and then ``--calls`` more back to back, the best kept; their closed loops are
 checked equal.
 
-    python benchmarks/executor_speed.py
+``--whole PRESET`` times whole ``p2t sweep --preset PRESET`` runs instead (collection, fits, closed loops,
+robustness, plots), each in its own process and folder: 1 local process, 2 local processes, 2 Ray tasks, in that
+order; their metrics are checked equal in every value but the timings (its own section).
+
+    python benchmarks/executor_speed.py [--whole main]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -29,6 +36,69 @@ from benchmarks.koopman_fit import cpu_facts  # noqa: E402
 from benchmarks.markdown import publish  # noqa: E402
 
 SECTION = "## The sweep's closed loops on Ray (`benchmarks/executor_speed.py`)"
+WHOLE_SECTION = "## Whole sweeps on Ray (`benchmarks/executor_speed.py --whole`)"
+CASES = [("local processes", 1), ("local processes", 2), ("Ray tasks", 2)]
+
+
+def without_timings(value):
+    """``value`` (a metrics tree) without its timing entries: keys naming seconds or latency."""
+    if isinstance(value, dict):
+        return {k: without_timings(v) for k, v in value.items() if "seconds" not in k and "latency" not in k}
+    if isinstance(value, list):
+        return [without_timings(v) for v in value]
+    return value
+
+
+def differences(mine, theirs, where: str = "") -> list[str]:
+    """Where two metrics trees differ (floats beyond 1e-6 relative), as paths."""
+    if isinstance(mine, dict) and isinstance(theirs, dict):
+        keys = set(mine) | set(theirs)
+        return [d for k in sorted(keys, key=str) for d in differences(mine.get(k), theirs.get(k), f"{where}/{k}")]
+    if isinstance(mine, list) and isinstance(theirs, list) and len(mine) == len(theirs):
+        return [d for i, (a, b) in enumerate(zip(mine, theirs, strict=True)) for d in differences(a, b, f"{where}/{i}")]
+    if isinstance(mine, float) and isinstance(theirs, float):
+        same = math.isclose(mine, theirs, rel_tol=1e-6, abs_tol=1e-12) or (math.isnan(mine) and math.isnan(theirs))
+        return [] if same else [where]
+    return [] if mine == theirs else [where]
+
+
+def whole_sweeps(preset: str) -> None:
+    """Time whole ``p2t sweep`` runs of ``preset`` on each executor (see the module)."""
+    seconds, metrics = {}, {}
+    with tempfile.TemporaryDirectory() as folder:
+        for kind, workers in CASES:
+            out = Path(folder) / f"{kind.split()[0]}-{workers}"
+            command = [sys.executable, "-m", "p2t.experiments.cli", "sweep", "--preset", preset, "--out", str(out),
+                       "--workers", str(workers), "--executor", "ray" if kind == "Ray tasks" else "local",
+                       "--quiet"]
+            started = time.perf_counter()
+            subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+            seconds[(kind, workers)] = time.perf_counter() - started
+            metrics[(kind, workers)] = json.loads((out / "metrics.json").read_text())
+            print(f"{kind}, {workers}: {seconds[(kind, workers)]:.1f} s", flush=True)
+    reference = without_timings(metrics[CASES[0]])
+    for case in CASES[1:]:
+        differing = differences(without_timings(metrics[case]), reference)
+        if differing:
+            raise SystemExit(f"{case}: metrics differ from 1 local process's at {differing[:5]}")
+    one, two, on_ray = (seconds[case] for case in CASES)
+    phases = {case: metrics[case].get("seconds", {}) for case in CASES}
+    names = sorted({name for phase in phases.values() for name in phase})
+    rows = [f"| {kind} | {workers} | {seconds[(kind, workers)]:.0f} | {seconds[(kind, workers)] / one:.2f}x | "
+            f"{seconds[(kind, workers)] / two:.2f}x | "
+            + " | ".join(f"{phases[(kind, workers)].get(name, 0.0):.0f}" for name in names) + " |"
+            for kind, workers in CASES]
+    lines = [f"`python benchmarks/executor_speed.py --whole {preset}` on {os.cpu_count()} cores ({cpu_facts()}): "
+             f"whole `p2t sweep --preset {preset}` runs, each in its own process from a fresh folder (collection, "
+             "fits, closed loops, robustness, plots, the interpreter's start included), one after another in the "
+             "order below; their metrics equal in every value but the timings (floats to 1e-6). Phases: the run's "
+             "own `seconds` in metrics.json.", "",
+             "| executor | workers | wall (s) | vs 1 process | vs 2 processes | "
+             + " | ".join(f"{name} (s)" for name in names) + " |",
+             "|---|---|---|---|---|" + "---|" * len(names), *rows, "",
+             f"2 Ray tasks against 2 local processes: {on_ray / two:.2f}x (bar: at most 1.1x); 2 local processes "
+             f"against 1: {two / one:.2f}x, 2 Ray tasks against 1 process: {on_ray / one:.2f}x (bar: at most 0.6x)."]
+    publish(WHOLE_SECTION + f" ({preset})", lines)
 
 
 def main() -> None:
@@ -36,7 +106,11 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=3)
     parser.add_argument("--starts", type=int, default=40)
     parser.add_argument("--demonstrations", type=int, default=20)
+    parser.add_argument("--whole", metavar="PRESET", default=None, help="time whole sweeps of this preset instead")
     args = parser.parse_args()
+    if args.whole is not None:
+        whole_sweeps(args.whole)
+        return
     import ray
     from p2t.envs import worker_pool
     from p2t.envs.closed_loop import run_closed_loops
@@ -52,7 +126,7 @@ def main() -> None:
                           gain=teacher_gain(env))
     starts, seeds = starts_and_seeds(config, "test", args.starts)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    cases = [("local processes", 1), ("local processes", 2), ("Ray tasks", 2)]
+    cases = CASES
     best, first, loops = {case: float("inf") for case in cases}, {}, {}
     for kind, workers in cases:  # each executor's calls back to back, as a run makes them
         worker_pool.use_executor("ray" if kind == "Ray tasks" else "local")
