@@ -105,7 +105,8 @@ def collect(path: str | Path, initial_states: np.ndarray, seeds, *, horizon: int
     finished = _finished_collection(path, made_by)
     if finished is not None:  # this very collection is already there: reuse it
         return finished
-    parts = path.with_name(path.name + ".parts")
+    # absolute: the shared pool's workers keep the working directory they were started in
+    parts = path.absolute().with_name(path.name + ".parts")
     try:
         parts.mkdir(parents=True, exist_ok=True)  # only once the arguments are known to be good
     except OSError as error:

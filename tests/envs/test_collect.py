@@ -247,3 +247,15 @@ def test_a_dithered_teacher_excites_the_commands_so_the_input_matrix_is_identifi
     np.testing.assert_array_equal(again.commanded, dithered.commanded)
     with pytest.raises(OptionError, match="excitation: expected a finite number >= 0"):
         LQGRecipe(excitation=-1.0)
+
+
+def test_a_relative_path_is_read_from_the_working_directory_of_the_call(tmp_path, monkeypatch):
+    starts, seeds = np.array([[0.05, 0.03, 0.0, 0.0], [-0.05, 0.02, 0.0, 0.0]]), [1, 2]
+    first, later = tmp_path / "first", tmp_path / "later"
+    first.mkdir()
+    later.mkdir()
+    monkeypatch.chdir(first)  # the shared pool's workers start here and keep this working directory
+    collect("demos.npz", starts, seeds, horizon=5, config=CONFIG, workers=2, progress=False)
+    monkeypatch.chdir(later)
+    demos = collect("demos.npz", starts, [3, 4], horizon=5, config=CONFIG, workers=2, progress=False)
+    assert (later / "demos.npz").is_file() and list(demos.seeds) == [3, 4]
