@@ -7,6 +7,9 @@ ones the local processes get (each depends only on its starts and seeds), so the
 worker process dies (killed, out of memory) is run again by Ray (``MAX_RETRIES``); an exception a task raises
 is not retried but reported, as in the local pool. ``initializer(*initargs)`` runs once in each Ray worker
 process before its first call, as a process pool's initializer does.
+
+Rows of an experiment (sweep cells, robustness candidates) go further with
+:func:`~p2t.envs.ray_rows.rows_as_tasks`: each row a task of its own that hands its closed loops to Ray in turn.
 """
 
 from __future__ import annotations
@@ -39,6 +42,17 @@ def ray_module():
     return ray
 
 
+def connect(workers: int):
+    """The ``ray`` module, connected: to ``RAY_ADDRESS``'s cluster, or to a local Ray of ``workers`` CPUs started
+    here (nothing to do inside a Ray worker, or when this process is connected already)."""
+    ray = ray_module()
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        options = dict(address=address) if address else dict(num_cpus=max(1, int(workers)))
+        ray.init(**options, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    return ray
+
+
 class RayExecutor(Executor):
     """Calls as Ray tasks of one CPU each (see the module); ``workers``: the CPUs of a local Ray started here."""
 
@@ -49,11 +63,7 @@ class RayExecutor(Executor):
         if not isinstance(initargs, tuple | list):
             raise OptionError(f"initargs: expected a tuple of the initializer's arguments, found "
                               f"{type(initargs).__name__}")
-        ray = ray_module()
-        if not ray.is_initialized():
-            address = os.environ.get("RAY_ADDRESS")
-            options = dict(address=address) if address else dict(num_cpus=max(1, int(workers)))
-            ray.init(**options, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        ray = connect(workers)
         self.workers = workers
         self._token = uuid.uuid4().hex
         self._initializer, self._initargs = initializer, tuple(initargs)
@@ -67,4 +77,4 @@ class RayExecutor(Executor):
         """Nothing to stop here: the Ray workers belong to Ray (``ray.shutdown()`` stops a local one)."""
 
 
-__all__ = ["MAX_RETRIES", "RayExecutor", "ray_module"]
+__all__ = ["MAX_RETRIES", "RayExecutor", "connect", "ray_module"]

@@ -73,15 +73,29 @@ class FinishedWork:
         return self.folder / f"{key}.pkl"
 
     def run(self, key: str, compute: Callable[[], T]) -> T:
-        path = self.path(key)
+        self.path(key)  # a bad key is refused first
         if not callable(compute):
             raise OptionError(f"compute: expected a callable that makes the unit, found {type(compute).__name__}")
-        if path.is_file():
-            with path.open("rb") as file:
-                value = pickle.load(file)
-            self.reused.append(key)
-            return value
-        value = compute()
+        if self.has(key):
+            return self.load(key)
+        return self.save(key, compute())
+
+    def has(self, key: str) -> bool:
+        """Whether the unit ``key`` is finished (kept by this run, or by the run it resumes)."""
+        return self.path(key).is_file()
+
+    def load(self, key: str):
+        """The finished unit ``key`` (noted in :attr:`reused`)."""
+        if not self.has(key):
+            raise OptionError(f"key: no finished unit {key!r} in {self.folder}")
+        with self.path(key).open("rb") as file:
+            value = pickle.load(file)
+        self.reused.append(key)
+        return value
+
+    def save(self, key: str, value: T) -> T:
+        """Keep ``value`` as the unit ``key``: written to a temporary file, then renamed; returns ``value``."""
+        path = self.path(key)
         handle, temporary = tempfile.mkstemp(dir=self.folder, prefix=f".{key}.", suffix=".tmp")
         with os.fdopen(handle, "wb") as file:
             pickle.dump(value, file, protocol=pickle.HIGHEST_PROTOCOL)

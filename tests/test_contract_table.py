@@ -27,6 +27,7 @@ from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, OtsuThresho
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.envs.ray_executor import RayExecutor
+from p2t.envs.ray_rows import rows_as_tasks
 from p2t.envs.realtime import (
     LoopReport,
     RealtimeLoop,
@@ -38,6 +39,7 @@ from p2t.envs.realtime import (
 from p2t.envs.worker_pool import use_executor
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.finished import FinishedWork
+from p2t.experiments.rows import run_rows
 
 from p2t_torch import LinearObserver, OutputFeedbackPolicy, certify, certify_dynamics
 from p2t_torch.control import KalmanFilter, LQGPolicy, dlqe, dlqr, ilqr, linearize, rk4, solve_dare, tvlqr
@@ -454,6 +456,33 @@ CASES = [
     Case("FinishedWork.run", "a number as the key", lambda f: _finished(f).run(3, dict), "key"),
     Case("FinishedWork.run", "a value instead of its computation", lambda f: _finished(f).run("unit", 3), "compute"),
     Case("FinishedWork", "a resume with other settings", lambda f: _other_settings(f), "resume"),
+    Case("FinishedWork.save", "a key with a folder", lambda f: _finished(f).save("a/b", 1), "key"),
+    Case("FinishedWork.save", "an empty key", lambda f: _finished(f).save("", 1), "key"),
+    Case("FinishedWork.save", "a hidden key", lambda f: _finished(f).save(".tmp", 1), "key"),
+    Case("FinishedWork.save", "a number as the key", lambda f: _finished(f).save(3, 1), "key"),
+    Case("FinishedWork.save", "no key", lambda f: _finished(f).save(None, 1), "key"),
+    Case("FinishedWork.load", "a unit not finished", lambda f: _finished(f).load("never"), "key"),
+    Case("FinishedWork.load", "a key with a folder", lambda f: _finished(f).load("a/b"), "key"),
+    Case("FinishedWork.load", "an empty key", lambda f: _finished(f).load(""), "key"),
+    Case("FinishedWork.load", "a hidden key", lambda f: _finished(f).load(".tmp"), "key"),
+    Case("FinishedWork.load", "a number as the key", lambda f: _finished(f).load(3), "key"),
+    Case("FinishedWork.has", "a key with a folder", lambda f: _finished(f).has("a/b"), "key"),
+    Case("FinishedWork.has", "an empty key", lambda f: _finished(f).has(""), "key"),
+    Case("FinishedWork.has", "a hidden key", lambda f: _finished(f).has(".tmp"), "key"),
+    Case("FinishedWork.has", "a number as the key", lambda f: _finished(f).has(3), "key"),
+    Case("FinishedWork.has", "no key", lambda f: _finished(f).has(None), "key"),
+    Case("run_rows", "no function", lambda f: run_rows(_finished(f), None, (), {"a": ()}), "function"),
+    Case("run_rows", "shared inputs as one value", lambda f: run_rows(_finished(f), pow, 2, {"a": (3,)}), "shared"),
+    Case("run_rows", "rows as a list", lambda f: run_rows(_finished(f), pow, (2,), [(3,)]), "rows"),
+    Case("run_rows", "a row's arguments as one value", lambda f: run_rows(_finished(f), pow, (2,), {"a": 3}), "rows"),
+    Case("run_rows", "a row key with a folder", lambda f: run_rows(_finished(f), pow, (2,), {"a/b": (3,)}), "key"),
+    Case("run_rows", "no workers", lambda f: run_rows(_finished(f), pow, (2,), {"a": (3,)}, workers=0), "workers"),
+    Case("rows_as_tasks", "no function", lambda f: rows_as_tasks("pow", (), [()], 2), "function"),
+    Case("rows_as_tasks", "shared inputs as one value", lambda f: rows_as_tasks(pow, 2, [(3,)], 2), "shared"),
+    Case("rows_as_tasks", "rows as a mapping", lambda f: rows_as_tasks(pow, (2,), {"a": (3,)}, 2), "rows"),
+    Case("rows_as_tasks", "a row's arguments as one value", lambda f: rows_as_tasks(pow, (2,), [3], 2), "rows"),
+    Case("rows_as_tasks", "no workers", lambda f: rows_as_tasks(pow, (2,), [(3,)], 0), "workers"),
+    Case("rows_as_tasks", "workers as text", lambda f: rows_as_tasks(pow, (2,), [(3,)], "2"), "workers"),
     Case("FinishedWork", "no settings", lambda f: FinishedWork(f.tmp / "w", None), "settings"),
     Case("demonstrations_from", "no run", lambda f: demonstrations_from([], _five_by_six(), "t"), "reports"),
     Case("demonstrations_from", "a run not recorded",

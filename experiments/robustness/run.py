@@ -33,7 +33,7 @@ from p2t.experiments.balance.pipeline import (
 )
 from p2t.experiments.finished import FinishedWork
 from p2t.experiments.robustness.config import RobustnessConfig
-from tqdm import tqdm
+from p2t.experiments.rows import run_rows
 
 from p2t_torch.robust import NoiseModel, OcclusionModel
 
@@ -58,11 +58,44 @@ def _write(out: Path, metrics: dict) -> None:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
 
 
+def validate(student, experiment, validation_envs: list) -> dict:
+    """The student's validation success on each ``(label, camera)`` of ``validation_envs``, and their mean."""
+    scores = {label: evaluate_student(student, experiment, purpose="validation", env=disturbed).score.summary()
+              for label, disturbed in validation_envs}
+    return {"mean_success": sum(s["success_rate"] for s in scores.values()) / len(scores),
+            **{label: s["success_rate"] for label, s in scores.items()}}
+
+
+def plain_fit(demos, fit: dict, experiment, validation_envs: list):
+    """The plain observer and its validation."""
+    plain = fit_student(demos, **fit)
+    return plain, validate(plain, experiment, validation_envs)
+
+
+def robust_candidate(demos, fit: dict, experiment, validation_envs: list, shape: tuple, area: float,
+                     probability: float, std: float) -> dict:
+    """One candidate of the grid: the observer fitted under its disturbance models, and its validation."""
+    student = fit_student(demos, **fit, disturbances=disturbance_models(area, std, shape, probability))
+    return {"area": area, "probability": probability, "std": std, "fit_seconds": student.info["seconds"],
+            "validation": validate(student, experiment, validation_envs), "student": student}
+
+
+def test_condition(experiment, env, plain, robust, curve: str, label: str, strength: float, ops: tuple) -> dict:
+    """The plain and the robust observer's test closed loops under one disturbance of the camera."""
+    disturbed = env.replace(image_ops=(*ops, *env.image_ops))
+    row = {"curve": curve, "condition": label, "strength": strength}
+    for name, student in (("plain", plain), ("robust", robust)):
+        row[name] = evaluate_student(student, experiment, purpose="test", env=disturbed).score.summary()
+    return row
+
+
 def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
     """Fit, choose and score the plain and the robust observer; writes ``metrics.json`` after every phase.
 
     The plain fit, each candidate and each test condition are kept in ``out/finished/`` as they finish
-    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
+    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused. The
+    candidates and the test conditions are rows (:func:`~p2t.experiments.rows.run_rows`): side by side as Ray
+    tasks with ``--executor ray``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     config.save(out / "config.yaml")
@@ -82,28 +115,16 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, r
                        (f"noise σ={config.validation_std:g}",
                         env.replace(image_ops=(PixelNoise(config.validation_std), *env.image_ops)))]
 
-    def validate(student) -> dict:
-        scores = {label: evaluate_student(student, experiment, purpose="validation", env=disturbed).score.summary()
-                  for label, disturbed in validation_envs}
-        return {"mean_success": sum(s["success_rate"] for s in scores.values()) / len(scores),
-                **{label: s["success_rate"] for label, s in scores.items()}}
-
-    def plain_fit():
-        plain = fit_student(demos, **fit)
-        return plain, validate(plain)
-
-    def candidate(area: float, probability: float, std: float) -> dict:
-        student = fit_student(demos, **fit, disturbances=disturbance_models(area, std, shape, probability))
-        return {"area": area, "probability": probability, "std": std, "fit_seconds": student.info["seconds"],
-                "validation": validate(student), "student": student}
-
     started = time.perf_counter()
-    plain, plain_validation = finished.run("plain", plain_fit)
+    plain, plain_validation = finished.run("plain", functools.partial(plain_fit, demos, fit, experiment,
+                                                                      validation_envs))
     seconds["plain fit"] = plain.info["seconds"]
-    grid = [(area, probability, std) for area in config.areas for probability in config.probabilities
-            for std in config.stds]
-    candidates = [finished.run(f"candidate-{index}", functools.partial(candidate, *point)) for index, point in
-                  enumerate(tqdm(grid, desc="robust candidates", unit="fit", disable=not progress))]
+    grid = {f"candidate-{index}": point for index, point in enumerate(
+        (area, probability, std) for area in config.areas for probability in config.probabilities
+        for std in config.stds)}
+    candidates = list(run_rows(finished, robust_candidate, (demos, fit, experiment, validation_envs, shape), grid,
+                               workers=experiment.workers, desc="robust candidates", unit="fit",
+                               progress=progress).values())
     seconds["candidates"] = time.perf_counter() - started
     # the best mean validation success; ties go to the weakest disturbance model
     chosen = max(candidates, key=lambda c: (c["validation"]["mean_success"], -c["area"] * c["probability"],
@@ -117,17 +138,14 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, r
     _write(out, metrics)
     started = time.perf_counter()
 
-    def test_row(curve: str, label: str, strength: float, ops: tuple) -> dict:
-        disturbed = env.replace(image_ops=(*ops, *env.image_ops))
-        row = {"curve": curve, "condition": label, "strength": strength}
-        for name, student in (("plain", plain), ("robust", chosen["student"])):
-            row[name] = evaluate_student(student, experiment, purpose="test", env=disturbed).score.summary()
-        return row
-
-    for index, condition in enumerate(tqdm(conditions(config), desc="test conditions", unit="condition",
-                                           disable=not progress)):
-        metrics["curves"].append(finished.run(f"condition-{index}", functools.partial(test_row, *condition)))
+    def written(done: dict) -> None:
+        metrics["curves"] = list(done.values())
         _write(out, metrics)
+
+    tests = {f"condition-{index}": condition for index, condition in enumerate(conditions(config))}
+    metrics["curves"] = list(run_rows(finished, test_condition, (experiment, env, plain, chosen["student"]), tests,
+                                      workers=experiment.workers, desc="test conditions", unit="condition",
+                                      progress=progress, each=written).values())
     seconds["test"] = time.perf_counter() - started
     metrics["finished"] = True
     _write(out, metrics)

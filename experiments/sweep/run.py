@@ -36,6 +36,7 @@ from p2t.experiments.balance.pipeline import (
 )
 from p2t.experiments.balance.plots import belief_frames, gain_heatmaps, sweep_plot
 from p2t.experiments.finished import FinishedWork, compute_now
+from p2t.experiments.rows import run_rows
 from tqdm import tqdm
 
 from p2t_torch.errors import OptionError
@@ -121,11 +122,21 @@ def choose_and_test(config: ExperimentConfig, demos, size: int, variant: str, ga
     return student, row, {"best": students[best], "sparsest": students[sparsest]}
 
 
+def sweep_cell(config: ExperimentConfig, demos, gain, reuse: dict, size: int, variant: str):
+    """One cell of the sweep: its student, row and heat-map candidates (:func:`choose_and_test`), the row's
+    closed-loop analysis, and the seconds of its phases. ``reuse`` is shared by the cells run in one process."""
+    timer = Timer()
+    student, row, alternatives = choose_and_test(config, demos, size, variant, gain, timer, reuse)
+    row["analysis"] = linear_analysis(student, demos, config.env_config())
+    return student, row, alternatives, timer.seconds
+
+
 def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
     """Collect (or reuse) the data, run every (size, variant) cell, the analysis, plots and robustness.
 
     Each cell, the teacher's loops and each robustness case are kept in ``out/finished/`` as they finish
-    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
+    (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused. The cells
+    are rows (:func:`~p2t.experiments.rows.run_rows`): side by side as Ray tasks with ``--executor ray``."""
     prepare_run(config, out)
     finished = FinishedWork(out, config, resume)
     timer = Timer()
@@ -136,16 +147,14 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True, resume
     env = config.env_config()
     gain = teacher_gain(env)
     rows, students = [], {}
-    cells = [(size, variant) for size in config.sizes for variant in config.variants]
-    reuse: dict = {}
+    cells = {f"cell-{variant}-{size}": (size, variant) for size in config.sizes for variant in config.variants}
+    done = run_rows(finished, sweep_cell, (config, demos, gain, {}), cells, workers=config.workers, desc="sweep",
+                    unit="cell", progress=progress)
     candidates: dict = {}
-    def cell(size: int, variant: str):
-        student, row, alternatives = choose_and_test(config, demos, size, variant, gain, timer, reuse)
-        row["analysis"] = linear_analysis(student, demos, env)
-        return student, row, alternatives
-
-    for size, variant in tqdm(cells, desc="sweep", unit="cell", disable=not progress):
-        student, row, alternatives = finished.run(f"cell-{variant}-{size}", functools.partial(cell, size, variant))
+    for key, (size, variant) in cells.items():
+        student, row, alternatives, phases = done[key]
+        for phase, seconds in phases.items():
+            timer.seconds[phase] = timer.seconds.get(phase, 0.0) + seconds
         student.save(out / "observers" / f"{variant}_{size}.pt")
         rows.append(row)
         students[(size, variant)] = student

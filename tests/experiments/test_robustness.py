@@ -89,3 +89,12 @@ def test_the_plain_and_robust_fits_see_the_mirrors_and_moved_copies_asked_for(tm
     with pytest.raises(Stop):
         robustness.run_robustness(config, tmp_path / "run", progress=False)
     assert seen[0]["mirror"] is True and seen[0]["translate"] == 1
+
+
+def test_a_robustness_run_on_ray_gives_the_local_runs_metrics(tiny_robustness, tmp_path, local_ray):
+    out = tmp_path / "ray"  # its 4 test conditions are rows, each a Ray task (the tiny preset's 1 worker: in turn)
+    shutil.copytree(tiny_robustness / "data", out / "data")
+    assert main(["robustness", "--preset", "tiny", "--out", str(out), "--quiet", "--executor", "ray"]) == 0
+    assert {f"condition-{index}.pkl" for index in range(4)} <= set(finished_units(out))
+    ours, theirs = (json.loads((folder / "metrics.json").read_text()) for folder in (out, tiny_robustness))
+    assert_same_metrics(ours, theirs)
