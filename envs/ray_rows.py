@@ -1,6 +1,12 @@
-"""Rows of an experiment (sweep cells, robustness candidates) as Ray tasks of their own, at most ``workers`` at a
-time, each handing its own closed loops to Ray in turn (:mod:`~p2t.envs.ray_executor`), so that a cluster runs the
-rows side by side and not only their loops. :func:`~p2t.experiments.rows.run_rows` is the caller.
+"""Rows of an experiment (sweep cells, robustness candidates) as Ray tasks of their own, each handing its own closed
+loops to Ray in turn (:mod:`~p2t.envs.ray_executor`), so that a cluster runs the rows side by side and not only their
+loops. :func:`~p2t.experiments.rows.run_rows` is the caller.
+
+A row's closed loops split into ``workers`` tasks, so one row keeps ``workers`` CPUs busy; rows side by side pay only
+where the cluster has room for more than one: :func:`row_window` is ``CPUs // workers``. Measured on a local Ray of 2
+CPUs with 2 workers (the README's main sweep, ``benchmarks/executor_speed.py --whole``): two rows side by side took
+336 s against 299 s for the rows one after another (their fits and loops competing for the same 2 cores, and each
+row task a worker process of its own to start).
 """
 
 from __future__ import annotations
@@ -35,26 +41,35 @@ def check_rows(function, shared, rows: list) -> None:
         raise OptionError("rows: expected a list of argument tuples, one a row")
 
 
-def rows_as_tasks(function, shared: tuple, rows: list[tuple], workers: int):
+def row_window(workers: int) -> int:
+    """How many rows of ``workers`` closed-loop tasks each the Ray cluster has CPUs for side by side (at least 1);
+    connects to Ray first (:func:`~p2t.envs.ray_executor.connect`)."""
+    check_int(workers, "workers", low=1)
+    ray = connect(workers)
+    return max(1, int(ray.cluster_resources().get("CPU", 1)) // workers)
+
+
+def rows_as_tasks(function, shared: tuple, rows: list[tuple], workers: int, window: int):
     """An iterator of ``(index, function(*shared, *rows[index]))`` in the order the rows finish, each row a Ray task,
-    at most ``workers`` of them at a time.
+    at most ``window`` of them at a time (:func:`row_window`).
 
     ``shared`` (the demonstrations, the settings) goes to Ray's object store once, not once a row. A row's task
     holds no CPU of its own: it mostly waits on its closed loops, which are one-CPU tasks, and rows that held the
     CPUs while waiting on them would leave none for them (2 rows on 2 CPUs would never finish). What bounds the
-    rows is the window of ``workers`` (each holds its own copy of ``shared`` and its fits' memory). A row whose
+    rows is the window (each row holds its own copy of ``shared`` and its fits' memory). A row whose
     worker dies is run again (``MAX_RETRIES``); an exception it raises is raised here.
     """
     import torch
 
     check_rows(function, shared, rows)
     check_int(workers, "workers", low=1)
+    check_int(window, "window", low=1)
     ray = connect(workers)
     remote = ray.remote(num_cpus=0, max_retries=MAX_RETRIES, retry_exceptions=False)(_row)
     stored = ray.put(tuple(shared))
     threads = torch.get_num_threads()
     return _windowed(ray, lambda index: remote.remote(threads, function, stored, tuple(rows[index])), len(rows),
-                     workers)
+                     window)
 
 
 def _windowed(ray, submit, count: int, window: int):
@@ -69,4 +84,4 @@ def _windowed(ray, submit, count: int, window: int):
         yield index, ray.get(ready[0])
 
 
-__all__ = ["check_rows", "rows_as_tasks"]
+__all__ = ["check_rows", "row_window", "rows_as_tasks"]

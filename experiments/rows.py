@@ -2,11 +2,13 @@
 side by side as Ray tasks, each kept in ``out/finished/`` the moment it is done.
 
 Locally (``--executor local``) the rows run in this process one after another, each spreading its closed loops
-over the shared pool of ``workers`` processes, as before. With ``--executor ray`` every unfinished row is a Ray
-task of its own (:func:`~p2t.envs.ray_rows.rows_as_tasks`) whose closed loops are Ray tasks in turn, so a
-cluster runs the rows side by side as well as their loops. A row is ``function(*shared, *args)``: a module-level
-function of the shared inputs (sent to Ray once) and its own arguments, depending on nothing else, so a row's
-result does not depend on where it ran, and ``--resume`` reuses finished rows on either executor.
+over the shared pool of ``workers`` processes. With ``--executor ray`` on a cluster with CPUs for more than one
+row's ``workers`` loops, the unfinished rows are Ray tasks of their own (:func:`~p2t.envs.ray_rows.rows_as_tasks`,
+``CPUs // workers`` at a time) whose closed loops are Ray tasks in turn, so the cluster runs the rows side by side
+as well as their loops; else they run here one after another, their loops on Ray. A row is
+``function(*shared, *args)``: a module-level function of the shared inputs (sent to Ray once) and its own
+arguments, depending on nothing else, so a row's result does not depend on where it ran, and ``--resume`` reuses
+finished rows on either executor.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TypeVar
 
-from p2t.envs.ray_rows import check_rows, rows_as_tasks
+from p2t.envs.ray_rows import check_rows, row_window, rows_as_tasks
 from p2t.envs.worker_pool import executor_kind
 from p2t.experiments.finished import FinishedWork
 from tqdm import tqdm
@@ -29,9 +31,10 @@ def run_rows(finished: FinishedWork, function: Callable[..., T], shared: tuple, 
              workers: int = 1, desc: str = "rows", unit: str = "row", progress: bool = True,
              each: Callable[[dict[str, T]], None] | None = None) -> dict[str, T]:
     """``{key: function(*shared, *rows[key])}`` in the order of ``rows``: finished rows reused, the rest computed
-    here one after another, or as concurrent Ray tasks when the executor is Ray (a local Ray of ``workers``
-    CPUs when none runs). The bar counts rows as they finish; ``each(done)`` is called after every computed row
-    with the rows done so far, in the order of ``rows`` (to write partial results)."""
+    here one after another, or as concurrent Ray tasks when the executor is Ray and its cluster has CPUs for more
+    than one row (:func:`~p2t.envs.ray_rows.row_window`; a local Ray of ``workers`` CPUs when none runs).
+    The bar counts rows as they finish; ``each(done)`` is called after every computed row with the rows done so
+    far, in the order of ``rows`` (to write partial results)."""
     if not isinstance(rows, dict):
         raise OptionError(f"rows: expected {{key: arguments tuple}}, found {type(rows).__name__}")
     for key, args in rows.items():
@@ -44,9 +47,10 @@ def run_rows(finished: FinishedWork, function: Callable[..., T], shared: tuple, 
     results = {key: finished.load(key) for key in rows if finished.has(key)}
     pending = [key for key in rows if key not in results]
     bar = tqdm(total=len(rows), initial=len(results), desc=desc, unit=unit, disable=not progress)
-    if executor_kind() == "ray" and len(pending) > 1:
+    window = row_window(workers) if executor_kind() == "ray" and len(pending) > 1 else 1
+    if window > 1:
         computed = ((pending[index], value) for index, value in
-                    rows_as_tasks(function, shared, [rows[key] for key in pending], workers))
+                    rows_as_tasks(function, shared, [rows[key] for key in pending], workers, window))
     else:
         computed = ((key, function(*shared, *rows[key])) for key in pending)
     try:

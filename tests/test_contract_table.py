@@ -27,7 +27,7 @@ from p2t.envs.image_ops import CameraShift, GaussianBlur, Occlusion, OtsuThresho
 from p2t.envs.initial_states import draw_initial_states
 from p2t.envs.pixel_cartpole import PixelCartPole, PixelCartPoleConfig
 from p2t.envs.ray_executor import RayExecutor
-from p2t.envs.ray_rows import rows_as_tasks
+from p2t.envs.ray_rows import row_window, rows_as_tasks
 from p2t.envs.realtime import (
     LoopReport,
     RealtimeLoop,
@@ -477,12 +477,18 @@ CASES = [
     Case("run_rows", "a row's arguments as one value", lambda f: run_rows(_finished(f), pow, (2,), {"a": 3}), "rows"),
     Case("run_rows", "a row key with a folder", lambda f: run_rows(_finished(f), pow, (2,), {"a/b": (3,)}), "key"),
     Case("run_rows", "no workers", lambda f: run_rows(_finished(f), pow, (2,), {"a": (3,)}, workers=0), "workers"),
-    Case("rows_as_tasks", "no function", lambda f: rows_as_tasks("pow", (), [()], 2), "function"),
-    Case("rows_as_tasks", "shared inputs as one value", lambda f: rows_as_tasks(pow, 2, [(3,)], 2), "shared"),
-    Case("rows_as_tasks", "rows as a mapping", lambda f: rows_as_tasks(pow, (2,), {"a": (3,)}, 2), "rows"),
-    Case("rows_as_tasks", "a row's arguments as one value", lambda f: rows_as_tasks(pow, (2,), [3], 2), "rows"),
-    Case("rows_as_tasks", "no workers", lambda f: rows_as_tasks(pow, (2,), [(3,)], 0), "workers"),
-    Case("rows_as_tasks", "workers as text", lambda f: rows_as_tasks(pow, (2,), [(3,)], "2"), "workers"),
+    Case("rows_as_tasks", "no function", lambda f: rows_as_tasks("pow", (), [()], 2, 1), "function"),
+    Case("rows_as_tasks", "shared inputs as one value", lambda f: rows_as_tasks(pow, 2, [(3,)], 2, 1), "shared"),
+    Case("rows_as_tasks", "rows as a mapping", lambda f: rows_as_tasks(pow, (2,), {"a": (3,)}, 2, 1), "rows"),
+    Case("rows_as_tasks", "a row's arguments as one value", lambda f: rows_as_tasks(pow, (2,), [3], 2, 1), "rows"),
+    Case("rows_as_tasks", "no workers", lambda f: rows_as_tasks(pow, (2,), [(3,)], 0, 1), "workers"),
+    Case("rows_as_tasks", "workers as text", lambda f: rows_as_tasks(pow, (2,), [(3,)], "2", 1), "workers"),
+    Case("rows_as_tasks", "no window", lambda f: rows_as_tasks(pow, (2,), [(3,)], 2, 0), "window"),
+    Case("row_window", "no workers", lambda f: row_window(0), "workers"),
+    Case("row_window", "negative workers", lambda f: row_window(-2), "workers"),
+    Case("row_window", "a fraction of a worker", lambda f: row_window(1.5), "workers"),
+    Case("row_window", "workers as text", lambda f: row_window("2"), "workers"),
+    Case("row_window", "no number at all", lambda f: row_window(None), "workers"),
     Case("FinishedWork", "no settings", lambda f: FinishedWork(f.tmp / "w", None), "settings"),
     Case("demonstrations_from", "no run", lambda f: demonstrations_from([], _five_by_six(), "t"), "reports"),
     Case("demonstrations_from", "a run not recorded",

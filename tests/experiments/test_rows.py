@@ -2,9 +2,11 @@
 of their own that hand their work to Ray in turn."""
 
 import os
+import signal
 import time
 
 import pytest
+from p2t.envs.ray_rows import rows_as_tasks
 from p2t.envs.worker_pool import executor_kind, use_executor
 from p2t.experiments.balance.config import ExperimentConfig
 from p2t.experiments.finished import FinishedWork
@@ -62,8 +64,8 @@ def test_on_ray_the_rows_run_side_by_side_as_tasks_that_use_ray_themselves(tmp_p
     finished = FinishedWork(tmp_path / "run", ExperimentConfig())
     use_executor("ray")
     try:
-        done = run_rows(finished, meet, (tmp_path,), {"row-a": ("a", "b"), "row-b": ("b", "a")}, workers=2,
-                        progress=False)
+        done = run_rows(finished, meet, (tmp_path,), {"row-a": ("a", "b"), "row-b": ("b", "a")}, workers=1,
+                        progress=False)  # 2 CPUs, a row's loops on 1: two rows side by side
     finally:
         use_executor("local")
     (pid_a, kind_a), (pid_b, kind_b) = done["row-a"], done["row-b"]
@@ -72,17 +74,54 @@ def test_on_ray_the_rows_run_side_by_side_as_tasks_that_use_ray_themselves(tmp_p
     assert finished.load("row-a") == (pid_a, kind_a)
 
 
-def test_on_ray_at_most_workers_rows_run_at_a_time(tmp_path, local_ray):
-    def interval(seconds):  # a closure: Ray sends it by value
+def interval(seconds):
+    started = time.time()
+    time.sleep(seconds)
+    return os.getpid(), started, time.time()
+
+
+def one_after_another(spans) -> bool:
+    spans = sorted(spans)
+    return all(end <= start for (_, end), (start, _) in zip(spans, spans[1:], strict=False))
+
+
+def test_on_ray_with_cpus_for_one_row_the_rows_run_here_one_after_another(tmp_path, local_ray):
+    finished = FinishedWork(tmp_path / "run", ExperimentConfig())
+    use_executor("ray")
+    try:  # 2 CPUs, a row's loops on 2: no room for a second row
+        done = run_rows(finished, interval, (), {f"row-{i}": (0.2,) for i in range(3)}, workers=2, progress=False)
+    finally:
+        use_executor("local")
+    assert {pid for pid, _, _ in done.values()} == {os.getpid()}
+    assert one_after_another([(start, end) for _, start, end in done.values()])
+
+
+def test_ray_rows_keep_to_their_window(local_ray):
+    def timed(seconds):  # a closure: Ray sends it by value
         started = time.time()
         time.sleep(seconds)
         return started, time.time()
 
+    one = dict(rows_as_tasks(timed, (), [(0.3,)] * 3, workers=1, window=1))
+    two = dict(rows_as_tasks(timed, (), [(0.3,)] * 3, workers=1, window=2))
+    assert sorted(one) == sorted(two) == [0, 1, 2]
+    assert one_after_another(one.values()) and not one_after_another(two.values())
+
+
+def test_on_ray_a_row_whose_worker_is_killed_runs_again_and_finished_rows_are_kept(tmp_path, local_ray):
+    marker = tmp_path / "killed-once"
+
+    def square_or_die(value):  # a closure: Ray sends it by value; the first call of row 2 kills its worker
+        if value == 2 and not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        return value * value
+
     finished = FinishedWork(tmp_path / "run", ExperimentConfig())
     use_executor("ray")
     try:
-        done = run_rows(finished, interval, (), {f"row-{i}": (0.3,) for i in range(3)}, workers=1, progress=False)
+        done = run_rows(finished, square_or_die, (), {f"row-{i}": (i,) for i in range(4)}, workers=1, progress=False)
     finally:
         use_executor("local")
-    spans = sorted(done.values())
-    assert all(end <= start for (_, end), (start, _) in zip(spans, spans[1:], strict=False))  # no overlap
+    assert marker.exists() and done == {"row-0": 0, "row-1": 1, "row-2": 4, "row-3": 9}
+    assert all(finished.has(f"row-{i}") for i in range(4))
