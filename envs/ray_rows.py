@@ -1,6 +1,6 @@
-"""Rows of an experiment (sweep cells, robustness candidates) as Ray tasks of their own, each handing its own closed
-loops to Ray in turn (:mod:`~p2t.envs.ray_executor`), so that a cluster runs the rows side by side and not only their
-loops. :func:`~p2t.experiments.rows.run_rows` is the caller.
+"""Rows of an experiment (sweep cells, robustness candidates, swing-up students) as Ray tasks of their own, each
+handing its own closed loops to Ray in turn (:mod:`~p2t.envs.ray_executor`), so that a cluster runs the rows side by
+side and not only their loops. :func:`~p2t.experiments.rows.run_rows` is the caller.
 
 A row's closed loops split into ``workers`` tasks, so one row keeps ``workers`` CPUs busy; rows side by side pay only
 where the cluster has room for more than one: :func:`row_window` is ``CPUs // workers``. Measured on a local Ray of 2

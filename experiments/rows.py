@@ -1,5 +1,5 @@
-"""The rows of an experiment (sweep cells, robustness candidates): independent units, one after another here or
-side by side as Ray tasks, each kept in ``out/finished/`` the moment it is done.
+"""The rows of an experiment (sweep cells, robustness candidates and conditions, swing-up students): independent
+units, one after another here or side by side as Ray tasks, each kept in ``out/finished/`` the moment it is done.
 
 Locally (``--executor local``) the rows run in this process one after another, each spreading its closed loops
 over the shared pool of ``workers`` processes. With ``--executor ray`` on a cluster with CPUs for more than one

@@ -31,6 +31,7 @@ from p2t.envs.swing_up import SwingUpReference, swing_up_reference
 from p2t.envs.teachers import LQGRecipe, SwingUpRecipe, swing_up_teacher
 from p2t.experiments.balance.pipeline import FORCE_LIMIT, symmetry_copies, translations, write_json
 from p2t.experiments.finished import FinishedWork, compute_now
+from p2t.experiments.rows import run_rows
 from p2t.experiments.swingup.config import (
     BALANCE_SEED,
     DEEP_STUDENTS,
@@ -49,7 +50,6 @@ from p2t.experiments.swingup.deep import keypoints_koopman
 from p2t.experiments.swingup.evaluation import evaluate, hanging_starts, tracking_policy
 from p2t.experiments.swingup.relabel import NOISE_UNIT, relabelled_transitions
 from p2t.experiments.swingup.report import swingup_plots
-from tqdm import tqdm
 
 from p2t_torch import KoopmanObserver
 from p2t_torch.errors import OptionError
@@ -185,11 +185,24 @@ def _moved(data: Demonstrations, config: SwingUpConfig) -> Demonstrations:
     return translations(data, config.translate) if config.translate else data
 
 
+def swingup_student(config: SwingUpConfig, demos: Demonstrations, balance, reference: SwingUpReference, keep,
+                    progress: bool, limit: float, name: str, size: int):
+    """One student of the swing-up: fitted on ``size`` demonstrations (its DAgger rounds kept through ``keep`` as
+    they finish) and tested; ``(observer, info, loop)``."""
+    observer, info = fit_observer(name, demos, size, config, balance, reference, progress, keep=keep)
+    started = time.perf_counter()
+    loop = evaluate(tracking_policy(observer, reference, limit), config, reference, observe="pixels")
+    info["evaluate_seconds"] = time.perf_counter() - started
+    return observer, info, loop
+
+
 def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True, resume: bool = False) -> dict:
     """The whole experiment into ``out``; returns the metrics (also in ``out/metrics.json``).
 
     The teacher's loops, each student (fit and test) and each DAgger round are kept in ``out/finished/`` as they
-    finish (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused."""
+    finish (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused. The
+    students are rows (:func:`~p2t.experiments.rows.run_rows`): Ray tasks side by side with ``--executor ray``
+    where the cluster has CPUs for them (their DAgger rounds then written by the task: a folder all nodes see)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     config.save(out / "swingup.yaml")
@@ -214,15 +227,10 @@ def run_swingup(config: SwingUpConfig, out: Path, progress: bool = True, resume:
     jobs = [(name, config.size) for name in config.students]
     jobs += [(config.students[0], size) for size in config.sizes if size != config.size]
 
-    def student(name: str, size: int):
-        observer, info = fit_observer(name, demos, size, config, balance, reference, progress, keep=finished.run)
-        started = time.perf_counter()
-        loop = evaluate(tracking_policy(observer, reference, limit), config, reference, observe="pixels")
-        info["evaluate_seconds"] = time.perf_counter() - started
-        return observer, info, loop
-
-    for name, size in tqdm(jobs, desc="swing-up students", unit="fit", disable=not progress):
-        observer, info, loop = finished.run(f"student-{name}-{size}", functools.partial(student, name, size))
+    done = run_rows(finished, swingup_student, (config, demos, balance, reference, finished.run, progress, limit),
+                    {f"student-{name}-{size}": (name, size) for name, size in jobs}, workers=config.workers,
+                    desc="swing-up students", unit="fit", progress=progress)
+    for (name, size), (observer, info, loop) in zip(jobs, done.values(), strict=True):
         rows.append({**info, "test": loop.score.summary(), "success": loop.score.success.tolist()})
         loops[(name, size)] = (observer, loop)
     seconds["students"] = time.perf_counter() - students_started

@@ -217,3 +217,14 @@ def test_the_deep_student_trains_its_keypoint_cnn_through_the_koopman_head():
     with pytest.raises(OptionError, match="deep_lrs"):
         SwingUpConfig(deep_lrs=[0.0])
     assert "keypoints-koopman" not in SwingUpConfig().students  # trained for minutes: asked for by name
+
+
+def test_a_swingup_on_ray_gives_the_local_runs_metrics(tiny_swingup, tmp_path, local_ray):
+    out = tmp_path / "ray"  # its 6 students are rows: Ray tasks side by side (the tiny preset's 1 worker, 2 CPUs)
+    shutil.copytree(tiny_swingup / "data", out / "data")
+    for name in ("reference.npz", "reference.json"):
+        shutil.copy(tiny_swingup / name, out / name)
+    assert main(["swingup", "--preset", "tiny", "--out", str(out), "--quiet", "--executor", "ray"]) == 0
+    assert "student-koopman-authors+dagger-3-round-0.pkl" in finished_units(out)  # written by its row's task
+    ours = json.loads((out / "metrics.json").read_text())
+    assert_same_metrics(ours, json.loads((tiny_swingup / "uninterrupted.json").read_text()))
