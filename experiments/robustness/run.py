@@ -95,7 +95,7 @@ def run_robustness(config: RobustnessConfig, out: Path, progress: bool = True, r
     The plain fit, each candidate and each test condition are kept in ``out/finished/`` as they finish
     (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused. The
     candidates and the test conditions are rows (:func:`~p2t.experiments.rows.run_rows`): side by side as Ray
-    tasks with ``--executor ray``."""
+    tasks with ``--executor ray`` where the cluster has CPUs for more than one row's loops."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(exist_ok=True)
     config.save(out / "config.yaml")

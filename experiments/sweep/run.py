@@ -136,7 +136,8 @@ def run_sweep(config: ExperimentConfig, out: Path, progress: bool = True, resume
 
     Each cell, the teacher's loops and each robustness case are kept in ``out/finished/`` as they finish
     (:class:`~p2t.experiments.finished.FinishedWork`); with ``resume`` an interrupted run's are reused. The cells
-    are rows (:func:`~p2t.experiments.rows.run_rows`): side by side as Ray tasks with ``--executor ray``."""
+    are rows (:func:`~p2t.experiments.rows.run_rows`): side by side as Ray tasks with ``--executor ray`` where the
+    cluster has CPUs for more than one row's loops."""
     prepare_run(config, out)
     finished = FinishedWork(out, config, resume)
     timer = Timer()
