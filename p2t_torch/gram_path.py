@@ -1,15 +1,18 @@
-"""Which path forms the exact Gram of ``uint8`` codes on this CPU: int8 products or float64.
+"""Which path forms the exact Gram of ``uint8`` codes on this CPU: int8, float32 or float64 products.
 
-Both paths give the *same, exact* integer Gram (so a fit's result never depends on which ran); they
+Every path gives the *same, exact* integer Gram (so a fit's result never depends on which ran); they
 differ only in speed, and that depends on the CPU: with int8 matrix units (AVX-512 VNNI, AMX) one
 int8 product was ~5x faster than the float64 one (3,000 x 2,000 codes: 23 vs 119 ms), while on an
-AVX2-only AMD EPYC ``torch._int_mm`` fell back to a kernel ~50x *slower* (10.6 vs 0.21 s). No CPU flag
-that torch exposes says which kernel ``torch._int_mm`` will get, so the choice is measured: the first
-use checks that int8 products are exact here (:func:`int8_fault`: some kernels saturate) and times
-both products on a ``1024 x 384`` block of codes, once per process, and picks int8 only when it is
-exact and clearly faster (under 0.8x the float64 time).
+AVX2-only AMD EPYC ``torch._int_mm`` fell back to a kernel ~50x *slower* (10.6 vs 0.21 s). Float32
+products of centred codes in row blocks whose partial sums stay below ``2^24`` are exact too
+(:func:`~p2t_torch.linalg.integer_gram`) and run at twice float64's SIMD width on any CPU. No CPU flag
+that torch exposes says which kernel will be fastest, so the choice is measured: the first use checks
+that int8 and float32 products are exact here (:func:`int8_fault`: some int8 kernels saturate;
+:func:`float32_fault`: a float32 matmul set to bf16 or tf32 precision rounds) and times the products on a
+``1024 x 384`` block of codes, once per process, and picks the fastest exact one when it is clearly faster
+than float64 (under 0.8x its time).
 
-Forcing a path: ``P2T_INTEGER_GRAM=int8|float64|auto`` in the environment, or ``path=`` of
+Forcing a path: ``P2T_INTEGER_GRAM=int8|float32|float64|auto`` in the environment, or ``path=`` of
 :func:`~p2t_torch.linalg.integer_gram`. A fit's :class:`~p2t_torch.observers.fit_report.FitReport` names the
 path that ran and why (``gram_path``, ``gram_path_reason``).
 """
@@ -17,6 +20,7 @@ path that ran and why (``gram_path``, ``gram_path_reason``).
 from __future__ import annotations
 
 import functools
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -27,10 +31,10 @@ import torch
 from p2t_torch.errors import OptionError
 
 ENV_VAR = "P2T_INTEGER_GRAM"
-PATHS = ("auto", "int8", "float64")
-GramPathName = Literal["auto", "int8", "float64"]
+PATHS = ("auto", "int8", "float32", "float64")
+GramPathName = Literal["auto", "int8", "float32", "float64"]
 CALIBRATION_SHAPE = (1024, 384)  # rows x columns of the timed block of codes
-INT8_MARGIN = 0.8  # int8 is chosen when its time is below this fraction of float64's
+FAST_MARGIN = 0.8  # int8 or float32 is chosen when its time is below this fraction of float64's
 
 
 @dataclass(frozen=True)
@@ -38,13 +42,14 @@ class GramPath:
     """The path that forms integer Grams, and why.
 
     Attributes:
-        name: ``"int8"`` (``torch._int_mm`` with int32 accumulation) or ``"float64"`` (BLAS on the codes
+        name: ``"int8"`` (``torch._int_mm`` with int32 accumulation), ``"float32"`` (BLAS on centred codes
+            as float32, in row blocks whose sums stay below ``2^24``) or ``"float64"`` (BLAS on the codes
             as float64, exact while every sum stays below ``2^53``); ``"none"`` in a fit report whose
             solver formed no Gram.
         reason: how it was chosen: forced, calibrated (with both times), or unavailable.
     """
 
-    name: Literal["int8", "float64", "none"]
+    name: Literal["int8", "float32", "float64", "none"]
     reason: str
 
 
@@ -64,24 +69,23 @@ def resolve_gram_path(path: str = "auto", device: torch.device | str = "cpu") ->
     """The path :func:`~p2t_torch.linalg.integer_gram` takes for codes on ``device``.
 
     Args:
-        path: ``"auto"`` (the environment's choice, else the calibration), ``"int8"`` or ``"float64"``.
-        device: where the codes live; int8 products are used on the CPU only.
+        path: ``"auto"`` (the environment's choice, else the calibration), ``"int8"``, ``"float32"`` or
+            ``"float64"``. A forced path whose products are not exact here is refused (float64, and why).
+        device: where the codes live; int8 and float32 products are used on the CPU only.
     """
     chosen = requested_path(path)
-    source = "path='{0}'" if path != "auto" else f"{ENV_VAR}={{0}}"
+    source = ("path='{0}'" if path != "auto" else f"{ENV_VAR}={{0}}").format(chosen)
     if chosen == "float64":
-        return GramPath("float64", "forced by " + source.format(chosen))
+        return GramPath("float64", "forced by " + source)
     device = torch.device(device)
     if device.type != "cpu":
-        return GramPath("float64", f"codes on {device.type}: int8 products are used on the CPU only")
-    if getattr(torch, "_int_mm", None) is None:
-        return GramPath("float64", "this torch build has no torch._int_mm")
-    inexact = int8_fault()
-    if inexact is not None:
-        return GramPath("float64", inexact + ("" if chosen == "auto" else f" (so {source.format(chosen)} is refused)"))
-    if chosen == "int8":
-        return GramPath("int8", "forced by " + source.format(chosen))
-    return calibrated_path(torch.get_num_threads())
+        return GramPath("float64", f"codes on {device.type}: int8 and float32 products are used on the CPU only")
+    if chosen == "auto":
+        return calibrated_path(torch.get_num_threads())
+    fault = int8_fault() if chosen == "int8" else float32_fault()
+    if fault is not None:
+        return GramPath("float64", f"{fault} (so {source} is refused)")
+    return GramPath(chosen, "forced by " + source)
 
 
 @functools.cache
@@ -92,10 +96,9 @@ def int8_fault() -> str | None:
     without VNNI sum pairs of ``u8 x s8`` products in saturating int16 (seen with oneDNN capped to AVX2:
     wrong Grams), so a fast kernel is not enough, it must be exact.
     """
-    codes = torch.randint(0, 256, CALIBRATION_SHAPE, dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
-    codes[: CALIBRATION_SHAPE[0] // 2, : CALIBRATION_SHAPE[1] // 2] = 255
-    codes[CALIBRATION_SHAPE[0] // 2:, CALIBRATION_SHAPE[1] // 2:] = 0
-    signed = (codes ^ 128).view(torch.int8)
+    if getattr(torch, "_int_mm", None) is None:
+        return "this torch build has no torch._int_mm"
+    signed = (_extreme_codes() ^ 128).view(torch.int8)
     try:
         product = torch._int_mm(signed.mT, signed)
     except (RuntimeError, NotImplementedError) as error:
@@ -108,37 +111,91 @@ def int8_fault() -> str | None:
 
 
 @functools.cache
-def calibrated_path(threads: int) -> GramPath:
-    """Time one int8 and one float64 Gram of the same codes (best of 5 each, in turns) and keep the faster.
+def float32_fault(precision: str | None = None) -> str | None:
+    """Why float32 products cannot give exact Grams here, else ``None``; checked once per matmul precision.
 
-    Cached per process and thread count; costs ~10 ms where int8 is fast and ~50 ms where it is slow
-    (the timing stops early once int8 is 4x behind).
+    Integer float32 products are exact when every partial sum stays within ``2^24`` (the centred codes
+    ``Q - 128`` of a ``1024``-row block: ``1024 * 128^2 = 2^24``) and the kernel accumulates in float32.
+    Kernels that round their inputs to bf16 or tf32 (``torch.set_float32_matmul_precision("medium")``) keep
+    these integers (``|s| <= 256``) exact; one that accumulates or writes in a narrower type does not.
     """
+    if precision is None:
+        return float32_fault(torch.get_float32_matmul_precision())
+    centred = _extreme_codes().to(torch.float32).sub_(128.0)
+    product = _float32_product(centred.mT, centred).to(torch.float64)
+    expected = centred.to(torch.float64).mT @ centred.to(torch.float64)
+    if not torch.equal(product, expected):
+        wrong = int((product != expected).sum())
+        return (f"float32 products are inexact here (matmul precision {precision!r}: {wrong} wrong entries of a "
+                f"{CALIBRATION_SHAPE[1]}^2 check)")
+    return None
+
+
+def calibrated_path(threads: int) -> GramPath:
+    """Time the float64 product and each exact candidate (:func:`int8_fault`, :func:`float32_fault`) on the
+    same codes (best of 5 each, in turns) and keep the fastest (:func:`choose_path`).
+
+    Cached per process, thread count and the candidates' faults (a candidate with a fault is not timed).
+    Costs ~20 ms where int8 is fast and ~250 ms where it is slow (its timing stops once it is 4x behind).
+    """
+    return _calibrated(threads, int8_fault(), float32_fault())
+
+
+@functools.cache
+def _calibrated(threads: int, int8_problem: str | None, float32_problem: str | None) -> GramPath:
+    """:func:`calibrated_path` for given faults (``None``: that candidate is exact here and is timed)."""
     rows, columns = CALIBRATION_SHAPE
     codes = torch.randint(0, 256, (rows, columns), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
     signed = (codes ^ 128).view(torch.int8)
-    floats = codes.to(torch.float64)
-    float_time, int8_time = _interleaved_best_times(lambda: floats.mT @ floats,
-                                                    lambda: torch._int_mm(signed.mT, signed))
-    return choose_path(int8_time, float_time, f"calibrated at {rows}x{columns} codes, {threads} threads, CPU "
-                                              f"capability {torch.backends.cpu.get_cpu_capability()}")
+    floats, singles = codes.to(torch.float64), codes.to(torch.float32).sub_(128.0)
+    runs = {"float64": lambda: floats.mT @ floats}
+    if int8_problem is None:
+        runs["int8"] = lambda: torch._int_mm(signed.mT, signed)
+    if float32_problem is None:
+        runs["float32"] = lambda: singles.mT @ singles
+    seconds = _interleaved_best_times(runs)
+    context = (f"calibrated at {rows}x{columns} codes, {threads} threads, CPU capability "
+               f"{torch.backends.cpu.get_cpu_capability()}")
+    unused = "; ".join(problem for problem in (int8_problem, float32_problem) if problem is not None)
+    return choose_path(seconds.get("int8", math.inf), seconds["float64"], context + (f" ({unused})" if unused else ""),
+                       float32_seconds=seconds.get("float32", math.inf))
 
 
-def choose_path(int8_seconds: float, float64_seconds: float, context: str) -> GramPath:
-    """int8 when it took under :data:`INT8_MARGIN` of float64's time, else float64; the reason gives both."""
-    facts = f"{context}: int8 {int8_seconds * 1e3:.2f} ms, float64 {float64_seconds * 1e3:.2f} ms"
-    return GramPath("int8" if int8_seconds < INT8_MARGIN * float64_seconds else "float64", facts)
+def choose_path(int8_seconds: float, float64_seconds: float, context: str,
+                float32_seconds: float = math.inf) -> GramPath:
+    """The fastest of int8 and float32 when it took under :data:`FAST_MARGIN` of float64's time, else float64;
+    the reason gives every time measured (an untimed candidate's is ``inf``)."""
+    times = {"int8": int8_seconds, "float32": float32_seconds, "float64": float64_seconds}
+    facts = ", ".join(f"{name} {seconds * 1e3:.2f} ms" for name, seconds in times.items() if math.isfinite(seconds))
+    fastest = min(("int8", "float32"), key=times.__getitem__)
+    name = fastest if times[fastest] < FAST_MARGIN * float64_seconds else "float64"
+    return GramPath(name, f"{context}: {facts}")
 
 
-def _interleaved_best_times(first, second, repeats: int = 5) -> tuple[float, float]:
-    """Best of ``repeats`` timings of each, taken in turns (so a busy spell of the host hits both alike);
-    stops early once ``second`` is 4x behind ``first`` (a slow int8 kernel costs ~20 ms a call)."""
-    best = [float("inf"), float("inf")]
+def _float32_product(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """The float32 product :func:`float32_fault` checks (a seam: tests stand in a rounding kernel)."""
+    return left @ right
+
+
+def _extreme_codes() -> torch.Tensor:
+    """The ``1024 x 384`` check block: random codes with blocks of 255 and of 0 (both extremes of the range)."""
+    codes = torch.randint(0, 256, CALIBRATION_SHAPE, dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    codes[: CALIBRATION_SHAPE[0] // 2, : CALIBRATION_SHAPE[1] // 2] = 255
+    codes[CALIBRATION_SHAPE[0] // 2:, CALIBRATION_SHAPE[1] // 2:] = 0
+    return codes
+
+
+def _interleaved_best_times(runs: dict, repeats: int = 5) -> dict[str, float]:
+    """Best of ``repeats`` timings of each of ``runs`` (name: callable), taken in turns (so a busy spell of the
+    host hits all alike); a run that is 4x behind the first stops being timed (a slow int8 kernel costs ~20 ms a
+    call)."""
+    best = dict.fromkeys(runs, math.inf)
+    active = list(runs)
     for _ in range(repeats):
-        for index, run in enumerate((first, second)):
+        for name in active:
             started = time.perf_counter()
-            run()
-            best[index] = min(best[index], time.perf_counter() - started)
-        if best[1] > 4.0 * best[0]:
-            break
-    return best[0], best[1]
+            runs[name]()
+            best[name] = min(best[name], time.perf_counter() - started)
+        first = next(iter(runs))
+        active = [name for name in active if name == first or best[name] <= 4.0 * best[first]]
+    return best

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from p2t_torch.errors import DtypeError, OptionError
@@ -66,19 +68,23 @@ def _symmetrised(square: torch.Tensor) -> torch.Tensor:
 def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16, path: str = "auto") -> torch.Tensor:
     """Exact ``Q^T Q`` of ``uint8`` codes ``Q (N, q)``, as float64 ``(q, q)``, on the faster path of this CPU.
 
-    Two paths give the same exact integers (:mod:`p2t_torch.gram_path` chooses; ``path`` forces one):
+    Three paths give the same exact integers (:mod:`p2t_torch.gram_path` chooses; ``path`` forces one):
 
     - ``"int8"``: with ``S = Q - 128`` (int8: the same bytes with the top bit flipped),
       ``Q^T Q = S^T S + 128 (s 1^T + 1 s^T) + 128^2 N`` where ``s`` holds the column sums of ``S``;
       ``S^T S`` is one int8 product with int32 accumulation, exact while a block has at most
       ``2^31 / 128^2`` rows (``rows_per_block``); blocks are summed in float64.
+    - ``"float32"``: the codes centred on integer column offsets, float32 products of row blocks whose
+      every partial sum is an integer of magnitude at most ``2^24`` (:func:`_integer_gram_float32`):
+      exact whatever the BLAS kernel's order, at float32's speed (twice float64's per SIMD lane).
     - ``"float64"``: the codes as float64 through :func:`gram`, a bounded block of rows at a time: every
       product and partial sum is an integer below ``2^53``, so it is exact whatever the BLAS kernel.
 
     Args:
         codes: shape ``(N, q)``, ``uint8``.
         rows_per_block: rows per int8 product, ``1 .. 131071``.
-        path: ``"auto"`` (``P2T_INTEGER_GRAM``, else calibrated once per process), ``"int8"``, ``"float64"``.
+        path: ``"auto"`` (``P2T_INTEGER_GRAM``, else calibrated once per process), ``"int8"``, ``"float32"``,
+            ``"float64"``.
     """
     if codes.dtype != torch.uint8 or codes.ndim != 2:
         raise DtypeError(f"codes: expected a uint8 matrix, found {codes.dtype} of shape {tuple(codes.shape)}")
@@ -90,6 +96,8 @@ def integer_gram(codes: torch.Tensor, rows_per_block: int = 1 << 16, path: str =
             return _integer_gram_int8(codes, rows_per_block)
         except (RuntimeError, NotImplementedError):  # a build without a CPU int8 kernel: the exact float64 route
             pass
+    if chosen.name == "float32":
+        return _integer_gram_float32(codes)
     return _integer_gram_float64(codes)
 
 
@@ -102,6 +110,58 @@ def _integer_gram_float64(codes: torch.Tensor, block_bytes: int = 64 << 20) -> t
         block = gram(codes[start:start + rows].to(torch.float64))
         result = block if result is None else result.add_(block)
     return result if result is not None else codes.new_zeros(size, size, dtype=torch.float64)
+
+
+FLOAT32_EXACT = 1 << 24  # every integer of magnitude up to 2^24 is a float32
+FLOAT32_WINDOW_ROWS = 1 << 16  # rows whose codes (at most 255 each) sum below 2^24 in any order
+
+
+def _integer_gram_float32(codes: torch.Tensor, block_bytes: int = 64 << 20) -> torch.Tensor:
+    """:func:`integer_gram` by float32 products of centred codes, exact by a bound on every partial sum.
+
+    With integer offsets ``c`` (the rounded column means of the first window of rows), ``S = Q - 1 c^T`` and
+    ``σ = S^T 1``, ``Q^T Q = S^T S + σ c^T + c σ^T + N c c^T``. In a block of rows, any partial sum a BLAS
+    kernel forms for an entry of ``S_b^T S_b`` is a sum over some of its rows, bounded by Cauchy-Schwarz:
+    ``|Σ_{k∈T} s_ki s_kj| <= sqrt(n_i n_j) <= max_j n_j``, ``n_j = Σ_{k∈b} s_kj^2``. Blocks are cut so that
+    ``max_j n_j < 2^24``: every product and partial sum is then an integer float32 holds exactly, in any
+    order, with or without fused multiply-adds. Blocks are summed in float64 (exact below ``2^53``).
+    Centring keeps blocks long: ``n_j`` grows with the column's spread, not its brightness.
+    """
+    num_rows, size = codes.shape
+    if num_rows == 0:
+        return codes.new_zeros(size, size, dtype=torch.float64)
+    window = min(FLOAT32_WINDOW_ROWS, max(256, block_bytes // max(4 * size, 1)))
+    result, offsets, shifted_sums = None, None, None
+    for start in range(0, num_rows, window):
+        values = codes[start:start + window].to(torch.float32)
+        if offsets is None:  # sums of at most 2^16 codes: exact in float32
+            offsets = values.sum(dim=0).div_(values.shape[0]).round_()
+        shifted = values.sub_(offsets)  # integers in -255..255
+        sums = shifted.sum(dim=0).to(torch.float64)  # every partial sum within 255 * 2^16 < 2^24: exact
+        shifted_sums = sums if shifted_sums is None else shifted_sums.add_(sums)
+        result = _add_bounded_blocks(result, shifted)
+    c = offsets.to(torch.float64)
+    return result.addr_(shifted_sums, c).addr_(c, shifted_sums).addr_(c, c, alpha=float(num_rows))
+
+
+def _add_bounded_blocks(result: torch.Tensor | None, shifted: torch.Tensor) -> torch.Tensor:
+    """``result + S^T S`` (float64) for float32 integers ``shifted = S (k, q)``, from row blocks whose column sums
+    of squares stay below :data:`FLOAT32_EXACT` (split evenly, then again where a part still reaches it).
+
+    The sums of squares are themselves float32 sums of exact squares: whatever the order, a float32 sum of
+    non-negative integers is below ``2^24`` only when the exact sum is (rounding never takes a partial sum
+    from at or above ``2^24`` to below it), so the test is exact."""
+    pending = [shifted]
+    while pending:
+        block = pending.pop()
+        largest = float(block.square().sum(dim=0).max())
+        if largest < FLOAT32_EXACT or block.shape[0] == 1:  # one row: at most 255^2, always exact
+            product = gram(block).to(torch.float64)
+            result = product if result is None else result.add_(product)
+            continue
+        parts = min(block.shape[0], max(2, math.ceil(1.1 * largest / FLOAT32_EXACT)))
+        pending.extend(torch.tensor_split(block, parts, dim=0))
+    return result
 
 
 def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int) -> torch.Tensor:

@@ -1,8 +1,8 @@
 """8-bit pixels: ``uint8`` observations are the intensities ``code / 255``, as torchvision reads them.
 
 Cameras and renderers deliver ``uint8`` frames; passing them as they are costs a quarter of the memory
-of float32 and lets the fit form the pixel Gram exactly in integer arithmetic (:func:`pixel_gram`), on
-int8 matrix units where this CPU has fast ones (:mod:`p2t_torch.gram_path`).
+of float32 and lets the fit form the pixel Gram exactly in integer arithmetic (:func:`pixel_gram`), by
+int8 or exact float32 products where this CPU runs them faster than float64 (:mod:`p2t_torch.gram_path`).
 Every entry point that takes images (``fit``, ``forward``, ``rollout``, the policy's ``step``) reads a
 ``uint8`` tensor as ``code / 255`` and any floating tensor as the intensities themselves.
 """
@@ -73,7 +73,7 @@ def pixel_gram(pixels: torch.Tensor, codes: torch.Tensor | None = None, *, outer
 
     When ``codes (N, q)`` uint8 are given (with ``Y = codes / 255``) the product is the exact integer
     ``Q^T Q`` divided by ``255^2`` once, on the path this CPU runs faster (:mod:`p2t_torch.gram_path`):
-    int8 products (:func:`~p2t_torch.linalg.integer_gram`), or the float64 Gram of ``Y`` itself, scaled
+    int8 or float32 products (:func:`~p2t_torch.linalg.integer_gram`), or the float64 Gram of ``Y`` itself, scaled
     by ``255^2`` and rounded to the integers it approximates. The rounding is exact while the inner
     dimension ``K`` (``N``, or ``q`` with ``outer``) is at most :data:`EXACT_ROUNDING_SIZE`: the float64
     error is below ``K^2 u`` in intensity units (``u = 2^-53``), under ``0.1 / 255^2``; beyond it the

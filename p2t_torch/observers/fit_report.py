@@ -22,8 +22,8 @@ class FitReport:
         converged: whether the solver met its tolerance.
         num_samples: regression rows (steps over all trajectories).
         kept_pixels: pixels that vary over the data; the others get ``L = 0`` and live in ``d``.
-        gram_path: how the pixel Gram was formed: ``"int8"`` (int8 products of uint8 codes) or
-            ``"float64"``; see :mod:`p2t_torch.gram_path`.
+        gram_path: how the pixel Gram was formed: ``"int8"`` (int8 products of uint8 codes), ``"float32"``
+            (exact float32 products of centred codes) or ``"float64"``; see :mod:`p2t_torch.gram_path`.
         gram_path_reason: why that path (forced, calibrated with both timings, or float frames).
         path: the route the solver took (:mod:`p2t_torch.solvers.paths`): ``"lstsq"``, ``"admm/eigenbasis"``,
             ``"admm/sample-space"``, ``"fista/ball-only"``, ...

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from p2t_torch import LinearObserver
+from p2t_torch import LinearObserver, gram_path, linalg
 from p2t_torch.errors import OptionError
-from p2t_torch.gram_path import calibrated_path, choose_path, int8_fault, resolve_gram_path
-from p2t_torch.linalg import integer_gram
+from p2t_torch.gram_path import calibrated_path, choose_path, float32_fault, int8_fault, resolve_gram_path
+from p2t_torch.linalg import FLOAT32_EXACT, _integer_gram_float32, integer_gram
 from p2t_torch.pixels import pixel_gram
 
 
@@ -13,7 +13,7 @@ def codes_of(rows, columns, seed=0):
     return torch.from_numpy(np.random.default_rng(seed).integers(0, 256, size=(rows, columns), dtype=np.uint8))
 
 
-@pytest.mark.parametrize("path", ["int8", "float64"])
+@pytest.mark.parametrize("path", ["int8", "float32", "float64"])
 @pytest.mark.parametrize("rows,columns", [(1, 1), (300, 37), (700, 5), (0, 4)])
 def test_each_forced_path_is_exact(path, rows, columns):
     codes = codes_of(rows, columns)
@@ -31,6 +31,51 @@ def test_float64_path_in_row_blocks_is_exact():
     np.testing.assert_array_equal(_integer_gram_float64(codes, block_bytes=8 * 9 * 256).numpy(), expected)
 
 
+def test_float32_path_is_exact_past_float32s_integers():
+    # 0/255 columns: centred sums of squares ~ 3,000 * 128^2 = 2.9 * 2^24, so one float32 product would
+    # sum past 2^24; the path cuts the rows into blocks that stay within it (and the window cuts them too).
+    generator = np.random.default_rng(11)
+    codes = (generator.integers(0, 2, size=(3000, 6)) * 255).astype(np.uint8)
+    codes[:, 0] = 255  # a constant column: centred to zero
+    codes[:, 1] = generator.integers(0, 256, size=3000)
+    expected = codes.astype(np.int64).T @ codes.astype(np.int64)
+    for block_bytes in (64 << 20, 4 * 6 * 700):
+        result = _integer_gram_float32(torch.from_numpy(codes), block_bytes=block_bytes)
+        np.testing.assert_array_equal(result.numpy(), expected.astype(np.float64))
+
+
+def test_float32_blocks_keep_every_partial_sum_within_float32s_integers(monkeypatch):
+    blocks, real = [], linalg.gram
+
+    def recording(block, *args, **kwargs):
+        blocks.append(block.clone())
+        return real(block, *args, **kwargs)
+
+    monkeypatch.setattr(linalg, "gram", recording)
+    codes = torch.from_numpy((np.random.default_rng(3).integers(0, 2, size=(5000, 4)) * 255).astype(np.uint8))
+    _integer_gram_float32(codes)
+    assert len(blocks) >= 5  # 5,000 * ~128^2 is ~4.9 * 2^24
+    assert sum(block.shape[0] for block in blocks) == 5000
+    for block in blocks:  # Cauchy-Schwarz: every partial sum of S_b^T S_b is within max_j ||s_j||^2
+        assert float(block.double().square().sum(dim=0).max()) <= FLOAT32_EXACT
+        assert torch.equal(block, block.round()) and float(block.abs().max()) <= 255
+
+
+def test_a_rounding_float32_kernel_is_never_used(monkeypatch):
+    # A reduced-precision kernel that writes (or accumulates) bf16: integer sums past 2^8 are rounded.
+    monkeypatch.setattr(gram_path, "_float32_product", lambda left, right: (left @ right).to(torch.bfloat16).float())
+    float32_fault.cache_clear()
+    try:
+        chosen = resolve_gram_path("float32")
+        assert chosen.name == "float64"
+        assert "float32 products are inexact here" in chosen.reason and "path='float32' is refused" in chosen.reason
+        monkeypatch.delenv("P2T_INTEGER_GRAM", raising=False)
+        assert resolve_gram_path().name != "float32"
+        assert "float32 products are inexact" in resolve_gram_path().reason
+    finally:
+        float32_fault.cache_clear()
+
+
 def test_environment_forces_a_path(monkeypatch):
     monkeypatch.setenv("P2T_INTEGER_GRAM", "float64")
     chosen = resolve_gram_path()
@@ -38,6 +83,8 @@ def test_environment_forces_a_path(monkeypatch):
     monkeypatch.setenv("P2T_INTEGER_GRAM", "int8")
     assert resolve_gram_path().name == ("int8" if int8_fault() is None else "float64")
     assert resolve_gram_path("float64").name == "float64"  # an explicit path wins over the environment
+    monkeypatch.setenv("P2T_INTEGER_GRAM", "float32")
+    assert resolve_gram_path().name == ("float32" if float32_fault() is None else "float64")
     assert resolve_gram_path(device="meta").name == "float64"
     monkeypatch.setenv("P2T_INTEGER_GRAM", "fast")
     with pytest.raises(OptionError, match="P2T_INTEGER_GRAM: expected one of .*found 'fast'"):
@@ -49,13 +96,14 @@ def test_environment_forces_a_path(monkeypatch):
 def test_calibration_times_both_products_and_is_cached(monkeypatch):
     monkeypatch.delenv("P2T_INTEGER_GRAM", raising=False)
     chosen = calibrated_path(torch.get_num_threads())
-    assert chosen.name in ("int8", "float64")
-    assert "calibrated" in chosen.reason and "int8" in chosen.reason and "float64" in chosen.reason
+    assert chosen.name in ("int8", "float32", "float64")
+    assert "calibrated" in chosen.reason and all(name in chosen.reason for name in ("int8", "float32", "float64"))
     assert calibrated_path(torch.get_num_threads()) is chosen  # once per process
-    if int8_fault() is None:  # an exact int8 kernel: the calibration decides
+    if int8_fault() is None and float32_fault() is None:  # exact kernels: the calibration decides
         assert resolve_gram_path() is chosen
     else:  # an inexact one is never used, whatever the timings say
-        assert resolve_gram_path().name == "float64"
+        refused = {name for name, fault in (("int8", int8_fault()), ("float32", float32_fault())) if fault}
+        assert resolve_gram_path().name not in refused
 
 
 def test_choice_follows_the_measured_times():
@@ -64,6 +112,11 @@ def test_choice_follows_the_measured_times():
     assert choose_path(0.023, 0.119, "Xeon").name == "int8"
     assert choose_path(0.9, 1.0, "close").name == "float64"  # not clearly faster: the plain path
     assert "int8 23.00 ms, float64 119.00 ms" in choose_path(0.023, 0.119, "Xeon").reason
+    # with float32 timed as well: the fastest exact candidate, if clearly ahead of float64
+    assert choose_path(10.6, 0.21, "EPYC", float32_seconds=0.11).name == "float32"
+    assert choose_path(0.023, 0.119, "Xeon", float32_seconds=0.06).name == "int8"
+    assert choose_path(10.6, 0.21, "slow", float32_seconds=0.19).name == "float64"
+    assert "int8 10600.00 ms, float32 110.00 ms, float64 210.00 ms" in choose_path(10.6, 0.21, "EPYC", 0.11).reason
 
 
 def test_a_failing_int8_kernel_is_never_used(monkeypatch):
@@ -73,9 +126,10 @@ def test_a_failing_int8_kernel_is_never_used(monkeypatch):
     monkeypatch.setattr(torch, "_int_mm", unsupported)
     int8_fault.cache_clear()
     try:
-        for forced in ("auto", "int8"):
-            chosen = resolve_gram_path(forced)
-            assert chosen.name == "float64" and "torch._int_mm failed" in chosen.reason
+        chosen = resolve_gram_path("int8")
+        assert chosen.name == "float64" and "torch._int_mm failed" in chosen.reason
+        chosen = resolve_gram_path("auto")
+        assert chosen.name != "int8" and "torch._int_mm failed" in chosen.reason
     finally:
         int8_fault.cache_clear()
 
@@ -105,10 +159,11 @@ def test_pixel_gram_is_the_same_on_both_paths(monkeypatch, outer):
     codes = codes_of(120, 30, seed=5)
     pixels = codes.double() / 255
     results = []
-    for path in ("int8", "float64"):
+    for path in ("int8", "float32", "float64"):
         monkeypatch.setenv("P2T_INTEGER_GRAM", path)
         results.append(pixel_gram(pixels, codes, outer=outer))
-    assert torch.equal(results[0], results[1])  # exact integers on both paths, then one division
+    # exact integers on every path, then one division
+    assert torch.equal(results[0], results[1]) and torch.equal(results[1], results[2])
 
 
 def test_fit_report_names_the_path(monkeypatch):
@@ -116,17 +171,18 @@ def test_fit_report_names_the_path(monkeypatch):
     states = torch.randn(3, 20, 2, generator=generator, dtype=torch.float64)
     images = torch.randint(0, 256, (3, 20, 15), generator=generator, dtype=torch.uint8)
     fits = {}
-    for path in ("int8", "float64"):
+    for path in ("int8", "float32", "float64"):
         monkeypatch.setenv("P2T_INTEGER_GRAM", path)
         observer = LinearObserver(state_dim=2, obs_dim=15).double().fit(states, None, images, ridge=1e-3)
-        if path == "float64" or int8_fault() is None:
+        if path == "float64" or (int8_fault() if path == "int8" else float32_fault()) is None:
             assert observer.fit_report.gram_path == path
             assert "forced by P2T_INTEGER_GRAM" in observer.fit_report.gram_path_reason
         else:  # this CPU's int8 kernel is not exact: never used, and the report says why
             assert observer.fit_report.gram_path == "float64"
-            assert int8_fault() in observer.fit_report.gram_path_reason
+            assert (int8_fault() if path == "int8" else float32_fault()) in observer.fit_report.gram_path_reason
         fits[path] = observer.L.detach().clone()
     torch.testing.assert_close(fits["int8"], fits["float64"], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(fits["float32"], fits["float64"], rtol=1e-12, atol=1e-12)
     floats = LinearObserver(state_dim=2, obs_dim=15).fit(states, None, images.double() / 255, ridge=1e-3)
     assert floats.fit_report.gram_path == "float64"
     assert "floating-point frames" in floats.fit_report.gram_path_reason
