@@ -116,22 +116,24 @@ FLOAT32_EXACT = 1 << 24  # every integer of magnitude up to 2^24 is a float32
 FLOAT32_WINDOW_ROWS = 1 << 16  # rows whose codes (at most 255 each) sum below 2^24 in any order
 
 
-def _integer_gram_float32(codes: torch.Tensor, block_bytes: int = 64 << 20) -> torch.Tensor:
+def _integer_gram_float32(codes: torch.Tensor, block_bytes: int = 64 << 20, blocks: int = 4) -> torch.Tensor:
     """:func:`integer_gram` by float32 products of centred codes, exact by a bound on every partial sum.
 
     With integer offsets ``c`` (the rounded column means of the first window of rows), ``S = Q - 1 c^T`` and
-    ``σ = S^T 1``, ``Q^T Q = S^T S + σ c^T + c σ^T + N c c^T``. In a block of rows, any partial sum a BLAS
-    kernel forms for an entry of ``S_b^T S_b`` is a sum over some of its rows, bounded by Cauchy-Schwarz:
-    ``|Σ_{k∈T} s_ki s_kj| <= sqrt(n_i n_j) <= max_j n_j``, ``n_j = Σ_{k∈b} s_kj^2``. Blocks are cut so that
-    ``max_j n_j < 2^24``: every product and partial sum is then an integer float32 holds exactly, in any
-    order, with or without fused multiply-adds. Blocks are summed in float64 (exact below ``2^53``).
-    Centring keeps blocks long: ``n_j`` grows with the column's spread, not its brightness.
+    ``σ = S^T 1``, ``Q^T Q = S^T S + σ c^T + c σ^T + N c c^T``. ``S^T S`` is summed in float64 over row blocks
+    (:func:`_bounded_row_blocks`) whose every float32 product and partial sum is an exact integer; as in
+    :func:`gram`, only the upper ``blocks`` block rows are multiplied, and mirrored once at the end (exact
+    integers: the result is symmetric whatever the kernel). Windows of at most ``block_bytes`` of float32
+    rows bound the memory.
     """
     num_rows, size = codes.shape
     if num_rows == 0:
         return codes.new_zeros(size, size, dtype=torch.float64)
     window = min(FLOAT32_WINDOW_ROWS, max(256, block_bytes // max(4 * size, 1)))
-    result, offsets, shifted_sums = None, None, None
+    parts = blocks if size >= 512 and blocks >= 2 else 1
+    edges = [round(i * size / parts) for i in range(parts + 1)]
+    upper = codes.new_zeros(size, size, dtype=torch.float64)
+    offsets, shifted_sums = None, None
     for start in range(0, num_rows, window):
         values = codes[start:start + window].to(torch.float32)
         if offsets is None:  # sums of at most 2^16 codes: exact in float32
@@ -139,29 +141,34 @@ def _integer_gram_float32(codes: torch.Tensor, block_bytes: int = 64 << 20) -> t
         shifted = values.sub_(offsets)  # integers in -255..255
         sums = shifted.sum(dim=0).to(torch.float64)  # every partial sum within 255 * 2^16 < 2^24: exact
         shifted_sums = sums if shifted_sums is None else shifted_sums.add_(sums)
-        result = _add_bounded_blocks(result, shifted)
+        for block in _bounded_row_blocks(shifted):
+            for low, high in zip(edges[:-1], edges[1:], strict=True):
+                upper[low:high, low:].add_(block[:, low:high].mT @ block[:, low:])
+    result = torch.triu(upper).add_(torch.triu(upper, diagonal=1).mT)
     c = offsets.to(torch.float64)
     return result.addr_(shifted_sums, c).addr_(c, shifted_sums).addr_(c, c, alpha=float(num_rows))
 
 
-def _add_bounded_blocks(result: torch.Tensor | None, shifted: torch.Tensor) -> torch.Tensor:
-    """``result + S^T S`` (float64) for float32 integers ``shifted = S (k, q)``, from row blocks whose column sums
-    of squares stay below :data:`FLOAT32_EXACT` (split evenly, then again where a part still reaches it).
+def _bounded_row_blocks(shifted: torch.Tensor) -> list[torch.Tensor]:
+    """Row blocks of float32 integers ``shifted = S (k, q)`` whose column sums of squares ``n_j`` stay below
+    :data:`FLOAT32_EXACT` (split evenly, then again where a part still reaches it).
 
-    The sums of squares are themselves float32 sums of exact squares: whatever the order, a float32 sum of
-    non-negative integers is below ``2^24`` only when the exact sum is (rounding never takes a partial sum
-    from at or above ``2^24`` to below it), so the test is exact."""
-    pending = [shifted]
+    In such a block any partial sum a BLAS kernel forms for an entry of ``S_b^T S_b`` is a sum over some of its
+    rows, bounded by Cauchy-Schwarz: ``|Σ_{k∈T} s_ki s_kj| <= sqrt(n_i n_j) < 2^24``, so every product and
+    partial sum is an integer float32 holds exactly, in any order, with or without fused multiply-adds. The
+    ``n_j`` are themselves float32 sums of exact squares: whatever the order, a float32 sum of non-negative
+    integers is below ``2^24`` only when the exact sum is (rounding never takes a partial sum from at or above
+    ``2^24`` to below it), so the test is exact."""
+    done, pending = [], [shifted]
     while pending:
         block = pending.pop()
         largest = float(block.square().sum(dim=0).max())
         if largest < FLOAT32_EXACT or block.shape[0] == 1:  # one row: at most 255^2, always exact
-            product = gram(block).to(torch.float64)
-            result = product if result is None else result.add_(product)
+            done.append(block)
             continue
         parts = min(block.shape[0], max(2, math.ceil(1.1 * largest / FLOAT32_EXACT)))
-        pending.extend(torch.tensor_split(block, parts, dim=0))
-    return result
+        pending.extend(reversed(torch.tensor_split(block, parts, dim=0)))
+    return done
 
 
 def _integer_gram_int8(codes: torch.Tensor, rows_per_block: int) -> torch.Tensor:

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from p2t_torch import LinearObserver, gram_path, linalg
+from p2t_torch import LinearObserver, gram_path
 from p2t_torch.errors import OptionError
 from p2t_torch.gram_path import calibrated_path, choose_path, float32_fault, int8_fault, resolve_gram_path
-from p2t_torch.linalg import FLOAT32_EXACT, _integer_gram_float32, integer_gram
+from p2t_torch.linalg import FLOAT32_EXACT, _bounded_row_blocks, _integer_gram_float32, integer_gram
 from p2t_torch.pixels import pixel_gram
 
 
@@ -44,21 +44,14 @@ def test_float32_path_is_exact_past_float32s_integers():
         np.testing.assert_array_equal(result.numpy(), expected.astype(np.float64))
 
 
-def test_float32_blocks_keep_every_partial_sum_within_float32s_integers(monkeypatch):
-    blocks, real = [], linalg.gram
-
-    def recording(block, *args, **kwargs):
-        blocks.append(block.clone())
-        return real(block, *args, **kwargs)
-
-    monkeypatch.setattr(linalg, "gram", recording)
+def test_float32_blocks_keep_every_partial_sum_within_float32s_integers():
     codes = torch.from_numpy((np.random.default_rng(3).integers(0, 2, size=(5000, 4)) * 255).astype(np.uint8))
-    _integer_gram_float32(codes)
+    shifted = codes.to(torch.float32) - 128.0
+    blocks = _bounded_row_blocks(shifted)
     assert len(blocks) >= 5  # 5,000 * ~128^2 is ~4.9 * 2^24
-    assert sum(block.shape[0] for block in blocks) == 5000
+    assert torch.equal(torch.cat(blocks), shifted)  # every row, in order
     for block in blocks:  # Cauchy-Schwarz: every partial sum of S_b^T S_b is within max_j ||s_j||^2
-        assert float(block.double().square().sum(dim=0).max()) <= FLOAT32_EXACT
-        assert torch.equal(block, block.round()) and float(block.abs().max()) <= 255
+        assert float(block.double().square().sum(dim=0).max()) < FLOAT32_EXACT
 
 
 def test_a_rounding_float32_kernel_is_never_used(monkeypatch):
