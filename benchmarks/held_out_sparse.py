@@ -5,8 +5,8 @@ rows) at seeds that no default was tuned on, ``l1 = 1e-3``, ``||A||_2 <= 0.95``,
 default tolerance (a certified relative duality gap of 1e-3), with plain steps and with its default Anderson
 acceleration; SCS (``fit(solver='cvxpy-scs')``, the kept pixels) at ``eps`` 1e-4, 1e-5 and 1e-6. The speed-up is
 the fastest SCS run whose objective is within 1e-3 (relative) of the best of the row over ADMM's time. The whole
-set runs twice in subprocesses: as the CPU is, and with oneDNN and MKL capped to AVX2 and the float64 Gram path
-forced (what an AVX2-only CPU such as AMD EPYC gets).
+set runs twice in subprocesses: as the CPU is (its calibrated Gram path), and with oneDNN and MKL capped to AVX2 and
+the float64 Gram path forced (the plain path of any CPU; an AVX2-only AMD EPYC calibrates to float32).
 
     python benchmarks/held_out_sparse.py
 """
