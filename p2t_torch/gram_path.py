@@ -10,7 +10,7 @@ that torch exposes says which kernel will be fastest, so the choice is measured:
 that int8 and float32 products are exact here (:func:`int8_fault`: some int8 kernels saturate;
 :func:`float32_fault`: a float32 matmul set to bf16 or tf32 precision rounds) and times the products on a
 ``1024 x 384`` block of codes, once per process, and picks the fastest exact one when it is clearly faster
-than float64 (under 0.8x its time).
+than float64 (int8 under 0.8x its time; float32, whose path costs up to 1.6x its bare product, under 0.55x).
 
 Forcing a path: ``P2T_INTEGER_GRAM=int8|float32|float64|auto`` in the environment, or ``path=`` of
 :func:`~p2t_torch.linalg.integer_gram`. A fit's :class:`~p2t_torch.observers.fit_report.FitReport` names the
@@ -34,7 +34,10 @@ ENV_VAR = "P2T_INTEGER_GRAM"
 PATHS = ("auto", "int8", "float32", "float64")
 GramPathName = Literal["auto", "int8", "float32", "float64"]
 CALIBRATION_SHAPE = (1024, 384)  # rows x columns of the timed block of codes
-FAST_MARGIN = 0.8  # int8 or float32 is chosen when its time is below this fraction of float64's
+# A candidate is chosen when its timed product is below this fraction of float64's. The float32 path's centring,
+# bounded row blocks and float64 sums cost 1.3-1.6x its bare product (BENCHMARKS, "Exact Gram paths side by
+# side"), so its margin leaves room for that: never slower than the float64 path.
+FAST_MARGIN = {"int8": 0.8, "float32": 0.55}
 
 
 @dataclass(frozen=True)
@@ -163,12 +166,12 @@ def _calibrated(threads: int, int8_problem: str | None, float32_problem: str | N
 
 def choose_path(int8_seconds: float, float64_seconds: float, context: str,
                 float32_seconds: float = math.inf) -> GramPath:
-    """The fastest of int8 and float32 when it took under :data:`FAST_MARGIN` of float64's time, else float64;
+    """The fastest of int8 and float32 that took under its :data:`FAST_MARGIN` of float64's time, else float64;
     the reason gives every time measured (an untimed candidate's is ``inf``)."""
     times = {"int8": int8_seconds, "float32": float32_seconds, "float64": float64_seconds}
     facts = ", ".join(f"{name} {seconds * 1e3:.2f} ms" for name, seconds in times.items() if math.isfinite(seconds))
-    fastest = min(("int8", "float32"), key=times.__getitem__)
-    name = fastest if times[fastest] < FAST_MARGIN * float64_seconds else "float64"
+    clear = [name for name in ("int8", "float32") if times[name] < FAST_MARGIN[name] * float64_seconds]
+    name = min(clear, key=times.__getitem__) if clear else "float64"
     return GramPath(name, f"{context}: {facts}")
 
 

@@ -106,10 +106,13 @@ def test_choice_follows_the_measured_times():
     assert choose_path(0.9, 1.0, "close").name == "float64"  # not clearly faster: the plain path
     assert "int8 23.00 ms, float64 119.00 ms" in choose_path(0.023, 0.119, "Xeon").reason
     # with float32 timed as well: the fastest exact candidate, if clearly ahead of float64
-    assert choose_path(10.6, 0.21, "EPYC", float32_seconds=0.11).name == "float32"
+    # (this EPYC's calibration: float32 1.82 ms, float64 4.09 ms)
+    assert choose_path(0.178, 0.00409, "EPYC", float32_seconds=0.00182).name == "float32"
     assert choose_path(0.023, 0.119, "Xeon", float32_seconds=0.06).name == "int8"
-    assert choose_path(10.6, 0.21, "slow", float32_seconds=0.19).name == "float64"
-    assert "int8 10600.00 ms, float32 110.00 ms, float64 210.00 ms" in choose_path(10.6, 0.21, "EPYC", 0.11).reason
+    # float32's path costs up to 1.6x its product: a product at 0.6x float64's would not pay
+    assert choose_path(10.6, 0.21, "close", float32_seconds=0.126).name == "float64"
+    assert choose_path(0.1, 0.21, "int8 clear", float32_seconds=0.09).name == "float32"  # both clear: the faster
+    assert "int8 10600.00 ms, float32 90.00 ms, float64 210.00 ms" in choose_path(10.6, 0.21, "EPYC", 0.09).reason
 
 
 def test_a_failing_int8_kernel_is_never_used(monkeypatch):
