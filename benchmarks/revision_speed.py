@@ -35,6 +35,14 @@ CASES = [
     dict(trajectories=20, height=50, width=80, noise=0, options=dict(l1=1e-3, solver="fista", max_iter=2000)),
     dict(trajectories=5, height=40, width=50, noise=4, options=dict(l1=1e-3)),
 ]
+# Fits whose passes over the pixels multiply a transposed pixel matrix by a few columns (``--cases products``).
+PRODUCT_CASES = [
+    dict(trajectories=20, height=125, width=160, noise=0, options=dict(ridge=1e-3)),
+    dict(trajectories=20, height=125, width=160, noise=4, options=dict(ridge=1e-3)),
+    dict(trajectories=20, height=125, width=160, noise=4, options=dict(l1=1e-3, max_norm=1.0)),
+    dict(trajectories=20, height=50, width=80, noise=0, options=dict(l1=1e-3, max_norm=1.0)),
+    dict(trajectories=5, height=40, width=50, noise=4, options=dict(l1=1e-3)),
+]
 
 SCRIPT = """
 import json, sys, time, warnings, hashlib
@@ -80,7 +88,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--only", default="", help="run only the cases whose description contains this text")
     parser.add_argument("--no-write", action="store_true", help="print the table without writing BENCHMARKS.md")
+    parser.add_argument("--cases", choices=["refactor", "products"], default="refactor",
+                        help="which cases: the refactor's (its own section) or the pixel-pass products' (another)")
     args = parser.parse_args()
+    cases = CASES if args.cases == "refactor" else PRODUCT_CASES
+    section = SECTION if args.cases == "refactor" else SECTION + " (pixel-pass products)"
     base_rev = subprocess.run(["git", "rev-parse", "--short", args.base], cwd=ROOT, capture_output=True, text=True,
                               check=True).stdout.strip()
     head_rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
@@ -90,7 +102,7 @@ def main() -> None:
         subprocess.run(["git", "worktree", "add", "--detach", "-q", str(base), args.base], cwd=ROOT, check=True)
         try:
             rows = []
-            for case in [case for case in CASES if args.only in describe(case)]:
+            for case in [case for case in cases if args.only in describe(case)]:
                 results = {"base": [], "head": []}
                 for _ in range(args.turns):
                     results["base"].append(run(base, case, args.repeats, args.threads))
@@ -104,7 +116,9 @@ def main() -> None:
                 print(rows[-1], flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, check=False)
-    lines = [f"`python benchmarks/revision_speed.py --base {args.base}`: this checkout ({head_rev}, with uncommitted "
+    command = f"python benchmarks/revision_speed.py --base {args.base}" + (
+        f" --cases {args.cases}" if args.cases != "refactor" else "")
+    lines = [f"`{command}`: this checkout ({head_rev}, with uncommitted "
              f"changes if any) against {base_rev}, {args.threads} threads, {args.turns} fresh processes per revision "
              f"and case in turns, best of {args.repeats} fits each (time of `fit` only). Synthetic sketched cart-pole "
              "frames of 150 steps; 'identical' compares every fitted parameter bit for bit.", "",
@@ -113,7 +127,7 @@ def main() -> None:
     if args.no_write:
         print("\n".join(lines))
         return
-    publish(SECTION, lines)
+    publish(section, lines)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.linalg import psd_solve
+from p2t_torch.linalg import psd_solve, transposed_product
 from p2t_torch.pixels import as_intensities, pixel_gram, varying_pixels
 
 
@@ -212,7 +212,7 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
         per_frame = lambda rows: rows.new_zeros(codes.shape[0], rows.shape[1]).index_add_(0, frame_of, rows)  # noqa: E731
         free_pixels = torch.nn.functional.pad(torch.cat([per_frame(free).mT @ values,
                                                          free.sum(0).unsqueeze(1) * constant], 1), (0, 1))
-        pixel_targets = torch.nn.functional.pad(torch.cat([values.mT @ per_frame(moved_targets),
+        pixel_targets = torch.nn.functional.pad(torch.cat([transposed_product(values, per_frame(moved_targets)),
                                                            constant.unsqueeze(1) * moved_targets.sum(0)]),
                                                 (0, 0, 0, 1))
         if total is None:

@@ -10,6 +10,14 @@ from p2t_torch.errors import DtypeError, OptionError
 from p2t_torch.gram_path import resolve_gram_path
 
 
+def transposed_product(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``matrix^T rhs`` (``(q, k)``, a transposed view) for ``matrix (N, q)`` and ``rhs (N, k)``, formed as
+    ``(rhs^T matrix)^T``: the same sums, but a product whose large left operand is transposed runs far below the
+    memory bandwidth when ``rhs`` has few columns (measured with MKL on 2 AVX2 cores, float64: 334 ms against
+    34 ms at 3,000 x 20,000 x 4, 24 ms against 3.3 ms at 3,000 x 2,000 x 4; equal at ``k = N``)."""
+    return (rhs.mT @ matrix).mT
+
+
 def spectral_norm(matrix: torch.Tensor) -> torch.Tensor:
     """Largest singular value ``||M||_2`` of ``matrix``, shape ``(..., n, n)`` → ``(...)``."""
     return torch.linalg.matrix_norm(matrix, ord=2)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import torch
 
 from p2t_torch.errors import OptionError
-from p2t_torch.linalg import orthonormal_range, psd_solve
+from p2t_torch.linalg import orthonormal_range, psd_solve, transposed_product
 from p2t_torch.pixels import pixel_gram
 
 
@@ -339,7 +339,7 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
         gram_matrix = (pixel_gram(penalised, codes) if gram is None else gram.clone()) - y_on_basis.mT @ y_on_basis
         if penalty is not None:
             gram_matrix[-penalty.shape[0]:, -penalty.shape[1]:] += penalty.to(gram_matrix)
-        rhs = penalised.mT @ targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
+        rhs = transposed_product(penalised, targets) - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     elif per_column:
         scaled = penalised / ridge  # Y D^{-1}
@@ -347,13 +347,13 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
         projected_targets = targets - basis @ t_on_basis  # Π T
         dual = psd_solve(kernel, projected_targets, 1.0)
         dual = dual - basis @ (basis.mT @ dual)
-        coef_penalised = scaled.mT @ dual
+        coef_penalised = transposed_product(scaled, dual)
     else:
         kernel = projected_kernel(pixel_gram(penalised, codes, outer=True), basis)  # Π Y Y^T Π
         projected_targets = targets - basis @ t_on_basis  # Π T
         dual = psd_solve(kernel, projected_targets, ridge)
         dual = dual - basis @ (basis.mT @ dual)  # Π c
-        coef_penalised = penalised.mT @ dual
+        coef_penalised = transposed_product(penalised, dual)
     remainder = targets - penalised @ coef_penalised
     coef_free = torch.linalg.pinv(free) @ remainder if free.shape[1] else remainder.new_zeros(0, targets.shape[1])
     residual = remainder - free @ coef_free

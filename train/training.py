@@ -41,6 +41,7 @@ from p2t.train.proximal import ProximalTerm
 from torch import nn
 
 from p2t_torch.errors import OptionError
+from p2t_torch.linalg import transposed_product
 from p2t_torch.observers import Observer
 from p2t_torch.pixels import as_intensities
 from p2t_torch.validation import check_choice, check_int, check_nonnegative, check_number
@@ -368,7 +369,7 @@ class ObserverTraining(pl.LightningModule):
         count = torch.zeros((), dtype=vectors.dtype, device=vectors.device)
         for regressors in self._training_regressors():
             regressors = (regressors if live is None else regressors[:, live]).to(vectors)
-            product += regressors.t() @ (regressors @ vectors)
+            product += transposed_product(regressors, regressors @ vectors)
             count += regressors.shape[0]
         product = self.trainer.strategy.reduce(product, reduce_op="sum")
         product = product / self.trainer.strategy.reduce(count, reduce_op="sum")

@@ -39,6 +39,7 @@ import warnings
 
 import torch
 
+from p2t_torch.linalg import transposed_product
 from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.reduced import ReducedProblem
 
@@ -82,7 +83,7 @@ class EigenBasis:
         projected = vectors - reduced.basis @ (reduced.basis.mT @ vectors)  # Π V
         self.pixels_t = (reduced.pixels.mT @ projected).contiguous()  # Ỹ^T = Y^T Π V (q, N)
         self.pixels_t32 = self.pixels_t.float()
-        self.targets = projected.mT @ problem.targets  # T̃ (N, n)
+        self.targets = transposed_product(projected, problem.targets)  # T̃ (N, n)
 
     def image(self, rows: torch.Tensor, fast: bool = False) -> torch.Tensor:
         """``ỹ(Z) = Ỹ Z^T (N, k)`` for ``Z (k, q)`` (float32 products when ``fast``), through CSR when ``Z`` is sparse.

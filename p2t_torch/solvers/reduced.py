@@ -25,7 +25,7 @@ import math
 import torch
 
 from p2t_torch.errors import OptionError
-from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power
+from p2t_torch.linalg import orthonormal_range, project_spectral_ball, spd_power, transposed_product
 from p2t_torch.regression import RegressionProblem, RegressionSolution, projected_kernel, with_constrained
 
 
@@ -108,7 +108,7 @@ class ReducedProblem:
         self.states = (project(problem.constrained_regressors()) if self.constrained
                        else problem.targets.new_zeros(problem.num_samples, 0))
         k = self.states.shape[1]
-        products = self.pixels.mT @ torch.cat([targets, self.states, self.basis], dim=1)  # one pass over Y
+        products = transposed_product(self.pixels, torch.cat([targets, self.states, self.basis], dim=1))  # one pass
         self.cross_l = products[:, :n].mT.contiguous()  # (Y^T Π T)^T (n, q)
         self.gram_lm = products[:, n:n + k].contiguous()  # Y^T Π X (q, n)
         self.pixels_on_basis = products[:, n + k:].mT.contiguous()  # U^T Y (r, q)
@@ -175,7 +175,7 @@ class ReducedProblem:
         """``L Y^T Π Y``, shape ``(n, q)``."""
         if self.gram_ll is not None:
             return gain_l @ self.gram_ll
-        return (self.pixels.mT @ self.project_pixels(gain_l)).mT
+        return self.project_pixels(gain_l).mT @ self.pixels
 
     def hessian_apply(self, m: torch.Tensor, gain_l: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``θ D^T D`` for ``θ = [M L]``, split into its ``(n, n)`` and ``(n, q)`` blocks."""

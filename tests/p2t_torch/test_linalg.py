@@ -14,6 +14,7 @@ from p2t_torch.linalg import (
     spd_power,
     spectral_norm,
     spectral_radius,
+    transposed_product,
     weighted_spectral_norm,
 )
 
@@ -131,3 +132,13 @@ def test_integer_gram_falls_back_to_float64_without_an_int8_kernel(monkeypatch):
 
     monkeypatch.setattr(torch, "_int_mm", unsupported)
     assert torch.equal(integer_gram(codes), expected)
+
+
+@pytest.mark.parametrize("columns", [1, 4, 30])
+def test_transposed_product_is_the_transpose_times_the_right_side(columns):
+    g = torch.Generator().manual_seed(columns)
+    matrix = torch.rand(50, 200, generator=g, dtype=torch.float64)
+    rhs = torch.randn(50, columns, generator=g, dtype=torch.float64)
+    product = transposed_product(matrix, rhs)
+    assert product.shape == (200, columns)
+    np.testing.assert_allclose(product.numpy(), matrix.numpy().T @ rhs.numpy(), rtol=1e-12, atol=1e-12)
