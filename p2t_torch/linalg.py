@@ -18,6 +18,14 @@ def transposed_product(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
     return (rhs.mT @ matrix).mT
 
 
+def columns_product(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``matrix @ rhs`` for a large ``matrix (M, K)`` and a few columns ``rhs (K, k)``, with ``rhs`` laid out
+    column by column first: MKL multiplies a row-major ``rhs`` of 2-9 columns 2-4x below the memory bandwidth
+    (measured on 2 AVX2 cores at 6,387 x 1,780: float32 8.8 against 1.9 ms for 4 columns, float64 8.1 against
+    4.1 ms; equal from 16-48 columns). The copy is ``K k`` entries."""
+    return matrix @ rhs.mT.contiguous().mT
+
+
 def spectral_norm(matrix: torch.Tensor) -> torch.Tensor:
     """Largest singular value ``||M||_2`` of ``matrix``, shape ``(..., n, n)`` → ``(...)``."""
     return torch.linalg.matrix_norm(matrix, ord=2)

@@ -39,7 +39,7 @@ import warnings
 
 import torch
 
-from p2t_torch.linalg import transposed_product
+from p2t_torch.linalg import columns_product, transposed_product
 from p2t_torch.regression import RegressionProblem, RegressionSolution
 from p2t_torch.solvers.reduced import ReducedProblem
 
@@ -104,7 +104,7 @@ class EigenBasis:
     def back(self, samples: torch.Tensor, fast: bool = False) -> torch.Tensor:
         """``(Ỹ^T E)^T (k, q)`` for ``E (N, k)`` (float32 products when ``fast``)."""
         pixels_t = self.pixels_t32 if fast else self.pixels_t
-        return (pixels_t @ samples.to(pixels_t.dtype)).mT.to(samples.dtype)
+        return columns_product(pixels_t, samples.to(pixels_t.dtype)).mT.to(samples.dtype)
 
 
 class _Rows:

@@ -5,6 +5,7 @@ import torch
 
 from p2t_torch.errors import DtypeError, OptionError
 from p2t_torch.linalg import (
+    columns_product,
     gram,
     integer_gram,
     orthonormal_range,
@@ -142,3 +143,13 @@ def test_transposed_product_is_the_transpose_times_the_right_side(columns):
     product = transposed_product(matrix, rhs)
     assert product.shape == (200, columns)
     np.testing.assert_allclose(product.numpy(), matrix.numpy().T @ rhs.numpy(), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("columns", [1, 4, 30])
+def test_columns_product_is_the_plain_product(columns):
+    g = torch.Generator().manual_seed(columns)
+    matrix = torch.rand(200, 50, generator=g, dtype=torch.float64)
+    rhs = torch.randn(50, columns, generator=g, dtype=torch.float64)
+    product = columns_product(matrix, rhs)
+    assert product.shape == (200, columns)
+    np.testing.assert_allclose(product.numpy(), matrix.numpy() @ rhs.numpy(), rtol=1e-12, atol=1e-12)
