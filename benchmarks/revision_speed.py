@@ -2,8 +2,8 @@
 
 Checks a refactor's promise that no fit got slower and that every fit is bit-identical: the earlier
 revision is checked out into a temporary git worktree, and each case runs in a fresh process per
-revision, in turns (base, this, base, this, ...), on the same synthetic data; the best time of each is
-kept and the parameters are compared bit for bit.
+revision, in turns (base, this, this, base, ...: each side first every other turn), on the same synthetic
+data; the best time of each is kept and the parameters are compared bit for bit.
 
     python benchmarks/revision_speed.py --base e4d121f
 """
@@ -104,9 +104,10 @@ def main() -> None:
             rows = []
             for case in [case for case in cases if args.only in describe(case)]:
                 results = {"base": [], "head": []}
-                for _ in range(args.turns):
-                    results["base"].append(run(base, case, args.repeats, args.threads))
-                    results["head"].append(run(ROOT, case, args.repeats, args.threads))
+                for turn in range(args.turns):  # each side goes first every other turn
+                    order = [("base", base), ("head", ROOT)]
+                    for side, checkout in order if turn % 2 == 0 else order[::-1]:
+                        results[side].append(run(checkout, case, args.repeats, args.threads))
                 base_s = min(r["seconds"] for r in results["base"])
                 head_s = min(r["seconds"] for r in results["head"])
                 same = {r["digest"] for r in results["base"]} == {r["digest"] for r in results["head"]}
