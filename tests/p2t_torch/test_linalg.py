@@ -136,20 +136,15 @@ def test_integer_gram_falls_back_to_float64_without_an_int8_kernel(monkeypatch):
 
 
 @pytest.mark.parametrize("columns", [1, 4, 30])
-def test_transposed_product_is_the_transpose_times_the_right_side(columns):
+@pytest.mark.parametrize("helper, reference", [(transposed_product, lambda m, r: m.T @ r),
+                                               (columns_product, lambda m, r: m @ r)],
+                         ids=["transposed_product", "columns_product"])
+def test_layout_helpers_compute_the_plain_product(helper, reference, columns):
     g = torch.Generator().manual_seed(columns)
+    rhs = torch.randn(50, columns, generator=g, dtype=torch.float64)
     matrix = torch.rand(50, 200, generator=g, dtype=torch.float64)
-    rhs = torch.randn(50, columns, generator=g, dtype=torch.float64)
-    product = transposed_product(matrix, rhs)
+    if helper is columns_product:
+        matrix = matrix.mT.contiguous()  # (200, 50), row-major
+    product = helper(matrix, rhs)
     assert product.shape == (200, columns)
-    np.testing.assert_allclose(product.numpy(), matrix.numpy().T @ rhs.numpy(), rtol=1e-12, atol=1e-12)
-
-
-@pytest.mark.parametrize("columns", [1, 4, 30])
-def test_columns_product_is_the_plain_product(columns):
-    g = torch.Generator().manual_seed(columns)
-    matrix = torch.rand(200, 50, generator=g, dtype=torch.float64)
-    rhs = torch.randn(50, columns, generator=g, dtype=torch.float64)
-    product = columns_product(matrix, rhs)
-    assert product.shape == (200, columns)
-    np.testing.assert_allclose(product.numpy(), matrix.numpy() @ rhs.numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(product.numpy(), reference(matrix.numpy(), rhs.numpy()), rtol=1e-12, atol=1e-12)
