@@ -7,7 +7,10 @@ gives the median wall-clock of the fit (building the copies, or their statistics
 as the observer reports it, the peak resident memory, the ratios to the plain fit, and how far each fit on
 statistics lies from the fit on the same copies written out (relative difference of ``[A, B, L, d]``).
 
-    python benchmarks/symmetry_fit_cost.py
+With ``--variant spectral`` or ``lyapunov`` and ``--l1`` (the sweep's constrained fits: ADMM, on the square-root
+rows of the copies' statistics) only the plain fit and the mirrors + moves ±2 px are run, into their own section.
+
+    python benchmarks/symmetry_fit_cost.py [--variant spectral --l1 1e-3]
 """
 
 from __future__ import annotations
@@ -38,6 +41,12 @@ from p2t.experiments.balance.pipeline import (  # noqa: E402
 SECTION = "## What the symmetry copies cost a fit (`benchmarks/symmetry_fit_cost.py`)"
 CASES = ((False, 0, False), (True, 0, False), (True, 0, True), (False, 2, False), (False, 2, True),
          (True, 2, False), (True, 2, True))  # (mirror, translate, written out)
+ITERATIVE_CASES = ((False, 0, False), (True, 2, False), (True, 2, True))
+
+
+def iterative_section(variant: str, l1: float) -> str:
+    return (f"## What the symmetry copies cost a constrained L1 fit (`benchmarks/symmetry_fit_cost.py --variant "
+            f"{variant} --l1 {l1:g}`)")
 
 
 def written_out(data: Demonstrations, mirror: bool, translate: int) -> Demonstrations:
@@ -47,9 +56,10 @@ def written_out(data: Demonstrations, mirror: bool, translate: int) -> Demonstra
     return translations(data, translate) if translate else data
 
 
-def run_case(data: Path, size: int, mirror: bool, translate: int, written: bool, repeats: int, save: Path) -> dict:
-    """In this process: ``repeats`` fits of one case; wall-clock, the observer's own fit seconds, peak memory;
-    the fitted head ``[A, B, L, d]`` saved to ``save``."""
+def run_case(data: Path, size: int, mirror: bool, translate: int, written: bool, repeats: int, save: Path,
+             variant: str = "none", l1: float = 0.0) -> dict:
+    """In this process: ``repeats`` fits of one case; wall-clock, the observer's own fit seconds, peak memory,
+    objective and steps; the fitted head ``[A, B, L, d]`` saved to ``save``."""
     config = ExperimentConfig.preset("paper")
     demos = load_training_data(data, config)
     gain = teacher_gain(config.env_config())
@@ -58,17 +68,19 @@ def run_case(data: Path, size: int, mirror: bool, translate: int, written: bool,
         started = time.perf_counter()
         if written:
             moved = written_out(demos.select(range(size)), mirror, translate)
-            student = fit_student(moved, size=len(moved), variant="none", l1=0.0, ridge=config.ridge,
+            student = fit_student(moved, size=len(moved), variant=variant, l1=l1, ridge=config.ridge,
                                   form=config.form, gain=gain)
         else:
-            student = fit_student(demos, size=size, variant="none", l1=0.0, ridge=config.ridge, form=config.form,
+            student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form,
                                   gain=gain, mirror=mirror, translate=translate)
         walls.append(time.perf_counter() - started)
         fits.append(student.info["seconds"])
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     torch.save(torch.cat([parameter.detach().flatten() for parameter in student.observer.linear_head()]), save)
+    report = student.observer.fit_report
     return {"wall": statistics.median(walls), "fit": statistics.median(fits), "peak_gb": peak_kb / 2**20,
-            "path": student.observer.fit_report.path}
+            "path": report.path, "objective": report.objective, "iterations": report.iterations,
+            "converged": report.converged}
 
 
 def main() -> None:
@@ -77,22 +89,26 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--data", type=Path, default=Path("runs/paper/data/train.npz"))
     parser.add_argument("--reference-repeats", type=int, default=1, help="fits of each case written out")
+    parser.add_argument("--variant", choices=("none", "spectral", "lyapunov"), default="none",
+                        help="the sweep's stability variant of the fit (with --l1: the constrained L1 fits)")
+    parser.add_argument("--l1", type=float, default=0.0, help="the fit's L1 weight")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # "mirror,translate,written": run one case, print JSON
     parser.add_argument("--save", type=Path, help=argparse.SUPPRESS)  # where the case saves its fitted head
     args = parser.parse_args()
     if args.case:
         mirror, translate, written = args.case.split(",")
         print(json.dumps(run_case(args.data, args.size, mirror == "1", int(translate), written == "1", args.repeats,
-                                  args.save)))
+                                  args.save, args.variant, args.l1)))
         return
     collect_training_data(ExperimentConfig.preset("paper"), args.data)
+    iterative = args.variant != "none" or args.l1 > 0
     results, heads = [], {}
     with tempfile.TemporaryDirectory() as folder:
-        for mirror, translate, written in CASES:
+        for mirror, translate, written in ITERATIVE_CASES if iterative else CASES:
             save = Path(folder) / f"{int(mirror)}-{translate}-{int(written)}.pt"
             command = [sys.executable, __file__, "--case", f"{int(mirror)},{translate},{int(written)}", "--size",
                        str(args.size), "--repeats", str(args.reference_repeats if written else args.repeats),
-                       "--data", str(args.data), "--save", str(save)]
+                       "--data", str(args.data), "--save", str(save), "--variant", args.variant, "--l1", str(args.l1)]
             output = subprocess.run(command, check=True, capture_output=True, text=True, env=os.environ).stdout
             results.append(((mirror, translate, written), json.loads(output.strip().splitlines()[-1])))
             heads[(mirror, translate, written)] = torch.load(save)
@@ -104,27 +120,35 @@ def main() -> None:
         fitted_on = " + ".join(["demonstrations"] + (["mirrors"] if mirror else [])
                                + ([f"moves ±{translate} px"] if translate else []))
         how = "—" if copies == 1 else ("copies written out" if written else "sufficient statistics")
-        same = ""
+        same = objective = ""
         if copies > 1 and not written:
             reference = heads[(mirror, translate, True)]
             same = f"{float((heads[(mirror, translate, False)] - reference).norm() / reference.norm()):.1e}"
+            written_objective = dict(results)[(mirror, translate, True)]["objective"]
+            objective = f"{result['objective'] / written_objective - 1:.1e}"
+        extra = (f" {result['objective']:.6g} | {result['iterations']} | {objective} |" if iterative else "")
         rows.append(f"| {fitted_on} | {how} | {copies}× | {result['wall']:.1f} | "
                     f"{result['wall'] / plain['wall']:.1f}× | "
                     f"{result['fit']:.1f} | {result['fit'] / plain['fit']:.1f}× | {result['peak_gb']:.1f} | "
-                    f"{result['peak_gb'] / plain['peak_gb']:.2f}× | {same} |")
-    lines = [f"Run `python benchmarks/symmetry_fit_cost.py` on {time.strftime('%Y-%m-%d')}: {platform.machine()}, "
+                    f"{result['peak_gb'] / plain['peak_gb']:.2f}× | {same} |{extra}")
+    fit = (f"`fit_student`'s {args.variant} variant with l1 {args.l1:g} (ADMM to its relative gap 1e-2; on copies, "
+           "on the square-root rows of their statistics)" if iterative else "closed form (l1 0")
+    lines = [f"Run `python benchmarks/symmetry_fit_cost.py{' --variant ' + args.variant if iterative else ''}"
+             f"{f' --l1 {args.l1:g}' if iterative else ''}` on {time.strftime('%Y-%m-%d')}: {platform.machine()}, "
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, CPU "
-             f"capability {torch.backends.cpu.get_cpu_capability()}. The paper sweep's closed form (l1 0, ridge "
-             f"1e-2) of its first {args.size} demonstrations; each case in its own process, the median of "
-             f"{args.repeats} fits ({args.reference_repeats} of each written out). *wall*: building the copies "
-             "(written out) or nothing (statistics) and "
+             f"capability {torch.backends.cpu.get_cpu_capability()}. The paper sweep's {fit}, ridge "
+             f"1e-2{'' if iterative else ')'} of its first {args.size} demonstrations; each case in its own process, "
+             f"the median of {args.repeats} fits ({args.reference_repeats} of each written out). *wall*: building the "
+             "copies (written out) or nothing (statistics) and "
              "`fit_student`; *fit*: the observer's own fit seconds; *peak*: the process's peak resident memory "
-             "(the data loaded included); *vs written out*: `||θ - θ_written|| / ||θ_written||` over `[A, B, L, d]`.",
+             "(the data loaded included); *vs written out*: `||θ - θ_written|| / ||θ_written||` over `[A, B, L, d]`"
+             + ("; *objective*: the fit's, on every copy; *vs written out (objective)*: over the written-out fit's, "
+                "minus 1." if iterative else "."),
              "",
              "| fitted on | how | samples | wall (s) | vs plain | fit (s) | vs plain | peak (GB) | vs plain | "
-             "vs written out |",
-             "|---|---|---|---|---|---|---|---|---|---|", *rows]
-    publish(SECTION, lines)
+             "vs written out |" + (" objective | steps | vs written out (objective) |" if iterative else ""),
+             "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if iterative else ""), *rows]
+    publish(iterative_section(args.variant, args.l1) if iterative else SECTION, lines)
 
 
 if __name__ == "__main__":

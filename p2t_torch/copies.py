@@ -84,8 +84,9 @@ class Statistics:
     """The closed form's sufficient statistics summed over copies, on the ``q`` kept pixels.
 
     ``free_gram = Σ Z^T Z (f, f)``, ``free_pixels = Σ Z^T Y (f, q)``, ``free_targets = Σ Z^T T (f, n)``,
-    ``pixel_gram = Σ Y^T Y (q, q)``, ``pixel_targets = Σ Y^T T (q, n)``, ``targets_sq = Σ ||T||_F^2``, over
-    ``num_samples`` rows in all; ``kept (p,)`` the mask of the pixels that vary in the union of the copies.
+    ``pixel_gram = Σ Y^T Y (q, q)``, ``pixel_targets = Σ Y^T T (q, n)``, ``targets_gram = Σ T^T T (n, n)`` and
+    ``targets_sq = Σ ||T||_F^2``, over ``num_samples`` rows in all; ``kept (p,)`` the mask of the pixels that vary
+    in the union of the copies.
     """
 
     free_gram: torch.Tensor
@@ -96,6 +97,7 @@ class Statistics:
     targets_sq: float
     num_samples: int
     kept: torch.Tensor
+    targets_gram: torch.Tensor | None = None
 
 
 def union_varying_pixels(future_images: torch.Tensor, copies: list[Copy],
@@ -221,14 +223,48 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
             total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
                                free_targets=free.new_zeros(f, t), pixel_gram=free.new_zeros(q, q),
                                pixel_targets=free.new_zeros(q, t), targets_sq=0.0,
-                               num_samples=len(copies) * samples, kept=kept)
+                               num_samples=len(copies) * samples, kept=kept, targets_gram=free.new_zeros(t, t))
         total.free_gram += free.mT @ free
         total.free_pixels += free_pixels[:, columns]
         total.free_targets += free.mT @ moved_targets
         total.pixel_gram += gram[columns][:, columns]
         total.pixel_targets += pixel_targets[columns]
+        total.targets_gram += moved_targets.mT @ moved_targets
         total.targets_sq += float(moved_targets.square().sum())
     return total
+
+
+def square_root_rows(statistics: Statistics, max_tries: int = 8) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rows ``Z_r (s, f)``, ``T_r (s, t)``, ``Y_r (s, q)`` whose Grams and cross-products are the statistics', for
+    ``s = f + t + q``: any solver that reads rows (ADMM, FISTA, cvxpy, with L1 and the ball) then fits the union
+    of the copies on ``s`` rows instead of ``num_samples``, to the same objective at every point.
+
+    ``R^T R = J`` for the joint Gram ``J`` of ``[Z, T, Y]``, ``R`` the Cholesky factor of ``J`` scaled to a unit
+    diagonal. Where ``J`` is singular (pixels that always move together), that scaled matrix gets
+    ``s · eps`` on its diagonal, then ten times more per failed try: a relative ridge of ``~1e-12`` at most.
+    """
+    if statistics.targets_gram is None:
+        raise OptionError("statistics: targets_gram is needed for square-root rows (copy_statistics sets it)")
+    joint = torch.cat([
+        torch.cat([statistics.free_gram, statistics.free_targets, statistics.free_pixels], 1),
+        torch.cat([statistics.free_targets.mT, statistics.targets_gram, statistics.pixel_targets.mT], 1),
+        torch.cat([statistics.free_pixels.mT, statistics.pixel_targets, statistics.pixel_gram], 1)])
+    joint = 0.5 * (joint + joint.mT)
+    scale = joint.diagonal().clamp(min=0.0).sqrt()
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))  # an all-zero column stays all zero
+    scaled = joint / scale.unsqueeze(1) / scale.unsqueeze(0)
+    jitter = 0.0
+    for _ in range(max_tries):
+        factor, info = torch.linalg.cholesky_ex(scaled + jitter * torch.eye(scaled.shape[0], dtype=scaled.dtype))
+        if int(info) == 0:
+            break
+        jitter = scaled.shape[0] * torch.finfo(scaled.dtype).eps if jitter == 0.0 else 10.0 * jitter
+    else:
+        raise OptionError(f"statistics: the joint Gram has no Cholesky factor even with a relative jitter of "
+                          f"{jitter:.1e} (not positive semidefinite?)")
+    rows = factor.mT * scale.unsqueeze(0)  # R (s, s): R^T R = J
+    f, t = statistics.free_gram.shape[0], statistics.targets_gram.shape[0]
+    return rows[:, :f], rows[:, f:f + t], rows[:, f + t:]
 
 
 def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Tensor | None = None
@@ -267,4 +303,4 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
 
 
 __all__ = ["Copy", "Statistics", "copy_statistics", "distinct_frames", "linear_features", "solve_statistics",
-           "union_varying_pixels", "weighted_pixel_gram"]
+           "square_root_rows", "union_varying_pixels", "weighted_pixel_gram"]

@@ -101,9 +101,9 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     rail by every whole number of pixels in ``[-translate, translate]``
     (:meth:`~p2t.envs.demonstrations.Demonstrations.translated`, the plant's invariance to ``x``; after the
     mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
-    background), with the camera the demonstrations were taken with. The closed form (``l1 = 0``, variant
-    ``"none"``, no disturbances) never writes the copies out: it sums their sufficient statistics
-    (:mod:`p2t_torch.copies`, the same observer); the other fits run on the copies written out. ``device``: where
+    background), with the camera the demonstrations were taken with. Fits without disturbances never write the
+    copies out: they sum their sufficient statistics (:mod:`p2t_torch.copies`, the same observer; the closed form
+    solves them, ADMM runs on their square-root rows); robust fits run on the copies written out. ``device``: where
     the fit runs (the data moved there, the solve on their device); the observer comes back to the CPU.
     """
     if size > len(demos):
@@ -114,8 +114,8 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     if isinstance(translate, bool) or not isinstance(translate, int) or translate < 0:
         raise OptionError(f"translate: expected a whole number of pixels >= 0, found {translate!r}")
     copies = None
-    if (mirror or translate) and l1 == 0 and variant == "none" and not disturbances:
-        copies = symmetry_copies(data, mirror, translate)  # the closed form on sufficient statistics: no copies
+    if (mirror or translate) and not disturbances:
+        copies = symmetry_copies(data, mirror, translate)  # every solver on sufficient statistics: no copies
     else:
         if mirror:
             data = Demonstrations.concatenate([data, data.mirrored()])
@@ -132,14 +132,15 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     tolerance = dict(tol=1e-2)  # iterative solves only (the closed form takes no tolerance)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stopped iteration is reported in fit_report
+        on_copies = {"copies": copies} if copies is not None else {}
         if variant == "spectral":
-            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance)
+            observer.fit(states, inputs, images, max_norm=1.0, gain=constraint_gain, **options, **tolerance,
+                         **on_copies)
         else:
-            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}),
-                         **({"copies": copies} if copies is not None else {}))
+            observer.fit(states, inputs, images, **options, **(tolerance if l1 > 0 else {}), **on_copies)
         if variant == "lyapunov":
             refit_until_certified(observer, states, inputs, images, gain=constraint_gain, max_refits=3,
-                                  **options, **tolerance)
+                                  **options, **tolerance, **on_copies)
     observer = observer.cpu()  # the closed loops run on the CPU's processes
     report = observer.fit_report
     certificate = certify(observer, None if folded else gain)
@@ -156,7 +157,7 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
 
 def symmetry_copies(data: Demonstrations, mirror: bool, translate: int):
     """The copies of :func:`translations` (by ``0`` only when ``translate = 0``) and, with ``mirror``, of the
-    mirrors, as maps (:meth:`~p2t.envs.demonstrations.Demonstrations.symmetry_copies`) for the closed form on
+    mirrors, as maps (:meth:`~p2t.envs.demonstrations.Demonstrations.symmetry_copies`) for the fits on
     sufficient statistics; the same checks."""
     pitch = 1.0
     if translate:

@@ -312,9 +312,16 @@ class Observer(nn.Module):
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")  # an unknown solver is refused before any work
         regression = self.regression(states, inputs, observations, **options)
+        return self.fit_posed(regression, solver, solver_options, started)
+
+    def fit_posed(self, regression: Regression, solver: str, solver_options: dict | None, started: float, *,
+                  num_samples: int | None = None, path_note: str = "", gram_path: GramPath | None = None) -> Observer:
+        """Solve a posed ``regression`` with ``solver`` → :meth:`load_solution` → :attr:`fit_report` (its clock
+        from ``started``; ``num_samples``, ``path_note`` and ``gram_path`` where the problem's rows stand for
+        other samples, e.g. the square-root rows of copies' statistics). Returns ``self``."""
         problem, kept = regression.problem, regression.kept
         solution, solver_name = solve(problem, solver, **(solver_options or {}))
-        gram_path = gram_path_of(problem.pixels.codes)
+        gram_path = gram_path_of(problem.pixels.codes) if gram_path is None else gram_path
         if solver_name.startswith("cvxpy"):
             gram_path = GramPath("none", "cvxpy forms no pixel Gram")
         pixel_gain = solution.pixels.new_zeros(solution.pixels.shape[0], self.obs_dim)
@@ -329,8 +336,8 @@ class Observer(nn.Module):
             spectral_radius=float(spectral_radius(dynamics)),
             weighted_norm=float(weighted_spectral_norm(dynamics, weight)) if weight is not None else None,
             max_norm=regression.context.get("max_norm"), gap=solution.gap, converged=solution.converged,
-            num_samples=problem.num_samples, kept_pixels=int(kept.sum()), gram_path=gram_path.name,
-            gram_path_reason=gram_path.reason, path=solution.path)
+            num_samples=problem.num_samples if num_samples is None else num_samples, kept_pixels=int(kept.sum()),
+            gram_path=gram_path.name, gram_path_reason=gram_path.reason, path=solution.path + path_note)
         return self
 
     def fit_on_copies(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,

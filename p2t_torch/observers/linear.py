@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import time
+
 import torch
 from torch import nn
 
-from p2t_torch.copies import linear_features
+from p2t_torch.copies import Copy, copy_statistics, linear_features, square_root_rows
 from p2t_torch.errors import OptionError
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
 )
-from p2t_torch.observers.base import Observer, Regression, register_observer
-from p2t_torch.regression import BallConstraint, RegressionProblem, Regressors
-from p2t_torch.validation import check_nonnegative
+from p2t_torch.observers.base import Observer, Regression, register_observer, warn_if_blind
+from p2t_torch.pixels import gram_path_of
+from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors
+from p2t_torch.solvers import SOLVERS
+from p2t_torch.validation import check_choice, check_finite, check_nonnegative
 
 
 @register_observer("linear")
@@ -96,8 +100,10 @@ class LinearObserver(Observer):
             copies: fit on the union of these transformed copies of the data (:class:`~p2t_torch.copies.Copy`,
                 a scene's symmetries; :meth:`~p2t_torch.copies.Copy.identity` for the data themselves), from
                 their sufficient statistics: the same observer as a fit on the copies written out, at about
-                the cost of a plain fit (:mod:`p2t_torch.copies`). The closed form only: ``l1 = 0``, no
-                ``max_norm``, no ``disturbances``, solver ``"auto"`` or ``"lstsq"``.
+                the cost of a plain fit (:mod:`p2t_torch.copies`). The closed form solves the statistics
+                directly; with ``l1``, ``max_norm`` (and ``weight``) or an iterative ``solver`` the regression
+                is posed on their square-root rows (:func:`~p2t_torch.copies.square_root_rows`: as many rows as
+                regressors, the same objective). No ``disturbances``.
             solver: ``"auto"`` (closed form when ``l1 = 0`` and no constraint, else ADMM), ``"lstsq"``,
                 ``"admm"``, ``"fista"``, ``"cvxpy"`` (Clarabel) or ``"cvxpy-scs"``.
             **solver_options: passed to the solver: ``tol`` (relative duality gap, default ``1e-3``),
@@ -108,9 +114,13 @@ class LinearObserver(Observer):
             ``self``, with :attr:`fit_report` set.
         """
         if copies is not None:
-            if l1 != 0 or max_norm is not None or disturbances or solver not in ("auto", "lstsq") or solver_options:
-                raise OptionError("copies: the fit on the copies' sufficient statistics is the closed form only "
-                                  "(l1 = 0, no max_norm, no disturbances, solver 'auto' or 'lstsq', no solver options)")
+            if disturbances:
+                raise OptionError("copies: a fit on the copies' sufficient statistics takes no disturbances")
+            closed_form = l1 == 0 and max_norm is None and solver in ("auto", "lstsq") and not solver_options
+            if not closed_form:
+                return self._fit_on_copy_rows(states, inputs, observations, copies, solver=solver,
+                                              solver_options=solver_options, l1=l1, ridge=ridge, max_norm=max_norm,
+                                              gain=gain, weight=weight)
             n, m = self.state_dim, self.input_dim
             return self.fit_on_copies(states, inputs, observations, copies, ridge=check_nonnegative(ridge, "ridge"),
                                       gain=gain, features=linear_features,
@@ -172,15 +182,49 @@ class LinearObserver(Observer):
         pixels = self._marginalised(pixels, kept, disturbances)
         n, m = self.state_dim, self.input_dim
         regressors = states[:, :-1].reshape(-1, n).to(**work)
-        blocks = [Regressors("states", regressors),
-                  Regressors("inputs", inputs.reshape(-1, m).to(**work) if inputs is not None
-                             else torch.zeros(batch * (horizon - 1), 0, **work)),
-                  Regressors("offset", regressors.new_ones(regressors.shape[0], 1))]
+        commands = (inputs.reshape(-1, m).to(**work) if inputs is not None
+                    else torch.zeros(batch * (horizon - 1), 0, **work))
+        free = linear_features(regressors, commands)
+        return self._posed(free, states[:, 1:].reshape(-1, n).to(**work), pixels, kept, max_norm=max_norm, gain=gain,
+                           weight=weight)
+
+    def _posed(self, free: torch.Tensor, targets: torch.Tensor, pixels: PixelBlock, kept: torch.Tensor, *,
+               max_norm: float | None, gain: torch.Tensor | None, weight: torch.Tensor | None) -> Regression:
+        """The regression on rows ``free = [x, u, 1] (N, n + m + 1)`` (float64), ``targets (N, n)`` and ``pixels``:
+        blocks ``states``, ``inputs``, ``offset``, with the ball on ``states`` less ``inputs`` K when ``max_norm``
+        is set (checked ``gain`` and ``weight``)."""
+        n, m = self.state_dim, self.input_dim
+        work = dict(dtype=torch.float64, device=free.device)
+        blocks = [Regressors("states", free[:, :n]), Regressors("inputs", free[:, n:n + m]),
+                  Regressors("offset", free[:, n + m:])]
         constraint = None
         if max_norm is not None:  # ||P^{1/2} (A - B K) P^{-1/2}||_2 <= r: the "states" block less "inputs" K
             constraint = BallConstraint(block="states", radius=float(max_norm),
                                         weight=weight.to(**work) if weight is not None else None,
                                         feedback={"inputs": gain.to(**work)} if gain is not None else {})
-        problem = RegressionProblem(targets=states[:, 1:].reshape(-1, n).to(**work), blocks=blocks, pixels=pixels,
-                                    constraint=constraint)
+        problem = RegressionProblem(targets=targets, blocks=blocks, pixels=pixels, constraint=constraint)
         return Regression(problem, kept, {"gain": gain.to(**work) if gain is not None else None, "max_norm": max_norm})
+
+    def _fit_on_copy_rows(self, states, inputs, observations, copies, *, solver: str, solver_options: dict,
+                          l1: float, ridge: float, max_norm: float | None, gain: torch.Tensor | None,
+                          weight: torch.Tensor | None) -> LinearObserver:
+        """The regression on the union of ``copies``, posed on the square-root rows of their statistics
+        (:func:`~p2t_torch.copies.square_root_rows`) and solved by ``solver``; the pixel Gram is the statistics'
+        own (exact from ``uint8`` codes)."""
+        started = time.perf_counter()
+        check_choice(solver, SOLVERS, "solver")
+        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
+        check_finite(observations, "observations")
+        l1, ridge = check_nonnegative(l1, "l1"), check_nonnegative(ridge, "ridge")
+        gain, weight = self._check_constraint(max_norm, gain, weight)
+        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
+            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
+        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
+        statistics = copy_statistics(states, inputs, observations, list(copies), linear_features)
+        warn_if_blind(statistics.kept, statistics.num_samples)
+        free, targets, pixel_rows = square_root_rows(statistics)
+        pixels = PixelBlock(values=pixel_rows, l1=l1, ridge=ridge, gram_matrix=statistics.pixel_gram)
+        regression = self._posed(free, targets, pixels, statistics.kept, max_norm=max_norm, gain=gain, weight=weight)
+        return self.fit_posed(regression, solver, solver_options, started, num_samples=statistics.num_samples,
+                              path_note=" (square-root rows of the copies' statistics)",
+                              gram_path=gram_path_of(observations if observations.dtype == torch.uint8 else None))

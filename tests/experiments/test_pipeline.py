@@ -143,6 +143,29 @@ def test_a_translated_fit_is_the_plain_fit_on_the_moved_demonstrations():
         ExperimentConfig(translate=-1)
 
 
+@pytest.mark.parametrize("variant", ["spectral", "lyapunov"])
+def test_constrained_l1_fits_on_moved_mirrors_read_the_statistics_and_match_the_copies_written_out(variant):
+    from p2t.envs.pixel_cartpole import rail_metres_per_pixel
+    from p2t.experiments.balance.pipeline import fit_student
+
+    env = PixelCartPoleConfig(height=4, width=7)
+    demos = fake_demos(batch=4, horizon=12, width=7)
+    demos.images[..., :2] = demos.images[..., -2:] = 0
+    demos.config = {"env": env.to_dict()}
+    gain = teacher_gain(env)
+    options = dict(variant=variant, l1=1e-3, ridge=1e-2, form="unfolded", gain=gain)
+    student = fit_student(demos, size=3, mirror=True, translate=1, **options)
+    first = demos.select(range(3))
+    first = Demonstrations.concatenate([first, first.mirrored()])
+    moved = Demonstrations.concatenate([first.translated(s, rail_metres_per_pixel(env)) for s in (-1, 0, 1)])
+    by_hand = fit_student(moved, size=len(moved), **options)
+    report, reference = student.observer.fit_report, by_hand.observer.fit_report
+    assert report.path == reference.path + " (square-root rows of the copies' statistics)"
+    assert report.num_samples == reference.num_samples
+    assert report.objective == pytest.approx(reference.objective, rel=1e-6)
+    assert student.info["spectral_radius"] == pytest.approx(by_hand.info["spectral_radius"], rel=1e-5)
+
+
 def test_the_report_says_which_copies_the_fits_saw():
     from p2t.experiments.balance.config import augmentation_note
 

@@ -1,12 +1,23 @@
 """Fits on transformed copies from sufficient statistics: the same observer as a fit on the copies written out."""
 
+import dataclasses
+
 import pytest
 import torch
 
 from p2t_torch import KoopmanObserver, LinearObserver
-from p2t_torch.copies import Copy, copy_statistics, distinct_frames, union_varying_pixels, weighted_pixel_gram
+from p2t_torch.copies import (
+    Copy,
+    copy_statistics,
+    distinct_frames,
+    linear_features,
+    square_root_rows,
+    union_varying_pixels,
+    weighted_pixel_gram,
+)
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.lifting import authors_lifting
+from p2t_torch.robust import NoiseModel
 
 HEIGHT, WIDTH = 6, 9
 
@@ -78,6 +89,83 @@ def test_the_fit_on_statistics_equals_the_fit_on_the_copies_written_out(dtype):
     assert report.objective == pytest.approx(reference.objective, rel=1e-9)
 
 
+def test_square_root_rows_carry_every_gram_of_the_copies():
+    states, inputs, observations = frames()
+    copies = symmetry_copies()
+    statistics = copy_statistics(states, inputs, observations, copies)
+    free, targets, pixels = square_root_rows(statistics)
+    # independently: the Grams of the copies written out, on the kept pixels
+    moved_states, moved_inputs, moved_frames = written_out(copies, states, inputs, observations)
+    z = linear_features(moved_states[:, :-1].reshape(-1, 4), moved_inputs.reshape(-1, 1))
+    t = moved_states[:, 1:].reshape(-1, 4)
+    y = moved_frames[:, 1:].reshape(-1, HEIGHT * WIDTH)[:, statistics.kept].double() / 255
+    rows, columns = torch.cat([free, targets, pixels], 1), torch.cat([z, t, y], 1)
+    assert rows.shape[0] == columns.shape[1] < columns.shape[0]
+    torch.testing.assert_close(rows.mT @ rows, columns.mT @ columns, rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize("options", [
+    dict(l1=1e-3),
+    dict(l1=1e-3, max_norm=0.3),  # unconstrained: ||A - B K||_2 = 0.43
+    dict(ridge=1e-2, max_norm=0.45, weight="lyapunov"),  # unconstrained: 0.60 in this metric
+    dict(l1=1e-3, ridge=1e-3, solver="fista"),
+], ids=["l1", "l1+ball", "ridge+weighted-ball", "fista"])
+def test_iterative_fits_on_copies_equal_the_fits_on_the_copies_written_out(options):
+    states, inputs, observations = frames(batch=6, horizon=10)
+    copies = symmetry_copies()
+    options = dict(options, tol=1e-9, max_iter=200000)
+    if "max_norm" in options:
+        options["gain"] = torch.tensor([[0.5, -1.0, 0.2, 0.1]], dtype=torch.float64)
+    if options.get("weight") == "lyapunov":
+        options["weight"] = torch.tensor([[2.0, 0.3, 0.0, 0.0], [0.3, 1.0, 0.1, 0.0], [0.0, 0.1, 1.5, 0.2],
+                                          [0.0, 0.0, 0.2, 0.7]], dtype=torch.float64)
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_statistics.fit(states, inputs, observations, copies=copies, **options)
+    on_copies = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_copies.fit(*written_out(copies, states, inputs, observations), **options)
+    report, reference = on_statistics.fit_report, on_copies.fit_report
+    assert report.path == reference.path + " (square-root rows of the copies' statistics)"
+    assert report.num_samples == reference.num_samples and report.kept_pixels == reference.kept_pixels
+    assert report.converged and report.objective == pytest.approx(reference.objective, rel=1e-7)
+    assert relative_difference(on_statistics, on_copies) < 1e-6
+    if "max_norm" in options:  # the ball binds
+        norm = report.spectral_norm if report.weighted_norm is None else report.weighted_norm
+        assert norm == pytest.approx(options["max_norm"], rel=1e-6)
+
+
+def test_a_singular_joint_gram_still_gives_the_fit_on_the_copies():
+    states, inputs, observations = frames(batch=6, horizon=10)
+    images = observations.reshape(6, 10, HEIGHT, WIDTH).clone()
+    images[..., 3, 4] = images[..., 3, 5]  # two pixels that always move together: the Gram is singular
+    observations = images.reshape(6, 10, -1)
+    copies = symmetry_copies()
+    statistics = copy_statistics(states, inputs, observations, copies)
+    free, targets, pixels = square_root_rows(statistics)
+    assert bool(torch.isfinite(pixels).all())
+    options = dict(l1=1e-3, tol=1e-9, max_iter=200000)
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_statistics.fit(states, inputs, observations, copies=copies, **options)
+    on_copies = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_copies.fit(*written_out(copies, states, inputs, observations), **options)
+    assert on_statistics.fit_report.objective == pytest.approx(on_copies.fit_report.objective, rel=1e-7)
+
+
+def test_square_root_rows_of_an_exactly_singular_gram_take_a_tiny_jitter():
+    from p2t_torch.copies import Statistics
+    rows = torch.tensor([[1.0, 2.0, 1.0, 1.0], [0.0, 1.0, 3.0, 3.0], [2.0, 0.0, 1.0, 1.0]], dtype=torch.float64)
+    z, t, y = rows[:, :1], rows[:, 1:2], rows[:, 2:]  # the two pixels are one column twice: J has rank 3 of 4
+    statistics = Statistics(free_gram=z.mT @ z, free_pixels=z.mT @ y, free_targets=z.mT @ t, pixel_gram=y.mT @ y,
+                            pixel_targets=y.mT @ t, targets_sq=float(t.square().sum()), num_samples=3,
+                            kept=torch.ones(2, dtype=torch.bool), targets_gram=t.mT @ t)
+    assert int(torch.linalg.cholesky_ex(rows.mT @ rows)[1]) > 0  # no plain factor
+    free, targets, pixels = square_root_rows(statistics)
+    rebuilt = torch.cat([free, targets, pixels], 1)
+    torch.testing.assert_close(rebuilt.mT @ rebuilt, torch.cat([z, t, y], 1).mT @ torch.cat([z, t, y], 1),
+                               rtol=0, atol=1e-12 * float((rows.mT @ rows).diagonal().max()))
+    with pytest.raises(OptionError, match="targets_gram"):
+        square_root_rows(dataclasses.replace(statistics, targets_gram=None))
+
+
 def koopman() -> KoopmanObserver:
     ranges = [(-3.0, 3.0), (-4.0, 4.0), (-3.0, 3.0), (-3.0, 3.0)]
     return KoopmanObserver(lifting=authors_lifting(ranges), obs_dim=HEIGHT * WIDTH, input_dim=1).double()
@@ -142,10 +230,12 @@ def test_union_keeps_pixels_constant_in_each_copy_at_different_values():
 def test_bad_copies_and_options_are_refused():
     states, inputs, observations = frames()
     observer = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
-    with pytest.raises(OptionError, match="closed form only"):
-        observer.fit(states, inputs, observations, l1=1e-3, copies=[mirror()])
-    with pytest.raises(OptionError, match="closed form only"):
-        observer.fit(states, inputs, observations, max_norm=0.9, gain=torch.zeros(1, 4), copies=[mirror()])
+    with pytest.raises(OptionError, match="no disturbances"):
+        observer.fit(states, inputs, observations, disturbances=[NoiseModel(0.01)], copies=[mirror()])
+    with pytest.raises(OptionError, match="gain"):  # the ball on A - B K needs K, on copies as on samples
+        observer.fit(states, inputs, observations, max_norm=0.9, copies=[mirror()])
+    with pytest.raises(OptionError, match="solver"):
+        observer.fit(states, inputs, observations, l1=1e-3, solver="newton", copies=[mirror()])
     with pytest.raises(OptionError, match="sequence of Copy"):
         observer.fit(states, inputs, observations, copies=mirror())
     with pytest.raises(OptionError, match="at least one copy"):
