@@ -8,9 +8,11 @@ as the observer reports it, the peak resident memory, the ratios to the plain fi
 statistics lies from the fit on the same copies written out (relative difference of ``[A, B, L, d]``).
 
 With ``--variant spectral`` or ``lyapunov`` and ``--l1`` (the sweep's constrained fits: ADMM, on the square-root
-rows of the copies' statistics) only the plain fit and the mirrors + moves ±2 px are run, into their own section.
+rows of the copies' statistics), or with ``--robust`` (one candidate of ``p2t robustness``: the marginalised fit
+under an occlusion of 10% of the frame in 1% of the frames and noise of 10 grey levels), only the plain fit and the
+mirrors + moves ±2 px are run, into their own section.
 
-    python benchmarks/symmetry_fit_cost.py [--variant spectral --l1 1e-3]
+    python benchmarks/symmetry_fit_cost.py [--variant spectral --l1 1e-3 | --robust]
 """
 
 from __future__ import annotations
@@ -44,9 +46,20 @@ CASES = ((False, 0, False), (True, 0, False), (True, 0, True), (False, 2, False)
 ITERATIVE_CASES = ((False, 0, False), (True, 2, False), (True, 2, True))
 
 
+ROBUST = dict(area=0.1, probability=1e-2, std=10.0)  # a candidate of p2t robustness's default grid
+ROBUST_SECTION = "## What the symmetry copies cost a robust fit (`benchmarks/symmetry_fit_cost.py --robust`)"
+
+
 def iterative_section(variant: str, l1: float) -> str:
     return (f"## What the symmetry copies cost a constrained L1 fit (`benchmarks/symmetry_fit_cost.py --variant "
             f"{variant} --l1 {l1:g}`)")
+
+
+def robust_models(config):
+    from p2t_torch.robust import NoiseModel, OcclusionModel
+    env = config.env_config()
+    return [OcclusionModel(ROBUST["area"], env.height, env.width, probability=ROBUST["probability"]),
+            NoiseModel(ROBUST["std"])]
 
 
 def written_out(data: Demonstrations, mirror: bool, translate: int) -> Demonstrations:
@@ -57,22 +70,23 @@ def written_out(data: Demonstrations, mirror: bool, translate: int) -> Demonstra
 
 
 def run_case(data: Path, size: int, mirror: bool, translate: int, written: bool, repeats: int, save: Path,
-             variant: str = "none", l1: float = 0.0) -> dict:
+             variant: str = "none", l1: float = 0.0, robust: bool = False) -> dict:
     """In this process: ``repeats`` fits of one case; wall-clock, the observer's own fit seconds, peak memory,
     objective and steps; the fitted head ``[A, B, L, d]`` saved to ``save``."""
     config = ExperimentConfig.preset("paper")
     demos = load_training_data(data, config)
     gain = teacher_gain(config.env_config())
+    extra = {"disturbances": robust_models(config)} if robust else {}
     walls, fits = [], []
     for _ in range(repeats):
         started = time.perf_counter()
         if written:
             moved = written_out(demos.select(range(size)), mirror, translate)
             student = fit_student(moved, size=len(moved), variant=variant, l1=l1, ridge=config.ridge,
-                                  form=config.form, gain=gain)
+                                  form=config.form, gain=gain, **extra)
         else:
             student = fit_student(demos, size=size, variant=variant, l1=l1, ridge=config.ridge, form=config.form,
-                                  gain=gain, mirror=mirror, translate=translate)
+                                  gain=gain, mirror=mirror, translate=translate, **extra)
         walls.append(time.perf_counter() - started)
         fits.append(student.info["seconds"])
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -92,23 +106,26 @@ def main() -> None:
     parser.add_argument("--variant", choices=("none", "spectral", "lyapunov"), default="none",
                         help="the sweep's stability variant of the fit (with --l1: the constrained L1 fits)")
     parser.add_argument("--l1", type=float, default=0.0, help="the fit's L1 weight")
+    parser.add_argument("--robust", action="store_true", help="the marginalised fit of one p2t robustness candidate")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # "mirror,translate,written": run one case, print JSON
     parser.add_argument("--save", type=Path, help=argparse.SUPPRESS)  # where the case saves its fitted head
     args = parser.parse_args()
     if args.case:
         mirror, translate, written = args.case.split(",")
         print(json.dumps(run_case(args.data, args.size, mirror == "1", int(translate), written == "1", args.repeats,
-                                  args.save, args.variant, args.l1)))
+                                  args.save, args.variant, args.l1, args.robust)))
         return
     collect_training_data(ExperimentConfig.preset("paper"), args.data)
     iterative = args.variant != "none" or args.l1 > 0
+    short = iterative or args.robust
     results, heads = [], {}
     with tempfile.TemporaryDirectory() as folder:
-        for mirror, translate, written in ITERATIVE_CASES if iterative else CASES:
+        for mirror, translate, written in ITERATIVE_CASES if short else CASES:
             save = Path(folder) / f"{int(mirror)}-{translate}-{int(written)}.pt"
             command = [sys.executable, __file__, "--case", f"{int(mirror)},{translate},{int(written)}", "--size",
                        str(args.size), "--repeats", str(args.reference_repeats if written else args.repeats),
-                       "--data", str(args.data), "--save", str(save), "--variant", args.variant, "--l1", str(args.l1)]
+                       "--data", str(args.data), "--save", str(save), "--variant", args.variant, "--l1", str(args.l1),
+                       *(["--robust"] if args.robust else [])]
             output = subprocess.run(command, check=True, capture_output=True, text=True, env=os.environ).stdout
             results.append(((mirror, translate, written), json.loads(output.strip().splitlines()[-1])))
             heads[(mirror, translate, written)] = torch.load(save)
@@ -133,8 +150,13 @@ def main() -> None:
                     f"{result['peak_gb'] / plain['peak_gb']:.2f}× | {same} |{extra}")
     fit = (f"`fit_student`'s {args.variant} variant with l1 {args.l1:g} (ADMM to its relative gap 1e-2; on copies, "
            "on the square-root rows of their statistics)" if iterative else "closed form (l1 0")
-    lines = [f"Run `python benchmarks/symmetry_fit_cost.py{' --variant ' + args.variant if iterative else ''}"
-             f"{f' --l1 {args.l1:g}' if iterative else ''}` on {time.strftime('%Y-%m-%d')}: {platform.machine()}, "
+    if args.robust:
+        fit = (f"robust closed form (l1 0, under an occlusion of {ROBUST['area']:g} of the frame in "
+               f"{ROBUST['probability']:g} of the frames and noise σ = {ROBUST['std']:g} grey levels; on copies, on "
+               "the statistics of their mean images")
+    command = "python benchmarks/symmetry_fit_cost.py" + (
+        f" --variant {args.variant} --l1 {args.l1:g}" if iterative else "") + (" --robust" if args.robust else "")
+    lines = [f"Run `{command}` on {time.strftime('%Y-%m-%d')}: {platform.machine()}, "
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, CPU "
              f"capability {torch.backends.cpu.get_cpu_capability()}. The paper sweep's {fit}, ridge "
              f"1e-2{'' if iterative else ')'} of its first {args.size} demonstrations; each case in its own process, "
@@ -148,7 +170,8 @@ def main() -> None:
              "| fitted on | how | samples | wall (s) | vs plain | fit (s) | vs plain | peak (GB) | vs plain | "
              "vs written out |" + (" objective | steps | vs written out (objective) |" if iterative else ""),
              "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|---|" if iterative else ""), *rows]
-    publish(iterative_section(args.variant, args.l1) if iterative else SECTION, lines)
+    section = ROBUST_SECTION if args.robust else (iterative_section(args.variant, args.l1) if iterative else SECTION)
+    publish(section, lines)
 
 
 if __name__ == "__main__":

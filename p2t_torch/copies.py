@@ -86,7 +86,9 @@ class Statistics:
     ``free_gram = Σ Z^T Z (f, f)``, ``free_pixels = Σ Z^T Y (f, q)``, ``free_targets = Σ Z^T T (f, n)``,
     ``pixel_gram = Σ Y^T Y (q, q)``, ``pixel_targets = Σ Y^T T (q, n)``, ``targets_gram = Σ T^T T (n, n)`` and
     ``targets_sq = Σ ||T||_F^2``, over ``num_samples`` rows in all; ``kept (p,)`` the mask of the pixels that vary
-    in the union of the copies.
+    in the union of the copies; the column sums ``free_sums = Σ Z^T 1 (f,)``, ``pixel_sums = Σ Y^T 1 (q,)`` and
+    ``target_sums = Σ T^T 1 (n,)`` (what a disturbance's mean images need,
+    :func:`~p2t_torch.robust.marginalised_statistics`).
     """
 
     free_gram: torch.Tensor
@@ -98,6 +100,9 @@ class Statistics:
     num_samples: int
     kept: torch.Tensor
     targets_gram: torch.Tensor | None = None
+    free_sums: torch.Tensor | None = None
+    pixel_sums: torch.Tensor | None = None
+    target_sums: torch.Tensor | None = None
 
 
 def union_varying_pixels(future_images: torch.Tensor, copies: list[Copy],
@@ -223,7 +228,9 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
             total = Statistics(free_gram=free.new_zeros(f, f), free_pixels=free.new_zeros(f, q),
                                free_targets=free.new_zeros(f, t), pixel_gram=free.new_zeros(q, q),
                                pixel_targets=free.new_zeros(q, t), targets_sq=0.0,
-                               num_samples=len(copies) * samples, kept=kept, targets_gram=free.new_zeros(t, t))
+                               num_samples=len(copies) * samples, kept=kept, targets_gram=free.new_zeros(t, t),
+                               free_sums=free.new_zeros(f), pixel_sums=free.new_zeros(q), target_sums=free.new_zeros(t))
+        column_sums = torch.nn.functional.pad(torch.cat([weights @ values, samples * constant]), (0, 1))
         total.free_gram += free.mT @ free
         total.free_pixels += free_pixels[:, columns]
         total.free_targets += free.mT @ moved_targets
@@ -231,6 +238,9 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
         total.pixel_gram += gram.view(-1).take(columns.unsqueeze(1) * gram.shape[1] + columns.unsqueeze(0))
         total.pixel_targets += pixel_targets[columns]
         total.targets_gram += moved_targets.mT @ moved_targets
+        total.free_sums += free.sum(0)
+        total.pixel_sums += column_sums[columns]
+        total.target_sums += moved_targets.sum(0)
         total.targets_sq += float(moved_targets.square().sum())
     return total
 
@@ -270,11 +280,12 @@ def square_root_rows(statistics: Statistics, max_tries: int = 8) -> tuple[torch.
     return rows[:, :f], rows[:, f:f + t], rows[:, f + t:]
 
 
-def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Tensor | None = None
-                     ) -> tuple[torch.Tensor, torch.Tensor, float]:
+def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Tensor | None = None,
+                     penalty: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, float]:
     """The partial-ridge closed form ``min ||Z a + Y b - T||^2 + a^T R a + ridge ||b||^2`` from its statistics:
     the free coefficients ``(n, f)``, the pixel gains ``(n, q)`` and the objective. ``free_ridge``: the
-    diagonal of ``R (f,)`` (default 0: ``Z`` free).
+    diagonal of ``R (f,)`` (default 0: ``Z`` free). ``penalty``: a PSD ``P (q, q)`` adding ``tr(b^T P b)`` (a
+    marginalised disturbance's, :func:`~p2t_torch.robust.marginalised_statistics`).
 
     ``Z`` is projected out through ``D^{-1} (Z^T Z + R) D^{-1} = V Λ V^T`` (``D`` its column norms; ``U^T Y =
     Λ^{-1/2} V^T D^{-1} Z^T Y`` for the orthonormal ``U = Z D^{-1} V Λ^{-1/2}``, directions with ``Λ`` below
@@ -293,6 +304,8 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
     pixels_on_basis = whiten.mT @ statistics.free_pixels  # U^T Y (r, q)
     targets_on_basis = whiten.mT @ statistics.free_targets  # U^T T (r, n)
     system = statistics.pixel_gram - pixels_on_basis.mT @ pixels_on_basis
+    if penalty is not None:
+        system = system + penalty
     rhs = statistics.pixel_targets - pixels_on_basis.mT @ targets_on_basis
     gains = psd_solve(system, rhs, ridge)  # b (q, n)
     free = whiten @ (whiten.mT @ (statistics.free_targets - statistics.free_pixels @ gains))  # a (f, n)
@@ -300,6 +313,8 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
     quadratic = float((free * (statistics.free_gram @ free)).sum() + (gains * (statistics.pixel_gram @ gains)).sum()
                       + 2.0 * (free * (statistics.free_pixels @ gains)).sum())
     value = statistics.targets_sq - 2.0 * linear + quadratic + ridge * float(gains.square().sum())
+    if penalty is not None:
+        value += float((gains * (penalty @ gains)).sum())
     if free_ridge is not None:
         value += float((free_ridge.unsqueeze(1) * free.square()).sum())
     return free.mT.contiguous(), gains.mT.contiguous(), value

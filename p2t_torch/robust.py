@@ -24,12 +24,14 @@ blur smooths a patch's edges): the models act on the observed image.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
+from p2t_torch.copies import Statistics
 from p2t_torch.errors import OptionError
 from p2t_torch.pixels import pixel_gram
 from p2t_torch.validation import check_int
@@ -222,11 +224,17 @@ def mask_moments(values: torch.Tensor, positions: torch.Tensor, disturbances: Se
     if not bool(covered.any()):
         return values, None, None
     values = values.to(torch.float64)
-    fill, count = masks[0].value / 255.0, values.shape[0]
-    gram = pixel_gram(values, codes)
-    sums = values.sum(0)
+    fill = masks[0].value / 255.0
+    mean = values * (1.0 - covered) + fill * covered
+    penalty, mean_gram = _mask_grams(pixel_gram(values, codes), values.sum(0), values.shape[0], covered, spread, fill)
+    return mean, penalty, mean_gram
+
+
+def _mask_grams(gram: torch.Tensor, sums: torch.Tensor, count: int, covered: torch.Tensor, spread: torch.Tensor,
+                fill: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(R, ȲᵀȲ)`` from ``G = YᵀY`` (overwritten), ``s = Yᵀ1``, ``N = count``, ``π = covered``, ``Π - ππᵀ = spread``
+    (or its diagonal; overwritten) and the grey ``c = fill`` (see :func:`mask_moments`)."""
     kept = 1.0 - covered
-    mean = values * kept + fill * covered
     if spread.ndim == 1:  # independent pixels: diagonal
         penalty = torch.diag(spread * (gram.diagonal() - 2 * fill * sums + count * fill ** 2))
     else:
@@ -238,7 +246,38 @@ def mask_moments(values: torch.Tensor, positions: torch.Tensor, disturbances: Se
         weighted = kept * sums
         mean_gram += fill * (torch.outer(weighted, covered) + torch.outer(covered, weighted)
                              + count * fill * torch.outer(covered, covered))
-    return mean, penalty, mean_gram
+    return penalty, mean_gram
+
+
+def marginalised_statistics(statistics: Statistics, positions: torch.Tensor, disturbances: Sequence[Disturbance]
+                            ) -> tuple[Statistics, torch.Tensor | None, float]:
+    """The statistics of the expected loss under ``disturbances``, for a closed form on copies' statistics
+    (:func:`~p2t_torch.copies.solve_statistics`): ``(statistics of the mean images, R (q, q) or None, N σ²)``.
+
+    The mean images ``Ȳ = Y K + 1 (c π)ᵀ`` (``K = diag(1 - π)``) are affine in ``Y``, so every statistic follows
+    from the plain ones and the column sums: ``Zᵀ Ȳ = ZᵀY K + (Zᵀ1)(c π)ᵀ``, ``ȲᵀT = K YᵀT + c π (1ᵀT)ᵀ``,
+    and ``ȲᵀȲ``, ``R`` as in :func:`mask_moments`. ``positions (q, 2)``: the kept pixels' (row, column).
+    """
+    noise = noise_ridge(statistics.num_samples, disturbances)
+    masks = [model for model in check_disturbances(disturbances) if not isinstance(model, NoiseModel)]
+    if not masks:
+        return statistics, None, noise
+    if statistics.pixel_sums is None or statistics.free_sums is None or statistics.target_sums is None:
+        raise OptionError("statistics: the column sums are needed for a disturbance's mean images "
+                          "(copy_statistics sets them)")
+    covered, spread = masks[0].coverage(positions)
+    if not bool(covered.any()):
+        return statistics, None, noise
+    fill, kept = masks[0].value / 255.0, 1.0 - covered
+    penalty, mean_gram = _mask_grams(statistics.pixel_gram.clone(), statistics.pixel_sums, statistics.num_samples,
+                                     covered, spread, fill)
+    shift = fill * covered  # c π
+    mean = dataclasses.replace(
+        statistics, pixel_gram=mean_gram,
+        free_pixels=statistics.free_pixels * kept + torch.outer(statistics.free_sums, shift),
+        pixel_targets=statistics.pixel_targets * kept[:, None] + torch.outer(shift, statistics.target_sums),
+        pixel_sums=statistics.pixel_sums * kept + statistics.num_samples * shift)
+    return mean, penalty, noise
 
 
 def expected_moments(values: torch.Tensor, positions: torch.Tensor,
@@ -252,4 +291,4 @@ def expected_moments(values: torch.Tensor, positions: torch.Tensor,
 
 
 __all__ = ["Disturbance", "DropoutModel", "NoiseModel", "OcclusionModel", "check_disturbances", "expected_moments",
-           "mask_moments", "noise_ridge", "pixel_positions"]
+           "marginalised_statistics", "mask_moments", "noise_ridge", "pixel_positions"]

@@ -101,9 +101,9 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     rail by every whole number of pixels in ``[-translate, translate]``
     (:meth:`~p2t.envs.demonstrations.Demonstrations.translated`, the plant's invariance to ``x``; after the
     mirror when both are asked), ``2 translate + 1`` times the samples; the clean look only (a black
-    background), with the camera the demonstrations were taken with. Fits without disturbances never write the
-    copies out: they sum their sufficient statistics (:mod:`p2t_torch.copies`, the same observer; the closed form
-    solves them, ADMM runs on their square-root rows); robust fits run on the copies written out. ``device``: where
+    background), with the camera the demonstrations were taken with. The fits never write the copies out: they
+    sum their sufficient statistics (:mod:`p2t_torch.copies`, the same observer; the closed form solves them, the
+    robust one their mean images', ADMM runs on their square-root rows). ``device``: where
     the fit runs (the data moved there, the solve on their device); the observer comes back to the CPU.
     """
     if size > len(demos):
@@ -114,13 +114,8 @@ def fit_student(demos: Demonstrations, *, size: int, variant: str, l1: float, ri
     if isinstance(translate, bool) or not isinstance(translate, int) or translate < 0:
         raise OptionError(f"translate: expected a whole number of pixels >= 0, found {translate!r}")
     copies = None
-    if (mirror or translate) and not disturbances:
-        copies = symmetry_copies(data, mirror, translate)  # every solver on sufficient statistics: no copies
-    else:
-        if mirror:
-            data = Demonstrations.concatenate([data, data.mirrored()])
-        if translate:
-            data = translations(data, translate)
+    if mirror or translate:
+        copies = symmetry_copies(data, mirror, translate)  # every fit on sufficient statistics: no copies
     states = torch.from_numpy(data.estimates).to(device)
     images = torch.from_numpy(data.observation_codes()).to(device)  # uint8, read as code / 255 by the fit
     folded = form == "folded"

@@ -36,7 +36,14 @@ from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_n
 from p2t_torch.observers.fit_report import FitReport
 from p2t_torch.pixels import as_intensities, check_pixel_values, gram_path_of, varying_pixels
 from p2t_torch.regression import PixelBlock, RegressionProblem, objective
-from p2t_torch.robust import OcclusionModel, check_disturbances, mask_moments, noise_ridge, pixel_positions
+from p2t_torch.robust import (
+    OcclusionModel,
+    check_disturbances,
+    marginalised_statistics,
+    mask_moments,
+    noise_ridge,
+    pixel_positions,
+)
 from p2t_torch.solvers import SOLVERS, solve
 from p2t_torch.validation import check_choice, check_finite, check_floating, check_int, check_shape
 
@@ -342,12 +349,14 @@ class Observer(nn.Module):
 
     def fit_on_copies(self, states: torch.Tensor, inputs: torch.Tensor | None, observations: torch.Tensor,
                       copies, *, ridge: float, gain: torch.Tensor | None, features: Callable,
-                      free_blocks: list[tuple[str, int, float]], targets: Callable | None = None) -> Observer:
+                      free_blocks: list[tuple[str, int, float]], targets: Callable | None = None,
+                      disturbances=None) -> Observer:
         """The closed form on the union of ``copies`` of the data, from their sufficient statistics
         (:func:`~p2t_torch.copies.copy_statistics`): ``min Σ ||Z' a + Y' b - T'||^2 + Σ_b r_b ||a_b||^2
         + ridge ||b||^2`` over every copy, ``Z' = features(x', u') (N, f)``, its columns the ``free_blocks``
         ``(name, width, r_b)`` in order (the names :meth:`load_solution` reads); ``T' = targets(x̂'_{k+1})``
-        (default the estimates themselves). Returns ``self``."""
+        (default the estimates themselves). With ``disturbances``, the expected loss under them
+        (:func:`~p2t_torch.robust.marginalised_statistics`: the copies' mean images and penalty). Returns ``self``."""
         started = time.perf_counter()
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
         check_finite(observations, "observations")
@@ -359,7 +368,13 @@ class Observer(nn.Module):
         warn_if_blind(statistics.kept, statistics.num_samples)
         free_ridge = torch.cat([torch.full((width,), float(weight), dtype=torch.float64)
                                 for _, width, weight in free_blocks])
-        free, gains, value = solve_statistics(statistics, ridge, free_ridge if bool((free_ridge > 0).any()) else None)
+        penalty = None
+        if disturbances:
+            positions = self.disturbance_positions(statistics.kept, disturbances)
+            statistics, penalty, noise = marginalised_statistics(statistics, positions, disturbances)
+            ridge = ridge + noise
+        free, gains, value = solve_statistics(statistics, ridge, free_ridge if bool((free_ridge > 0).any()) else None,
+                                              penalty)
         pixel_gain = gains.new_zeros(gains.shape[0], self.obs_dim)
         pixel_gain[:, statistics.kept] = gains
         coefficients, start = {}, 0
@@ -409,19 +424,25 @@ class Observer(nn.Module):
         """The pixel block of the expected loss under ``disturbances`` (:mod:`p2t_torch.robust`): noise as the
         ridge ``N σ²``, a mask model as the mean images and the penalty ``R``; ``block`` itself without any."""
         models = check_disturbances(disturbances)
-        for model in models:
-            if isinstance(model, OcclusionModel) and model.height * model.width * self.frames != self.obs_dim:
-                raise OptionError(f"disturbances: the occlusion's {model.height}x{model.width} frame has "
-                                  f"{model.height * model.width} pixels; the observer reads obs_dim={self.obs_dim}")
         if not models:
             return block
-        width = next((model.width for model in models if isinstance(model, OcclusionModel)), 1)
-        positions = pixel_positions(kept.nonzero().squeeze(1) % (self.obs_dim // self.frames), width)
+        positions = self.disturbance_positions(kept, models)
         mean, penalty, mean_gram = mask_moments(block.values, positions, models, codes=block.codes)
         ridge = block.ridge + noise_ridge(block.values.shape[0], models)
         if penalty is None:  # noise only (or nothing covered): the integer Gram path stays
             return dataclasses.replace(block, ridge=ridge)
         return dataclasses.replace(block, values=mean, codes=None, ridge=ridge, penalty=penalty, gram_matrix=mean_gram)
+
+    def disturbance_positions(self, kept: torch.Tensor, disturbances) -> torch.Tensor:
+        """``(q, 2)`` (row, column) in the frame of the ``kept (p,)`` pixels, for the models of ``disturbances``
+        (checked: an occlusion's frame must be the observer's)."""
+        models = check_disturbances(disturbances)
+        for model in models:
+            if isinstance(model, OcclusionModel) and model.height * model.width * self.frames != self.obs_dim:
+                raise OptionError(f"disturbances: the occlusion's {model.height}x{model.width} frame has "
+                                  f"{model.height * model.width} pixels; the observer reads obs_dim={self.obs_dim}")
+        width = next((model.width for model in models if isinstance(model, OcclusionModel)), 1)
+        return pixel_positions(kept.nonzero().squeeze(1) % (self.obs_dim // self.frames), width)
 
     # -- input checks shared by subclasses -------------------------------------------------------
 

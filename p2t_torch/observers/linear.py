@@ -16,6 +16,7 @@ from p2t_torch.linalg import (
 from p2t_torch.observers.base import Observer, Regression, register_observer, warn_if_blind
 from p2t_torch.pixels import gram_path_of
 from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors
+from p2t_torch.robust import NoiseModel, check_disturbances, noise_ridge
 from p2t_torch.solvers import SOLVERS
 from p2t_torch.validation import check_choice, check_finite, check_nonnegative
 
@@ -103,7 +104,8 @@ class LinearObserver(Observer):
                 the cost of a plain fit (:mod:`p2t_torch.copies`). The closed form solves the statistics
                 directly; with ``l1``, ``max_norm`` (and ``weight``) or an iterative ``solver`` the regression
                 is posed on their square-root rows (:func:`~p2t_torch.copies.square_root_rows`: as many rows as
-                regressors, the same objective). No ``disturbances``.
+                regressors, the same objective). With ``disturbances``, their expected loss on the copies: noise
+                as its ridge, a mask model (closed form only) through the copies' mean images and penalty.
             solver: ``"auto"`` (closed form when ``l1 = 0`` and no constraint, else ADMM), ``"lstsq"``,
                 ``"admm"``, ``"fista"``, ``"cvxpy"`` (Clarabel) or ``"cvxpy-scs"``.
             **solver_options: passed to the solver: ``tol`` (relative duality gap, default ``1e-3``),
@@ -114,17 +116,20 @@ class LinearObserver(Observer):
             ``self``, with :attr:`fit_report` set.
         """
         if copies is not None:
-            if disturbances:
-                raise OptionError("copies: a fit on the copies' sufficient statistics takes no disturbances")
             closed_form = l1 == 0 and max_norm is None and solver in ("auto", "lstsq") and not solver_options
+            masked = any(not isinstance(model, NoiseModel) for model in check_disturbances(disturbances))
             if not closed_form:
+                if masked:
+                    raise OptionError("disturbances: the marginalised (robust) fit under a mask model is solved in "
+                                      "closed form only (l1 = 0, no max_norm), on copies as on samples")
                 return self._fit_on_copy_rows(states, inputs, observations, copies, solver=solver,
                                               solver_options=solver_options, l1=l1, ridge=ridge, max_norm=max_norm,
-                                              gain=gain, weight=weight)
+                                              gain=gain, weight=weight, disturbances=disturbances)
             n, m = self.state_dim, self.input_dim
             return self.fit_on_copies(states, inputs, observations, copies, ridge=check_nonnegative(ridge, "ridge"),
                                       gain=gain, features=linear_features,
-                                      free_blocks=[("states", n, 0.0), ("inputs", m, 0.0), ("offset", 1, 0.0)])
+                                      free_blocks=[("states", n, 0.0), ("inputs", m, 0.0), ("offset", 1, 0.0)],
+                                      disturbances=disturbances)
         return self.fit_regression(states, inputs, observations, solver=solver, solver_options=solver_options,
                                    l1=l1, ridge=ridge, max_norm=max_norm, gain=gain, weight=weight,
                                    disturbances=disturbances)
@@ -207,10 +212,11 @@ class LinearObserver(Observer):
 
     def _fit_on_copy_rows(self, states, inputs, observations, copies, *, solver: str, solver_options: dict,
                           l1: float, ridge: float, max_norm: float | None, gain: torch.Tensor | None,
-                          weight: torch.Tensor | None) -> LinearObserver:
+                          weight: torch.Tensor | None, disturbances=None) -> LinearObserver:
         """The regression on the union of ``copies``, posed on the square-root rows of their statistics
         (:func:`~p2t_torch.copies.square_root_rows`) and solved by ``solver``; the pixel Gram is the statistics'
-        own (exact from ``uint8`` codes)."""
+        own (exact from ``uint8`` codes). Noise ``disturbances`` (the only kind an iterative fit takes) add their
+        ridge ``N σ²``."""
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")
         states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
@@ -223,6 +229,7 @@ class LinearObserver(Observer):
         statistics = copy_statistics(states, inputs, observations, list(copies), linear_features)
         warn_if_blind(statistics.kept, statistics.num_samples)
         free, targets, pixel_rows = square_root_rows(statistics)
+        ridge = ridge + noise_ridge(statistics.num_samples, check_disturbances(disturbances))
         pixels = PixelBlock(values=pixel_rows, l1=l1, ridge=ridge, gram_matrix=statistics.pixel_gram)
         regression = self._posed(free, targets, pixels, statistics.kept, max_norm=max_norm, gain=gain, weight=weight)
         return self.fit_posed(regression, solver, solver_options, started, num_samples=statistics.num_samples,

@@ -166,6 +166,29 @@ def test_constrained_l1_fits_on_moved_mirrors_read_the_statistics_and_match_the_
     assert student.info["spectral_radius"] == pytest.approx(by_hand.info["spectral_radius"], rel=1e-5)
 
 
+def test_a_robust_fit_on_moved_mirrors_reads_the_statistics_and_matches_the_copies_written_out():
+    from p2t.envs.pixel_cartpole import rail_metres_per_pixel
+    from p2t.experiments.balance.pipeline import fit_student
+
+    from p2t_torch.robust import NoiseModel, OcclusionModel
+
+    env = PixelCartPoleConfig(height=4, width=7)
+    demos = fake_demos(batch=4, horizon=12, width=7)
+    demos.images[..., :2] = demos.images[..., -2:] = 0
+    demos.config = {"env": env.to_dict()}
+    gain = teacher_gain(env)
+    options = dict(variant="none", l1=0.0, ridge=1e-2, form="unfolded", gain=gain,
+                   disturbances=[OcclusionModel(0.2, 4, 7, probability=0.5), NoiseModel(4.0)])
+    student = fit_student(demos, size=3, mirror=True, translate=1, **options)
+    first = demos.select(range(3))
+    first = Demonstrations.concatenate([first, first.mirrored()])
+    moved = Demonstrations.concatenate([first.translated(s, rail_metres_per_pixel(env)) for s in (-1, 0, 1)])
+    by_hand = fit_student(moved, size=len(moved), **options)
+    assert student.observer.fit_report.path == "lstsq/sufficient-statistics"
+    for name in ("A", "B", "L", "d"):
+        torch.testing.assert_close(getattr(student.observer, name), getattr(by_hand.observer, name))
+
+
 def test_the_report_says_which_copies_the_fits_saw():
     from p2t.experiments.balance.config import augmentation_note
 

@@ -17,7 +17,7 @@ from p2t_torch.copies import (
 )
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.lifting import authors_lifting
-from p2t_torch.robust import NoiseModel
+from p2t_torch.robust import DropoutModel, NoiseModel, OcclusionModel
 
 HEIGHT, WIDTH = 6, 9
 
@@ -166,6 +166,40 @@ def test_square_root_rows_of_an_exactly_singular_gram_take_a_tiny_jitter():
         square_root_rows(dataclasses.replace(statistics, targets_gram=None))
 
 
+@pytest.mark.parametrize("disturbances", [
+    [NoiseModel(8.0)],
+    [DropoutModel(0.2, value=40.0)],
+    [DropoutModel(0.3, probability=0.5), NoiseModel(2.0)],
+    [OcclusionModel(0.2, HEIGHT, WIDTH, value=128.0, probability=0.7)],
+], ids=["noise", "dropout", "sometimes-dropout+noise", "occlusion"])
+def test_robust_fits_on_statistics_equal_the_robust_fits_on_the_copies_written_out(disturbances):
+    states, inputs, observations = frames()
+    copies = symmetry_copies()
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_statistics.fit(states, inputs, observations, ridge=1e-2, disturbances=disturbances, copies=copies)
+    on_copies = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_copies.fit(*written_out(copies, states, inputs, observations), ridge=1e-2, disturbances=disturbances)
+    assert relative_difference(on_statistics, on_copies) < 1e-8
+    report, reference = on_statistics.fit_report, on_copies.fit_report
+    assert report.path == "lstsq/sufficient-statistics"
+    assert report.objective == pytest.approx(reference.objective, rel=1e-9)
+    plain = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    plain.fit(states, inputs, observations, ridge=1e-2, copies=copies)
+    assert relative_difference(on_statistics, plain) > 1e-3  # the disturbance changed the fit
+
+
+def test_a_noise_model_on_copies_is_the_ridge_for_an_iterative_fit_too():
+    states, inputs, observations = frames()
+    copies = symmetry_copies()
+    options = dict(l1=1e-3, ridge=1e-2, tol=1e-9, max_iter=200000)
+    on_statistics = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_statistics.fit(states, inputs, observations, disturbances=[NoiseModel(8.0)], copies=copies, **options)
+    on_copies = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
+    on_copies.fit(*written_out(copies, states, inputs, observations), disturbances=[NoiseModel(8.0)], **options)
+    assert on_statistics.fit_report.objective == pytest.approx(on_copies.fit_report.objective, rel=1e-7)
+    assert relative_difference(on_statistics, on_copies) < 1e-6
+
+
 def koopman() -> KoopmanObserver:
     ranges = [(-3.0, 3.0), (-4.0, 4.0), (-3.0, 3.0), (-3.0, 3.0)]
     return KoopmanObserver(lifting=authors_lifting(ranges), obs_dim=HEIGHT * WIDTH, input_dim=1).double()
@@ -230,8 +264,10 @@ def test_union_keeps_pixels_constant_in_each_copy_at_different_values():
 def test_bad_copies_and_options_are_refused():
     states, inputs, observations = frames()
     observer = LinearObserver(state_dim=4, obs_dim=HEIGHT * WIDTH, input_dim=1).double()
-    with pytest.raises(OptionError, match="no disturbances"):
-        observer.fit(states, inputs, observations, disturbances=[NoiseModel(0.01)], copies=[mirror()])
+    with pytest.raises(OptionError, match="closed form only"):
+        observer.fit(states, inputs, observations, l1=1e-3, disturbances=[DropoutModel(0.1)], copies=[mirror()])
+    with pytest.raises(OptionError, match="occlusion's 5x9 frame"):
+        observer.fit(states, inputs, observations, disturbances=[OcclusionModel(0.1, 5, 9)], copies=[mirror()])
     with pytest.raises(OptionError, match="gain"):  # the ball on A - B K needs K, on copies as on samples
         observer.fit(states, inputs, observations, max_norm=0.9, copies=[mirror()])
     with pytest.raises(OptionError, match="solver"):
