@@ -104,6 +104,13 @@ def sketched_preconditioner(multiply: Callable[[torch.Tensor], torch.Tensor], si
     return SketchedPreconditioner(range_basis @ rotation, eigenvalues, damping, tail)
 
 
+def exact_preconditioner(matrix: torch.Tensor, *, damping: float = 0.0) -> SketchedPreconditioner:
+    """The preconditioner of a PSD ``H (m, m)`` known in full: every eigenpair, no tail. What a sketch of rank
+    ``>= m`` reaches with two passes of ``m``-wide products, from one pass that forms ``H``."""
+    values, vectors = torch.linalg.eigh((matrix + matrix.mT) / 2)
+    return SketchedPreconditioner(vectors.flip(1), values.flip(0).clamp(min=0.0), damping, 0.0)
+
+
 @dataclass(frozen=True)
 class FeedbackCoordinates:
     """Coordinates ``θ' = θ R⁻¹`` in which the block ``states`` holds ``M = A - B K`` (``B`` the block ``inputs``,

@@ -34,6 +34,7 @@ from p2t.train.preconditioning import (
     FeedbackCoordinates,
     PreconditionedGradientDescent,
     SketchedPreconditioner,
+    exact_preconditioner,
     head_blocks,
     sketched_preconditioner,
 )
@@ -379,11 +380,32 @@ class ObserverTraining(pl.LightningModule):
             product = product + (ridge / self.samples)[:, None] * vectors
         return product
 
+    @torch.no_grad()
+    def gauss_newton_matrix(self) -> torch.Tensor:
+        """``H (m', m')`` itself on the live columns (what :meth:`gauss_newton_product` applies), by one pass over
+        the training loader: ``(1/b) Σ w wᵀ + D/N``, summed over the processes under DDP."""
+        live, like = self.live, self.observer.parameter_like()
+        size = self.head_columns()[-1][1].stop if live is None else len(live)
+        matrix = torch.zeros(size, size, dtype=torch.float64, device=like.device)
+        count = torch.zeros((), dtype=torch.float64, device=like.device)
+        for regressors in self._training_regressors():
+            regressors = (regressors if live is None else regressors[:, live]).to(matrix)
+            matrix += regressors.mT @ regressors
+            count += regressors.shape[0]
+        matrix = self.trainer.strategy.reduce(matrix, reduce_op="sum")
+        matrix = matrix / self.trainer.strategy.reduce(count, reduce_op="sum")
+        ridge = self.column_weights("ridge").to(matrix)
+        ridge = ridge if live is None else ridge[live]
+        return matrix + torch.diag(ridge / self.samples)
+
     def gauss_newton_sketch(self) -> SketchedPreconditioner:
         """The rank-``r`` preconditioner of ``H`` (:meth:`gauss_newton_product`): five passes over the data
-        (:func:`~p2t.train.preconditioning.sketched_preconditioner`)."""
+        (:func:`~p2t.train.preconditioning.sketched_preconditioner`); at a rank of every live column, ``H`` itself
+        from one pass (:meth:`gauss_newton_matrix`, :func:`~p2t.train.preconditioning.exact_preconditioner`)."""
         live = self.live
         columns = self.head_columns()[-1][1].stop if live is None else len(live)
+        if self.rank >= columns:
+            return exact_preconditioner(self.gauss_newton_matrix(), damping=self.damping)
         return sketched_preconditioner(self.gauss_newton_product, columns, self.rank, damping=self.damping,
                                        device=self.observer.parameter_like().device)
 

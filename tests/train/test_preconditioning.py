@@ -9,7 +9,12 @@ import pytorch_lightning as pl
 import torch
 from p2t.models import EncodedObserver, FlattenEncoder, SmallCNN
 from p2t.train.datamodule import EpochBatches, TrajectoryWindows
-from p2t.train.preconditioning import PreconditionedGradientDescent, SketchedPreconditioner, sketched_preconditioner
+from p2t.train.preconditioning import (
+    PreconditionedGradientDescent,
+    SketchedPreconditioner,
+    exact_preconditioner,
+    sketched_preconditioner,
+)
 from p2t.train.proximal import MetricProxState, ProximalTerm, metric_prox
 from p2t.train.training import ObserverTraining, full_objective
 from torch.utils.data import DataLoader
@@ -57,6 +62,28 @@ def test_ritz_values_are_the_top_eigenvalues_and_the_tail_is_the_curvature_left_
     full = sketched_preconditioner(lambda vectors: matrix @ vectors, 20, 20)
     torch.testing.assert_close(full.basis @ torch.diag(full.eigenvalues) @ full.basis.t(), matrix, rtol=0, atol=1e-12)
     assert full.tail == 0.0
+
+
+def test_at_full_rank_the_exact_matrix_gives_the_sketchs_preconditioner_from_one_pass():
+    matrix = _psd([10.0 ** -k for k in range(6)] + [0.0] * 4)
+    exact = exact_preconditioner(matrix, damping=1e-3)
+    sketched = sketched_preconditioner(lambda vectors: matrix @ vectors, 10, 10, damping=1e-3)
+    assert exact.tail == sketched.tail == 0.0 and exact.rank == sketched.rank == 10
+    torch.testing.assert_close(exact.eigenvalues, sketched.eigenvalues, rtol=0, atol=1e-12)
+    gradient = torch.randn(3, 10, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    torch.testing.assert_close(exact.apply(gradient), sketched.apply(gradient), rtol=1e-8, atol=1e-8)
+    # in training: a rank of every live column forms H in one pass; it equals the products' H
+    states, inputs, images = _problem()
+    module = ObserverTraining(LinearObserver(state_dim=4, obs_dim=PIXELS, input_dim=1).double(), ridge=0.1,
+                              optimizer="gauss-newton", lr=1.0, num_samples=B * (T - 1))
+    calls = []
+    product = module.gauss_newton_product
+    module.gauss_newton_product = lambda vectors: calls.append(vectors.shape) or product(vectors)
+    _trainer(1).fit(module, _full_batch(states, inputs, images))
+    assert calls == []  # the default rank holds every column here: no sketch products
+    hessian = module.gauss_newton_matrix()
+    eye = torch.eye(hessian.shape[0], dtype=torch.float64)
+    torch.testing.assert_close(hessian, product(eye), rtol=1e-10, atol=1e-12)
 
 
 def test_the_preconditioned_step_floors_every_curvature_at_the_tail():
