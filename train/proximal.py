@@ -15,7 +15,9 @@ no closed form, since ``Q`` is not diagonal; it is solved here by ADMM on ``w = 
     w ← prox_{h/ρ}(α v + (1 - α) w + s)    (soft-threshold the L1 columns; clip the ball block's singular values)
     s ← s + α v + (1 - α) w_old - w
 
-with residual balancing of ``ρ`` and a warm start from the previous step's ``(w, s, ρ)``. Every returned
+with residual balancing of ``ρ``, Anderson acceleration of the fixed point ``z = α v + (1 - α) w + s`` (as the
+closed form's ADMM, :mod:`p2t_torch.solvers.anderson`; restarted at each change of ``ρ``) and a warm start from the
+previous step's ``(w, s, ρ)``. Every returned
 iterate is ``w``: exactly sparse, and inside the ball. The fixed points of the outer iteration are the
 optimality conditions of ``f + h`` whatever the metric, so the step reaches the optimum the closed form
 (ADMM) reaches, not only its neighbourhood.
@@ -28,7 +30,11 @@ from dataclasses import dataclass, field
 import torch
 
 from p2t_torch.linalg import project_spectral_ball
+from p2t_torch.solvers.anderson import AndersonAcceleration
 
+# Anderson memory on the inner fixed point, as the outer ADMM's (0: plain steps). Measured on the main job's 40
+# demonstrations with L1 and the ball, 3 exact Gauss-Newton epochs: 500, 500, 278 -> 354, 1, 1 inner steps.
+ACCELERATION = 10
 RELAXATION = 1.6
 BALANCE_EVERY, BALANCE_RATIO, BALANCE_FACTOR = 10, 10.0, 2.0
 
@@ -96,12 +102,16 @@ def metric_prox(point: torch.Tensor, basis: torch.Tensor, curvatures: torch.Tens
         state.w, state.dual = term.prox(point, 0.0), torch.zeros_like(point)
         state.rho = float(torch.sqrt(curvatures.max() * tail)) if curvatures.numel() else tail
     w, dual, rho = state.w.to(point), state.dual.to(point), state.rho
+    accelerate = AndersonAcceleration(ACCELERATION) if ACCELERATION else None
     for iteration in range(1, max_iter + 1):
         v = solve(pulled + rho * (w - dual), rho)
         relaxed = RELAXATION * v + (1.0 - RELAXATION) * w
+        argument = relaxed + dual  # T(z) for the fixed point z = w + s, w = prox(z)
+        if accelerate is not None:
+            argument = accelerate.step((w + dual).flatten(), argument.flatten()).reshape(point.shape)
         w_old = w
-        w = term.prox(relaxed + dual, 1.0 / rho)
-        dual = dual + relaxed - w
+        w = term.prox(argument, 1.0 / rho)
+        dual = argument - w
         # Relative residuals: primal ||v - w|| / ||w||, dual ρ||Δw|| / ||ρ s|| (the scaled dual s = y / ρ).
         primal = float((v - w).norm()) / max(float(w.norm()), 1e-300)
         change = float((w - w_old).norm()) / max(float(dual.norm()), 1e-300)
@@ -110,8 +120,10 @@ def metric_prox(point: torch.Tensor, basis: torch.Tensor, curvatures: torch.Tens
         if iteration % BALANCE_EVERY == 0:
             if primal > BALANCE_RATIO * change:
                 rho, dual = rho * BALANCE_FACTOR, dual / BALANCE_FACTOR
+                accelerate = accelerate and AndersonAcceleration(ACCELERATION)
             elif change > BALANCE_RATIO * primal:
                 rho, dual = rho / BALANCE_FACTOR, dual * BALANCE_FACTOR
+                accelerate = accelerate and AndersonAcceleration(ACCELERATION)
     state.w, state.dual, state.rho = w, dual, rho
     state.iterations.append(iteration)
     return w
