@@ -29,7 +29,7 @@ from typing import Any, ClassVar, TypeVar
 import torch
 from torch import nn
 
-from p2t_torch.copies import Copy, copy_statistics, solve_statistics
+from p2t_torch.copies import Copy, Statistics, copy_statistics, solve_statistics
 from p2t_torch.errors import BlindFitWarning, NotFittedError, OptionError, ShapeError
 from p2t_torch.gram_path import GramPath
 from p2t_torch.linalg import spectral_norm, spectral_radius, weighted_spectral_norm
@@ -358,14 +358,8 @@ class Observer(nn.Module):
         (default the estimates themselves). With ``disturbances``, the expected loss under them
         (:func:`~p2t_torch.robust.marginalised_statistics`: the copies' mean images and penalty). Returns ``self``."""
         started = time.perf_counter()
-        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
-        check_finite(observations, "observations")
         gain, _ = self._check_constraint(None, gain, None)
-        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
-            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
-        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
-        statistics = copy_statistics(states, inputs, observations, list(copies), features, targets)
-        warn_if_blind(statistics.kept, statistics.num_samples)
+        statistics = self.copies_statistics(states, inputs, observations, copies, features, targets)
         free_ridge = torch.cat([torch.full((width,), float(weight), dtype=torch.float64)
                                 for _, width, weight in free_blocks])
         penalty = None
@@ -391,6 +385,19 @@ class Observer(nn.Module):
             kept_pixels=int(statistics.kept.sum()), gram_path=path.name, gram_path_reason=path.reason,
             path="lstsq/sufficient-statistics")
         return self
+
+    def copies_statistics(self, states, inputs, observations, copies, features: Callable,
+                          targets: Callable | None = None) -> Statistics:
+        """The checked data's :func:`~p2t_torch.copies.copy_statistics` over ``copies`` (a sequence of
+        :class:`~p2t_torch.copies.Copy`), warning when no pixel varies."""
+        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
+        check_finite(observations, "observations")
+        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
+            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
+        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
+        statistics = copy_statistics(states, inputs, observations, list(copies), features, targets)
+        warn_if_blind(statistics.kept, statistics.num_samples)
+        return statistics
 
     def record_fit_report(self, report: FitReport) -> None:
         """Set :attr:`fit_report` (an observer that fits through another, e.g. a wrapper, passes its report on)."""

@@ -7,18 +7,18 @@ import time
 import torch
 from torch import nn
 
-from p2t_torch.copies import Copy, copy_statistics, linear_features, square_root_rows
+from p2t_torch.copies import linear_features, square_root_rows
 from p2t_torch.errors import OptionError
 from p2t_torch.linalg import (
     project_spectral_ball,
     spd_power,
 )
-from p2t_torch.observers.base import Observer, Regression, register_observer, warn_if_blind
+from p2t_torch.observers.base import Observer, Regression, register_observer
 from p2t_torch.pixels import gram_path_of
 from p2t_torch.regression import BallConstraint, PixelBlock, RegressionProblem, Regressors
 from p2t_torch.robust import NoiseModel, check_disturbances, noise_ridge
 from p2t_torch.solvers import SOLVERS
-from p2t_torch.validation import check_choice, check_finite, check_nonnegative
+from p2t_torch.validation import check_choice, check_nonnegative
 
 
 @register_observer("linear")
@@ -219,15 +219,9 @@ class LinearObserver(Observer):
         ridge ``N σ²``."""
         started = time.perf_counter()
         check_choice(solver, SOLVERS, "solver")
-        states, inputs, observations, batch, horizon = self._check_fit_data(states, inputs, observations)
-        check_finite(observations, "observations")
         l1, ridge = check_nonnegative(l1, "l1"), check_nonnegative(ridge, "ridge")
         gain, weight = self._check_constraint(max_norm, gain, weight)
-        if isinstance(copies, Copy) or not all(isinstance(copy, Copy) for copy in copies):
-            raise OptionError(f"copies: expected a sequence of Copy, found {copies!r:.80}")
-        inputs = inputs if inputs is not None else states.new_zeros(batch, horizon - 1, 0)
-        statistics = copy_statistics(states, inputs, observations, list(copies), linear_features)
-        warn_if_blind(statistics.kept, statistics.num_samples)
+        statistics = self.copies_statistics(states, inputs, observations, copies, linear_features)
         free, targets, pixel_rows = square_root_rows(statistics)
         ridge = ridge + noise_ridge(statistics.num_samples, check_disturbances(disturbances))
         pixels = PixelBlock(values=pixel_rows, l1=l1, ridge=ridge, gram_matrix=statistics.pixel_gram)

@@ -17,7 +17,7 @@ from p2t_torch.copies import (
 )
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.lifting import authors_lifting
-from p2t_torch.robust import DropoutModel, NoiseModel, OcclusionModel
+from p2t_torch.robust import DropoutModel, NoiseModel, OcclusionModel, marginalised_statistics
 
 HEIGHT, WIDTH = 6, 9
 
@@ -164,6 +164,9 @@ def test_square_root_rows_of_an_exactly_singular_gram_take_a_tiny_jitter():
                                rtol=0, atol=1e-12 * float((rows.mT @ rows).diagonal().max()))
     with pytest.raises(OptionError, match="targets_gram"):
         square_root_rows(dataclasses.replace(statistics, targets_gram=None))
+    positions = torch.tensor([[0, 0], [0, 1]])
+    with pytest.raises(OptionError, match="column sums"):
+        marginalised_statistics(statistics, positions, [DropoutModel(0.1)])
 
 
 @pytest.mark.parametrize("disturbances", [
