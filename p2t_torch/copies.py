@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import torch
 
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.linalg import psd_solve, transposed_product
-from p2t_torch.pixels import as_intensities, pixel_gram, varying_pixels
+from p2t_torch.linalg import code_product, psd_solve, transposed_product
+from p2t_torch.pixels import LEVELS, as_intensities, centred_gram, pixel_gram, varying_pixels
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,8 @@ class Statistics:
     ``targets_sq = Σ ||T||_F^2``, over ``num_samples`` rows in all; ``kept (p,)`` the mask of the pixels that vary
     in the union of the copies; the column sums ``free_sums = Σ Z^T 1 (f,)``, ``pixel_sums = Σ Y^T 1 (q,)`` and
     ``target_sums = Σ T^T 1 (n,)`` (what a disturbance's mean images need,
-    :func:`~p2t_torch.robust.marginalised_statistics`).
+    :func:`~p2t_torch.robust.marginalised_statistics`); ``exact_codes``: the pixel Gram and sums are those of
+    ``uint8`` codes (integers over ``255²`` and ``255``), so :func:`solve_statistics` centres them exactly.
     """
 
     free_gram: torch.Tensor
@@ -103,6 +104,7 @@ class Statistics:
     free_sums: torch.Tensor | None = None
     pixel_sums: torch.Tensor | None = None
     target_sums: torch.Tensor | None = None
+    exact_codes: bool = False
 
 
 def union_varying_pixels(future_images: torch.Tensor, copies: list[Copy],
@@ -211,15 +213,26 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
     gram = torch.cat([torch.cat([varying_gram, cross], 1),
                       torch.cat([cross.mT, samples * constant.unsqueeze(1) * constant.unsqueeze(0)], 1)])
     gram = torch.nn.functional.pad(gram, (0, 1, 0, 1))  # the zero column of filled pixels
+    exact = codes.dtype == torch.uint8
+
+    def pixel_products(rows: torch.Tensor) -> torch.Tensor:  # Y^T rows (split, k), to one rounding from codes
+        return code_product(codes, rows) / LEVELS if exact else transposed_product(values, rows)
+
+    per_frame = lambda rows: rows.new_zeros(codes.shape[0], rows.shape[1]).index_add_(0, frame_of, rows)  # noqa: E731
+    moved = []  # (Z', T') of each copy
+    for copy in copies:
+        moved_targets = copy.states(next_states)
+        moved.append((features(copy.states(now), copy.inputs(commands)),
+                      moved_targets if targets is None else targets(moved_targets)))
+    # every copy's Y^T Z' and Y^T T' in one pass over the codes
+    products = pixel_products(torch.cat([per_frame(part) for pair in moved for part in pair], 1))
+    widths = [part.shape[1] for pair in moved for part in pair]
+    products = iter(products.split(widths, 1))
     total = None
-    for copy, columns in zip(copies, gathers, strict=True):
-        free = features(copy.states(now), copy.inputs(commands))  # Z' (N, f)
-        moved_targets = copy.states(next_states)  # T' (N, t)
-        moved_targets = moved_targets if targets is None else targets(moved_targets)
-        per_frame = lambda rows: rows.new_zeros(codes.shape[0], rows.shape[1]).index_add_(0, frame_of, rows)  # noqa: E731
-        free_pixels = torch.nn.functional.pad(torch.cat([per_frame(free).mT @ values,
+    for (free, moved_targets), columns in zip(moved, gathers, strict=True):
+        free_pixels = torch.nn.functional.pad(torch.cat([next(products).mT,
                                                          free.sum(0).unsqueeze(1) * constant], 1), (0, 1))
-        pixel_targets = torch.nn.functional.pad(torch.cat([transposed_product(values, per_frame(moved_targets)),
+        pixel_targets = torch.nn.functional.pad(torch.cat([next(products),
                                                            constant.unsqueeze(1) * moved_targets.sum(0)]),
                                                 (0, 0, 0, 1))
         if total is None:
@@ -229,7 +242,8 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
                                free_targets=free.new_zeros(f, t), pixel_gram=free.new_zeros(q, q),
                                pixel_targets=free.new_zeros(q, t), targets_sq=0.0,
                                num_samples=len(copies) * samples, kept=kept, targets_gram=free.new_zeros(t, t),
-                               free_sums=free.new_zeros(f), pixel_sums=free.new_zeros(q), target_sums=free.new_zeros(t))
+                               free_sums=free.new_zeros(f), pixel_sums=free.new_zeros(q), target_sums=free.new_zeros(t),
+                               exact_codes=exact)
         column_sums = torch.nn.functional.pad(torch.cat([weights @ values, samples * constant]), (0, 1))
         total.free_gram += free.mT @ free
         total.free_pixels += free_pixels[:, columns]
@@ -291,7 +305,23 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
     Λ^{-1/2} V^T D^{-1} Z^T Y`` for the orthonormal ``U = Z D^{-1} V Λ^{-1/2}``, directions with ``Λ`` below
     ``f · eps · max Λ`` dropped, as a pseudo-inverse), then
     ``(Y^T Π Y + ridge I) b = Y^T Π T`` and ``a = (Z^T Z)^+ (Z^T T - Z^T Y b)``.
+
+    Where ``Z`` holds a constant column (an offset, unpenalised) and the statistics carry their column sums,
+    the constant is projected out first by centring (:func:`centred_statistics`; the pixel Gram exactly, with
+    ``exact_codes``), as the fit on samples does (:func:`~p2t_torch.regression.partial_ridge_lstsq`), and its
+    coefficient follows from the means.
     """
+    constant = offset_column(statistics)
+    if constant is not None and (free_ridge is None or float(free_ridge[constant]) == 0.0):
+        others = [column for column in range(statistics.free_gram.shape[0]) if column != constant]
+        centred = centred_statistics(statistics, constant)
+        rest_ridge = None if free_ridge is None else free_ridge[others]
+        rest, gains, _ = solve_statistics(centred, ridge, rest_ridge, penalty)
+        offset = (statistics.target_sums - rest @ statistics.free_sums[others]
+                  - gains @ statistics.pixel_sums) / statistics.num_samples
+        free = torch.zeros(rest.shape[0], statistics.free_gram.shape[0], dtype=rest.dtype)
+        free[:, others], free[:, constant] = rest, offset
+        return free, gains, statistics_objective(statistics, free.mT, gains.mT, ridge, free_ridge, penalty)
     free_gram = statistics.free_gram
     if free_ridge is not None:
         free_ridge = free_ridge.to(free_gram)
@@ -309,6 +339,13 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
     rhs = statistics.pixel_targets - pixels_on_basis.mT @ targets_on_basis
     gains = psd_solve(system, rhs, ridge)  # b (q, n)
     free = whiten @ (whiten.mT @ (statistics.free_targets - statistics.free_pixels @ gains))  # a (f, n)
+    value = statistics_objective(statistics, free, gains, ridge, free_ridge, penalty)
+    return free.mT.contiguous(), gains.mT.contiguous(), value
+
+
+def statistics_objective(statistics: Statistics, free: torch.Tensor, gains: torch.Tensor, ridge: float,
+                         free_ridge: torch.Tensor | None = None, penalty: torch.Tensor | None = None) -> float:
+    """The objective of :func:`solve_statistics` at ``a = free (f, n)``, ``b = gains (q, n)``, from the statistics."""
     linear = float((free * statistics.free_targets).sum() + (gains * statistics.pixel_targets).sum())
     quadratic = float((free * (statistics.free_gram @ free)).sum() + (gains * (statistics.pixel_gram @ gains)).sum()
                       + 2.0 * (free * (statistics.free_pixels @ gains)).sum())
@@ -316,9 +353,42 @@ def solve_statistics(statistics: Statistics, ridge: float, free_ridge: torch.Ten
     if penalty is not None:
         value += float((gains * (penalty @ gains)).sum())
     if free_ridge is not None:
-        value += float((free_ridge.unsqueeze(1) * free.square()).sum())
-    return free.mT.contiguous(), gains.mT.contiguous(), value
+        value += float((free_ridge.to(free).unsqueeze(1) * free.square()).sum())
+    return value
 
 
-__all__ = ["Copy", "Statistics", "copy_statistics", "distinct_frames", "linear_features", "solve_statistics",
-           "square_root_rows", "union_varying_pixels", "weighted_pixel_gram"]
+def offset_column(statistics: Statistics) -> int | None:
+    """The free column that is 1 in every sample (``Σ z_c^2 = Σ z_c = N``, so ``Σ (z_c - 1)^2 = 0``), where the
+    statistics carry their column sums; else ``None``."""
+    if statistics.free_sums is None or statistics.pixel_sums is None or statistics.target_sums is None:
+        return None
+    count = float(statistics.num_samples)
+    ones = (statistics.free_gram.diagonal() == count) & (statistics.free_sums == count)
+    found = ones.nonzero()
+    return int(found[0]) if found.numel() else None
+
+
+def centred_statistics(statistics: Statistics, constant: int) -> Statistics:
+    """The statistics of the regression with the offset column ``constant`` projected out: every other column,
+    the pixels and the targets centred on their means (``A^T B - (A^T 1)(B^T 1)^T / N``; the pixel Gram by
+    :func:`~p2t_torch.pixels.centred_gram`, exactly in integers with ``exact_codes``)."""
+    count = statistics.num_samples
+    others = [column for column in range(statistics.free_gram.shape[0]) if column != constant]
+    free_sums, pixel_sums, target_sums = statistics.free_sums[others], statistics.pixel_sums, statistics.target_sums
+    centre = lambda product, left, right: product - torch.outer(left, right / count)  # noqa: E731
+    targets_gram = None if statistics.targets_gram is None else centre(statistics.targets_gram, target_sums,
+                                                                       target_sums)
+    return Statistics(
+        free_gram=centre(statistics.free_gram[others][:, others], free_sums, free_sums),
+        free_pixels=centre(statistics.free_pixels[others], free_sums, pixel_sums),
+        free_targets=centre(statistics.free_targets[others], free_sums, target_sums),
+        pixel_gram=centred_gram(statistics.pixel_gram, pixel_sums, count, exact=statistics.exact_codes),
+        pixel_targets=centre(statistics.pixel_targets, pixel_sums, target_sums),
+        targets_sq=statistics.targets_sq - float(target_sums.square().sum()) / count, num_samples=count,
+        kept=statistics.kept, targets_gram=targets_gram, free_sums=torch.zeros_like(free_sums),
+        pixel_sums=torch.zeros_like(pixel_sums), target_sums=torch.zeros_like(target_sums))
+
+
+__all__ = ["Copy", "Statistics", "centred_statistics", "copy_statistics", "distinct_frames", "linear_features",
+           "offset_column", "solve_statistics", "square_root_rows", "statistics_objective", "union_varying_pixels",
+           "weighted_pixel_gram"]

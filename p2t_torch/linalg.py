@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from p2t_torch.errors import DtypeError, OptionError
+from p2t_torch.errors import DtypeError, OptionError, ShapeError
 from p2t_torch.gram_path import resolve_gram_path
 
 
@@ -24,6 +24,44 @@ def columns_product(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
     (measured on 2 AVX2 cores at 6,387 x 1,780: float32 8.8 against 1.9 ms for 4 columns, float64 8.1 against
     4.1 ms; equal from 16-48 columns). The copy is ``K k`` entries."""
     return matrix @ rhs.mT.contiguous().mT
+
+
+def code_product(codes: torch.Tensor, values: torch.Tensor, block_bytes: int = 64 << 20) -> torch.Tensor:
+    """``codes^T values (q, k)`` for ``uint8 codes (N, q)`` and float64 ``values (N, k)``, rounded once per term
+    of a fixed-point split instead of once per sample: independent of the samples' order and of the BLAS kernel.
+
+    Each column of ``values`` is split into ``L`` integer limbs, ``v = Σ_l s_l z_l + r`` with ``s_l`` powers of two,
+    ``|z_l| < 2^b`` and ``|r| <= 2^-(L b + 1) max |v|`` (``b = 52 - 8 - ceil(log2(N + 1))``, so every partial sum of
+    ``codes^T z_l`` is an integer below ``2^53``: exact in float64, in any order); ``L b >= 52``. A float64
+    dot product over ``N`` samples instead errs by up to ``N u`` of its terms, and a ridge solve amplifies that
+    (measured: fits on one data set in two sample orders 1.6e-8 apart in ``L``, 4e-10 with this product).
+    """
+    if codes.dtype != torch.uint8 or codes.dim() != 2:
+        raise DtypeError(f"codes: expected a 2-d uint8 tensor, found {codes.dtype} of shape {tuple(codes.shape)}")
+    if values.dim() != 2 or values.shape[0] != codes.shape[0]:
+        raise ShapeError(f"values: expected ({codes.shape[0]}, k), found {tuple(values.shape)}")
+    samples, width = codes.shape
+    values = values.to(torch.float64)
+    bits = 44 - math.ceil(math.log2(samples + 1))
+    if bits < 8:
+        raise OptionError(f"codes: {samples} samples is too many for an exact product in float64")
+    largest = values.abs().amax(0) if samples else values.new_zeros(values.shape[1])
+    scale = torch.exp2(torch.ceil(torch.log2(torch.where(largest > 0, largest, torch.ones_like(largest)))) - bits)
+    limbs, scales, rest = [], [], values
+    for _ in range(math.ceil(52 / bits)):
+        limb = torch.round(rest / scale)
+        limbs.append(limb)
+        scales.append(scale)
+        rest = rest - limb * scale  # exact: limb * scale is within half a step of rest
+        scale = scale * 2.0 ** -bits
+    stacked = torch.cat(limbs, 1)  # (N, L k) integers below 2^b
+    total = values.new_zeros(width, stacked.shape[1])
+    rows = max(1, block_bytes // max(1, 8 * width))
+    for start in range(0, samples, rows):
+        block = codes[start:start + rows].to(torch.float64)
+        total += transposed_product(block, stacked[start:start + rows])
+    parts = total.view(width, len(limbs), values.shape[1])
+    return (parts * torch.stack(scales).unsqueeze(0)).sum(1)
 
 
 def spectral_norm(matrix: torch.Tensor) -> torch.Tensor:

@@ -91,6 +91,26 @@ def pixel_gram(pixels: torch.Tensor, codes: torch.Tensor | None = None, *, outer
     return integer_gram(codes.mT if outer else codes, path=path.name).to(pixels.dtype).div_(LEVELS * LEVELS)
 
 
+def centred_gram(gram: torch.Tensor, sums: torch.Tensor, num_samples: int, *, exact: bool) -> torch.Tensor:
+    """``Y^T Y - s s^T / N (q, q)``, the Gram of the pixels centred on their means, from ``gram = Y^T Y (q, q)``
+    and ``sums = s = Y^T 1 (q,)`` over ``N = num_samples`` frames.
+
+    ``exact``: the frames are ``uint8`` codes (``Y = Q / 255``), so ``Q^T Q = 255² Y^T Y`` and ``Q^T 1 = 255 s``
+    are integers (read back by rounding) and ``N Q^T Q - (Q^T 1)(Q^T 1)^T`` is formed exactly in int64: one
+    rounding in all. Centring by subtraction in floating point would lose the digits the frames share (a pixel lit
+    in most frames), which a ridge solve then amplifies. Falls back to float64 where the integers would overflow.
+    """
+    if exact:
+        codes_gram = (gram * (LEVELS * LEVELS)).round()
+        codes_sums = (sums * LEVELS).round()
+        largest = lambda tensor: float(tensor.abs().amax()) if tensor.numel() else 0.0  # noqa: E731
+        if largest(codes_gram) * num_samples < 2.0**62 and largest(codes_sums) ** 2 < 2.0**62:
+            codes_sums = codes_sums.to(torch.int64)
+            scaled = codes_gram.to(torch.int64) * num_samples - torch.outer(codes_sums, codes_sums)
+            return scaled.to(gram.dtype).div_(num_samples * LEVELS * LEVELS)
+    return gram - torch.outer(sums, sums / num_samples)
+
+
 def gram_path_of(codes: torch.Tensor | None) -> GramPath:
     """The path :func:`pixel_gram` takes: from ``codes`` on this CPU, or float64 for floating frames."""
     if codes is None:

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import torch
 
 from p2t_torch.errors import OptionError
-from p2t_torch.linalg import orthonormal_range, psd_solve, transposed_product
-from p2t_torch.pixels import pixel_gram
+from p2t_torch.linalg import code_product, orthonormal_range, psd_solve, transposed_product
+from p2t_torch.pixels import LEVELS, centred_gram, pixel_gram
 
 
 @dataclass
@@ -292,6 +292,14 @@ def objective(problem: RegressionProblem, solution: RegressionSolution) -> float
     return float(value)
 
 
+def constant_column(free: torch.Tensor) -> int | None:
+    """The first column of ``free (N, f)`` that holds one non-zero value in every row (an offset's), or ``None``."""
+    if free.shape[0] == 0 or free.shape[1] == 0:
+        return None
+    found = ((free == free[:1]).all(0) & (free[0] != 0)).nonzero()
+    return int(found[0]) if found.numel() else None
+
+
 def projected_kernel(outer: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
     """``Π K Π (N, N)`` for ``K = outer`` (e.g. ``Y Y^T``) and ``Π = I - U U^T``, ``U = basis (N, r)``."""
     outer_u = outer @ basis
@@ -317,6 +325,9 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
     ``(Y^T Π Y + ridge I) b = Y^T Π T`` when ``p <= N`` or ``b = Y^T Π (Π Y Y^T Π + ridge I)^+ Π T``
     otherwise, so a wide problem never builds a ``p x p`` matrix. Where the problem is
     under-determined, ``b`` is the minimum-norm solution and ``a`` the least-squares fit given ``b``.
+    With ``codes`` and a constant column in ``Z`` (an offset), the tall form centres instead: the pixel Gram
+    exactly in integers (:func:`~p2t_torch.pixels.centred_gram`), the other free columns and ``T`` on their
+    means, so no digits the frames share are lost to the projection.
 
     Args:
         free: ``Z``, shape ``(N, f)`` with ``f`` small.
@@ -330,16 +341,31 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
             the ``p x p`` space).
         gram: ``YᵀY`` when already known (then not formed again).
     """
-    basis = orthonormal_range(free)  # U (N, r)
-    y_on_basis = basis.mT @ penalised  # U^T Y (r, p)
-    t_on_basis = basis.mT @ targets  # U^T T (r, c)
     num_samples, num_penalised = penalised.shape
     per_column = isinstance(ridge, torch.Tensor)
-    if num_penalised <= num_samples or (per_column and not bool((ridge > 0).all())) or penalty is not None:
-        gram_matrix = (pixel_gram(penalised, codes) if gram is None else gram.clone()) - y_on_basis.mT @ y_on_basis
+    tall = num_penalised <= num_samples or (per_column and not bool((ridge > 0).all())) or penalty is not None
+    constant = constant_column(free) if tall and codes is not None else None
+    if constant is not None:  # the constant projected out exactly (centred codes), the rest on centred data
+        others = torch.cat([free[:, :constant], free[:, constant + 1:]], 1)
+        basis = orthonormal_range(others - others.mean(0))
+        centred_targets = targets - targets.mean(0)
+    else:
+        basis, centred_targets = orthonormal_range(free), targets  # U (N, r)
+    # with codes, U^T Y and Y^T T to one rounding (code_product): sample sums' rounding would enter b amplified
+    exact = constant is not None
+    y_on_basis = code_product(codes, basis).mT / LEVELS if exact else basis.mT @ penalised  # U^T Y (r, p)
+    t_on_basis = basis.mT @ centred_targets  # U^T T (r, c)
+    if tall:
+        pixels_gram = pixel_gram(penalised, codes) if gram is None else gram.clone()
+        if exact:
+            sums = codes.sum(0, dtype=torch.int64).to(pixels_gram.dtype) / LEVELS
+            pixels_gram = centred_gram(pixels_gram, sums, num_samples, exact=True)
+        gram_matrix = pixels_gram - y_on_basis.mT @ y_on_basis
         if penalty is not None:
             gram_matrix[-penalty.shape[0]:, -penalty.shape[1]:] += penalty.to(gram_matrix)
-        rhs = transposed_product(penalised, targets) - y_on_basis.mT @ t_on_basis  # Y^T Π T
+        pixels_targets = (code_product(codes, centred_targets) / LEVELS if exact
+                          else transposed_product(penalised, centred_targets))
+        rhs = pixels_targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     elif per_column:
         scaled = penalised / ridge  # Y D^{-1}

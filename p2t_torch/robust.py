@@ -276,7 +276,7 @@ def marginalised_statistics(statistics: Statistics, positions: torch.Tensor, dis
         statistics, pixel_gram=mean_gram,
         free_pixels=statistics.free_pixels * kept + torch.outer(statistics.free_sums, shift),
         pixel_targets=statistics.pixel_targets * kept[:, None] + torch.outer(shift, statistics.target_sums),
-        pixel_sums=statistics.pixel_sums * kept + statistics.num_samples * shift)
+        pixel_sums=statistics.pixel_sums * kept + statistics.num_samples * shift, exact_codes=False)
     return mean, penalty, noise
 
 

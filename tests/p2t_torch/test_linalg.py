@@ -1,10 +1,13 @@
+from fractions import Fraction
+
 import numpy as np
 import pytest
 import scipy.linalg
 import torch
 
-from p2t_torch.errors import DtypeError, OptionError
+from p2t_torch.errors import DtypeError, OptionError, ShapeError
 from p2t_torch.linalg import (
+    code_product,
     columns_product,
     gram,
     integer_gram,
@@ -148,3 +151,26 @@ def test_layout_helpers_compute_the_plain_product(helper, reference, columns):
     product = helper(matrix, rhs)
     assert product.shape == (200, columns)
     np.testing.assert_allclose(product.numpy(), reference(matrix.numpy(), rhs.numpy()), rtol=1e-12, atol=1e-12)
+
+
+def test_code_product_is_the_exact_sum_rounded_and_the_same_in_any_sample_order():
+    generator = torch.Generator().manual_seed(0)
+    codes = torch.randint(0, 256, (2_000, 3), generator=generator, dtype=torch.uint8)
+    values = torch.randn(2_000, 2, generator=generator, dtype=torch.float64) * torch.tensor([1e3, 1e-3])
+    values[::7] += 1e6 * values[::7].sign()  # terms of very different sizes: plain float64 sums round here
+    product = code_product(codes, values)
+    exact = [[sum(Fraction(int(c)) * Fraction(float(v)) for c, v in zip(codes[:, i], values[:, j], strict=True))
+              for j in range(2)] for i in range(3)]
+    scale = codes.double().mT @ values.abs()  # Σ |c v|: what a float64 dot product errs by N u of
+    error = (product - torch.tensor([[float(x) for x in row] for row in exact], dtype=torch.float64)).abs()
+    assert bool((error <= 1e-15 * scale).all())
+    order = torch.randperm(2_000, generator=generator)
+    # exact integer sums, so no dependence on the BLAS kernel or the order: equal, not close
+    assert torch.equal(code_product(codes[order], values[order]), product)
+
+
+def test_code_product_refuses_what_it_cannot_multiply_exactly():
+    with pytest.raises(DtypeError, match="expected a 2-d uint8 tensor"):
+        code_product(torch.ones(4, 2), torch.ones(4, 1, dtype=torch.float64))
+    with pytest.raises(ShapeError, match=r"values: expected \(4, k\)"):
+        code_product(torch.ones(4, 2, dtype=torch.uint8), torch.ones(3, 1, dtype=torch.float64))

@@ -4,7 +4,7 @@ import torch
 from p2t.envs.rendering import to_float
 
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.pixels import as_intensities, check_pixels, pixel_gram
+from p2t_torch.pixels import as_intensities, centred_gram, check_pixels, pixel_gram
 
 
 def test_uint8_codes_read_as_the_renderers_floats():
@@ -54,3 +54,19 @@ def test_stack_frames_by_hand():
     assert torch.equal(stack_frames(observations, 1), observations)
     with pytest.raises(OptionError, match="frames: expected an int >= 1"):
         stack_frames(observations, 0)
+
+
+def test_the_centred_gram_of_codes_is_exact_to_one_rounding():
+    generator = torch.Generator().manual_seed(0)
+    codes = torch.full((5_000, 4), 250, dtype=torch.uint8)  # a bright background, changing in a few frames
+    codes[torch.rand(5_000, 4, generator=generator) < 0.02] = 90
+    samples = codes.shape[0]
+    wide = codes.to(torch.int64)
+    by_hand = samples * (wide.mT @ wide) - torch.outer(wide.sum(0), wide.sum(0))  # N Q^T Q - (Q^T 1)(Q^T 1)^T
+    expected = by_hand.double() / (samples * 255 * 255)
+    intensities = codes.double() / 255
+    centred = centred_gram(pixel_gram(intensities, codes), intensities.sum(0), samples, exact=True)
+    torch.testing.assert_close(centred, expected, rtol=4e-16, atol=0)
+    # in floating point the shared digits cancel: the same matrix, 5e-11 off here instead of one rounding
+    floating = centred_gram(intensities.mT @ intensities, intensities.sum(0), samples, exact=False)
+    torch.testing.assert_close(floating, expected, rtol=1e-9, atol=1e-9)

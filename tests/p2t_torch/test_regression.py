@@ -36,3 +36,27 @@ def test_wide_unregularised_is_minimum_norm_interpolant():
     centred = penalised - penalised.mean(0)
     expected = np.linalg.pinv(centred) @ (targets - targets.mean(0))
     np.testing.assert_allclose(fit.penalised.numpy(), expected, atol=1e-9)
+
+
+def _bright_background_problem(samples=30_000, pixels=60, seed=0):
+    """Frames on a bright background that each pixel leaves in a few percent of the samples, an offset column."""
+    generator = torch.Generator().manual_seed(seed)
+    states = torch.randn(samples, 3, generator=generator, dtype=torch.float64)
+    drive = states @ torch.randn(3, pixels, generator=generator, dtype=torch.float64)
+    codes = torch.where(drive > 1.5, 180 + (10 * drive).clamp(max=60).round(), torch.full_like(drive, 240.0))
+    codes = (codes + torch.randint(-1, 2, codes.shape, generator=generator)).clamp(0, 255).to(torch.uint8)
+    free = torch.cat([states, torch.ones(samples, 1, dtype=torch.float64)], 1)
+    targets = (states @ torch.randn(3, 2, generator=generator, dtype=torch.float64)
+               + codes.double() @ torch.randn(pixels, 2, generator=generator, dtype=torch.float64) / 255e3)
+    return free, codes, targets
+
+
+def test_the_fit_on_codes_does_not_depend_on_the_order_of_the_samples():
+    free, codes, targets = _bright_background_problem()
+    order = torch.randperm(free.shape[0], generator=torch.Generator().manual_seed(1))
+    first, second = (partial_ridge_lstsq(free[rows], codes[rows].double() / 255, targets[rows], 1e-6,
+                                         codes=codes[rows]) for rows in (torch.arange(free.shape[0]), order))
+    # float64 sample sums and the uncentred Gram gave 1.4e-8 here; centred codes and exact products 1.6e-10
+    assert float((first.penalised - second.penalised).norm() / first.penalised.norm()) < 2e-9
+    reference = _reference(free.numpy(), codes.double().numpy() / 255, targets.numpy(), 1e-6)[1]
+    np.testing.assert_allclose(first.penalised.numpy(), reference, rtol=1e-5, atol=1e-6)
