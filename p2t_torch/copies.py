@@ -24,7 +24,15 @@ import torch
 
 from p2t_torch.errors import OptionError, ShapeError
 from p2t_torch.linalg import code_product, psd_solve, transposed_product
-from p2t_torch.pixels import LEVELS, as_intensities, centred_gram, pixel_gram, varying_pixels
+from p2t_torch.pixels import (
+    LEVELS,
+    as_intensities,
+    centred_gram,
+    code_column_sums,
+    code_gram,
+    pixel_gram,
+    varying_pixels,
+)
 
 
 @dataclass(frozen=True)
@@ -134,6 +142,15 @@ def linear_features(states: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
     return torch.cat([states, inputs, states.new_ones(states.shape[0], 1)], dim=1)
 
 
+def affine_features_map(copy: Copy) -> torch.Tensor:
+    """``A (f, f)`` with ``linear_features(M x + c, U u) = linear_features(x, u) A^T`` (``f = n + m + 1``)."""
+    n, m = copy.state_matrix.shape[0], copy.input_matrix.shape[0]
+    matrix = torch.zeros(n + m + 1, n + m + 1, dtype=torch.float64)
+    matrix[:n, :n], matrix[:n, -1] = copy.state_matrix, copy.state_offset
+    matrix[n:n + m, n:n + m], matrix[-1, -1] = copy.input_matrix, 1.0
+    return matrix
+
+
 def distinct_frames(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The distinct rows of ``frames (N, k)``: ``(U, k)``, each sample's row ``(N,)`` and each row's count
     ``(U,)``. Repeated frames (a relabelled copy reuses its frame; a pole at rest shows the same one) then
@@ -144,16 +161,29 @@ def distinct_frames(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
     return unique, inverse, counts
 
 
-def weighted_pixel_gram(values: torch.Tensor, codes: torch.Tensor | None, counts: torch.Tensor) -> torch.Tensor:
+def weighted_code_sums(codes: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """``Σ_i c_i q_i (k,)`` of ``uint8 codes (U, k)`` with counts ``c (U,)``, exactly (int64), as float64."""
+    smallest = int(counts.min()) if counts.numel() else 1
+    total = code_column_sums(codes) * smallest
+    repeated = (counts > smallest).nonzero().squeeze(1)
+    if repeated.numel():
+        total += ((counts[repeated] - smallest).unsqueeze(1) * codes[repeated].to(torch.int64)).sum(0)
+    return total.to(torch.float64)
+
+
+def weighted_pixel_gram(values: torch.Tensor | None, codes: torch.Tensor | None, counts: torch.Tensor) -> torch.Tensor:
     """``Σ_i c_i y_i y_i^T (k, k)`` over the rows of ``values (U, k)`` with counts ``c (U,)``: one
-    :func:`~p2t_torch.pixels.pixel_gram` per distinct count, so a uint8 Gram stays exact."""
-    total, distinct = None, torch.unique(counts).tolist()
-    if len(distinct) == 1:  # every frame as often (no repeats, or relabelled copies): one Gram, no gather
-        return pixel_gram(values, codes).mul_(distinct[0])
-    for count in distinct:
-        rows = (counts == count).nonzero().squeeze(1)
-        part = pixel_gram(values[rows], None if codes is None else codes[rows]).mul_(count)
-        total = part if total is None else total.add_(part)
+    :func:`~p2t_torch.pixels.pixel_gram` of every row, times the smallest count ``c_0`` (exact in integers for
+    ``uint8`` codes), plus ``(c_i - c_0) y_i y_i^T`` of the rows seen more often (few: a pole at rest), in float64
+    on the codes (exact too). ``values`` may be ``None`` with codes (then read as ``code / 255``)."""
+    smallest = int(counts.min()) if counts.numel() else 1
+    total = code_gram(codes) if values is None else pixel_gram(values, codes)
+    total.mul_(smallest)  # every frame as often (relabelled copies): one Gram
+    repeated = (counts > smallest).nonzero().squeeze(1)
+    if repeated.numel():
+        rows = values[repeated] if codes is None else codes[repeated].to(total.dtype)
+        extra = (rows * (counts[repeated] - smallest).to(rows.dtype).unsqueeze(1)).mT @ rows
+        total += extra if codes is None else extra / (LEVELS * LEVELS)
     return total
 
 
@@ -200,20 +230,22 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
     split = int(varying.sum())
     # only the varying pixels are read sample by sample, and each distinct frame once
     codes, frame_of, counts = distinct_frames(future[..., read[:split]].reshape(samples, split))
-    values = as_intensities(codes, torch.float64)
+    exact = codes.dtype == torch.uint8
+    values = None if exact else as_intensities(codes, torch.float64)  # the codes alone where they are exact
     weights = counts.to(torch.float64)
+    frame_sums = weighted_code_sums(codes, counts) / LEVELS if exact else weights @ values  # Σ_i c_i y_i (split,)
     constant = as_intensities(future[0, 0, read[split:]], torch.float64)  # v: a constant pixel is v 1
     now = states[:, :-1].reshape(samples, n).double()
     commands = inputs.reshape(samples, m).double()
     next_states = states[:, 1:].reshape(samples, n).double()
     # The constant columns' products follow from sums: Y_c = 1 v^T, so Y^T Y_c = (1^T Y)^T v^T,
     # Y_c^T Y_c = N v v^T, Z^T Y_c = (Z^T 1) v^T, Y_c^T T = v (1^T T).
-    varying_gram = weighted_pixel_gram(values, codes if codes.dtype == torch.uint8 else None, counts)
-    cross = (weights @ values).unsqueeze(1) * constant.unsqueeze(0)
+    varying_gram = weighted_pixel_gram(values, codes if exact else None, counts)
+    cross = frame_sums.unsqueeze(1) * constant.unsqueeze(0)
     gram = torch.cat([torch.cat([varying_gram, cross], 1),
                       torch.cat([cross.mT, samples * constant.unsqueeze(1) * constant.unsqueeze(0)], 1)])
     gram = torch.nn.functional.pad(gram, (0, 1, 0, 1))  # the zero column of filled pixels
-    exact = codes.dtype == torch.uint8
+    column_sums = torch.nn.functional.pad(torch.cat([frame_sums, samples * constant]), (0, 1))
 
     def pixel_products(rows: torch.Tensor) -> torch.Tensor:  # Y^T rows (split, k), to one rounding from codes
         return code_product(codes, rows) / LEVELS if exact else transposed_product(values, rows)
@@ -224,10 +256,17 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
         moved_targets = copy.states(next_states)
         moved.append((features(copy.states(now), copy.inputs(commands)),
                       moved_targets if targets is None else targets(moved_targets)))
-    # every copy's Y^T Z' and Y^T T' in one pass over the codes
-    products = pixel_products(torch.cat([per_frame(part) for pair in moved for part in pair], 1))
-    widths = [part.shape[1] for pair in moved for part in pair]
-    products = iter(products.split(widths, 1))
+    if features is linear_features and targets is None:
+        # Z' = Z A^T and T' = T M^T + 1 c^T: every copy's Y^T Z', Y^T T' from the plain ones, one pass in all
+        plain = pixel_products(per_frame(torch.cat([linear_features(now, commands), next_states], 1)))
+        on_free, on_targets = plain[:, :n + m + 1], plain[:, n + m + 1:]
+        products = [product for copy in copies for product in (
+            on_free @ affine_features_map(copy).mT,
+            on_targets @ copy.state_matrix.mT + on_free[:, -1:] * copy.state_offset.unsqueeze(0))]
+    else:  # every copy's Y^T Z' and Y^T T' in one pass over the codes
+        products = pixel_products(torch.cat([per_frame(part) for pair in moved for part in pair], 1))
+        products = products.split([part.shape[1] for pair in moved for part in pair], 1)
+    products = iter(products)
     total = None
     for (free, moved_targets), columns in zip(moved, gathers, strict=True):
         free_pixels = torch.nn.functional.pad(torch.cat([next(products).mT,
@@ -244,7 +283,6 @@ def copy_statistics(states: torch.Tensor, inputs: torch.Tensor, observations: to
                                num_samples=len(copies) * samples, kept=kept, targets_gram=free.new_zeros(t, t),
                                free_sums=free.new_zeros(f), pixel_sums=free.new_zeros(q), target_sums=free.new_zeros(t),
                                exact_codes=exact)
-        column_sums = torch.nn.functional.pad(torch.cat([weights @ values, samples * constant]), (0, 1))
         total.free_gram += free.mT @ free
         total.free_pixels += free_pixels[:, columns]
         total.free_targets += free.mT @ moved_targets

@@ -26,7 +26,7 @@ import torch
 
 from p2t_torch.errors import OptionError
 from p2t_torch.linalg import code_product, orthonormal_range, psd_solve, transposed_product
-from p2t_torch.pixels import LEVELS, centred_gram, pixel_gram
+from p2t_torch.pixels import LEVELS, centred_gram, code_column_sums, pixel_gram
 
 
 @dataclass
@@ -353,18 +353,22 @@ def partial_ridge_lstsq(free: torch.Tensor, penalised: torch.Tensor, targets: to
         basis, centred_targets = orthonormal_range(free), targets  # U (N, r)
     # with codes, U^T Y and Y^T T to one rounding (code_product): sample sums' rounding would enter b amplified
     exact = constant is not None
-    y_on_basis = code_product(codes, basis).mT / LEVELS if exact else basis.mT @ penalised  # U^T Y (r, p)
+    if exact:
+        exact_products = code_product(codes, torch.cat([basis, centred_targets], 1)) / LEVELS
+        y_on_basis, pixels_targets = exact_products[:, :basis.shape[1]].mT, exact_products[:, basis.shape[1]:]
+    else:
+        y_on_basis = basis.mT @ penalised  # U^T Y (r, p)
     t_on_basis = basis.mT @ centred_targets  # U^T T (r, c)
     if tall:
         pixels_gram = pixel_gram(penalised, codes) if gram is None else gram.clone()
         if exact:
-            sums = codes.sum(0, dtype=torch.int64).to(pixels_gram.dtype) / LEVELS
+            sums = code_column_sums(codes).to(pixels_gram.dtype) / LEVELS
             pixels_gram = centred_gram(pixels_gram, sums, num_samples, exact=True)
         gram_matrix = pixels_gram - y_on_basis.mT @ y_on_basis
         if penalty is not None:
             gram_matrix[-penalty.shape[0]:, -penalty.shape[1]:] += penalty.to(gram_matrix)
-        pixels_targets = (code_product(codes, centred_targets) / LEVELS if exact
-                          else transposed_product(penalised, centred_targets))
+        if not exact:
+            pixels_targets = transposed_product(penalised, centred_targets)
         rhs = pixels_targets - y_on_basis.mT @ t_on_basis  # Y^T Π T
         coef_penalised = psd_solve(gram_matrix, rhs, ridge)
     elif per_column:

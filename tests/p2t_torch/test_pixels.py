@@ -56,17 +56,17 @@ def test_stack_frames_by_hand():
         stack_frames(observations, 0)
 
 
-def test_the_centred_gram_of_codes_is_exact_to_one_rounding():
+@pytest.mark.parametrize("samples,pixels", [(5_000, 4), (400_000, 2)])  # N Q^T Q below and above 2^53
+def test_the_centred_gram_of_codes_is_exact_to_one_rounding(samples, pixels):
     generator = torch.Generator().manual_seed(0)
-    codes = torch.full((5_000, 4), 250, dtype=torch.uint8)  # a bright background, changing in a few frames
-    codes[torch.rand(5_000, 4, generator=generator) < 0.02] = 90
-    samples = codes.shape[0]
+    codes = torch.full((samples, pixels), 250, dtype=torch.uint8)  # a bright background, changing in a few frames
+    codes[torch.rand(samples, pixels, generator=generator) < 0.02] = 90
     wide = codes.to(torch.int64)
     by_hand = samples * (wide.mT @ wide) - torch.outer(wide.sum(0), wide.sum(0))  # N Q^T Q - (Q^T 1)(Q^T 1)^T
     expected = by_hand.double() / (samples * 255 * 255)
     intensities = codes.double() / 255
     centred = centred_gram(pixel_gram(intensities, codes), intensities.sum(0), samples, exact=True)
     torch.testing.assert_close(centred, expected, rtol=4e-16, atol=0)
-    # in floating point the shared digits cancel: the same matrix, 5e-11 off here instead of one rounding
+    # in floating point the shared digits cancel: the same matrix, 5e-11 off at 5,000 frames and 3e-7 at 400,000
     floating = centred_gram(intensities.mT @ intensities, intensities.sum(0), samples, exact=False)
-    torch.testing.assert_close(floating, expected, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(floating, expected, rtol=1e-6, atol=0)
