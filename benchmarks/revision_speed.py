@@ -43,6 +43,14 @@ PRODUCT_CASES = [
     dict(trajectories=20, height=50, width=80, noise=0, options=dict(l1=1e-3, max_norm=1.0)),
     dict(trajectories=5, height=40, width=50, noise=4, options=dict(l1=1e-3)),
 ]
+# The closed form on codes with an offset (centred exactly, exact pixel cross-products; ``--cases closed-form``).
+CLOSED_FORM_CASES = [
+    dict(trajectories=20, height=125, width=160, noise=0, options=dict(ridge=1e-2)),
+    dict(trajectories=150, height=125, width=160, noise=0, options=dict(ridge=1e-2)),
+    dict(trajectories=20, height=50, width=80, noise=4, options=dict(ridge=1e-2)),
+]
+SECTIONS = {"refactor": (CASES, SECTION), "products": (PRODUCT_CASES, SECTION + " (pixel-pass products)"),
+            "closed-form": (CLOSED_FORM_CASES, SECTION + " (the closed form on codes)")}
 
 SCRIPT = """
 import json, sys, time, warnings, hashlib
@@ -88,11 +96,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--only", default="", help="run only the cases whose description contains this text")
     parser.add_argument("--no-write", action="store_true", help="print the table without writing BENCHMARKS.md")
-    parser.add_argument("--cases", choices=["refactor", "products"], default="refactor",
-                        help="which cases: the refactor's (its own section) or the pixel-pass products' (another)")
+    parser.add_argument("--cases", choices=list(SECTIONS), default="refactor",
+                        help="which cases (each set its own section): the refactor's, the pixel-pass products', or the "
+                             "closed form's on codes")
     args = parser.parse_args()
-    cases = CASES if args.cases == "refactor" else PRODUCT_CASES
-    section = SECTION if args.cases == "refactor" else SECTION + " (pixel-pass products)"
+    cases, section = SECTIONS[args.cases]
     base_rev = subprocess.run(["git", "rev-parse", "--short", args.base], cwd=ROOT, capture_output=True, text=True,
                               check=True).stdout.strip()
     head_rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,

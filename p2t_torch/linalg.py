@@ -303,7 +303,8 @@ def psd_solve(gram: torch.Tensor, rhs: torch.Tensor, ridge: float | torch.Tensor
         system = gram + torch.diag(ridge.to(gram))
         definite = bool((ridge > 0).all())
     else:
-        system = gram + ridge * torch.eye(k, dtype=gram.dtype, device=gram.device)
+        system = gram.clone()
+        system.diagonal().add_(ridge)
         definite = ridge > 0
     if definite:
         factor, info = torch.linalg.cholesky_ex(system)

@@ -119,12 +119,13 @@ def centred_gram(gram: torch.Tensor, sums: torch.Tensor, num_samples: int, *, ex
     in most frames), which a ridge solve then amplifies. Falls back to float64 where the integers would overflow.
     """
     if exact:
-        codes_gram = (gram * (LEVELS * LEVELS)).round()
+        codes_gram = gram.mul(LEVELS * LEVELS).round_()
         codes_sums = (sums * LEVELS).round()
         largest = lambda tensor: float(tensor.abs().amax()) if tensor.numel() else 0.0  # noqa: E731
-        bound = max(largest(codes_gram) * num_samples, largest(codes_sums) ** 2)
+        # a Gram's largest entry sits on its diagonal
+        bound = max(largest(codes_gram.diagonal()) * num_samples, largest(codes_sums) ** 2)
         if bound < 2.0**53 and gram.dtype == torch.float64:  # integers below 2^53: exact in float64 too
-            return codes_gram.mul_(num_samples).sub_(torch.outer(codes_sums, codes_sums)).div_(
+            return torch.addr(codes_gram, codes_sums, codes_sums, beta=num_samples, alpha=-1).div_(
                 num_samples * LEVELS * LEVELS)
         if bound < 2.0**62:
             codes_sums = codes_sums.to(torch.int64)
