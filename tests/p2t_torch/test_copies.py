@@ -8,11 +8,13 @@ import torch
 from p2t_torch import KoopmanObserver, LinearObserver
 from p2t_torch.copies import (
     Copy,
+    affine_features_map,
     copy_statistics,
     distinct_frames,
     linear_features,
     square_root_rows,
     union_varying_pixels,
+    weighted_code_sums,
     weighted_pixel_gram,
 )
 from p2t_torch.errors import OptionError, ShapeError
@@ -289,3 +291,19 @@ def test_bad_copies_and_options_are_refused():
         Copy(torch.tensor([0, 5]), torch.eye(1), torch.zeros(1), torch.eye(1))
     with pytest.raises(ShapeError, match="state_matrix"):
         Copy(torch.tensor([0, 1]), torch.eye(2), torch.zeros(3), torch.eye(1))
+
+
+def test_a_copys_linear_features_are_the_plain_ones_through_its_affine_map():
+    states, inputs, _ = frames()
+    x, u = states[:, :-1].reshape(-1, 4), inputs.reshape(-1, 1)
+    for copy in (mirror(), move(2), mirror().then(move(-1))):
+        mapped = linear_features(x, u) @ affine_features_map(copy).mT
+        torch.testing.assert_close(mapped, linear_features(copy.states(x), copy.inputs(u)), rtol=1e-15, atol=1e-15)
+
+
+def test_weighted_code_sums_count_each_frame_as_often_as_it_was_seen():
+    codes = torch.tensor([[255, 0, 7], [1, 2, 3], [250, 250, 250]], dtype=torch.uint8)
+    counts = torch.tensor([2, 1, 3])
+    expected = torch.tensor([2 * 255 + 1 + 3 * 250, 0 + 2 + 3 * 250, 2 * 7 + 3 + 3 * 250], dtype=torch.float64)
+    assert torch.equal(weighted_code_sums(codes, counts), expected)
+    assert torch.equal(weighted_code_sums(codes, torch.tensor([4, 4, 4])), 4 * codes.sum(0).double())

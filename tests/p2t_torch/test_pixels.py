@@ -4,7 +4,7 @@ import torch
 from p2t.envs.rendering import to_float
 
 from p2t_torch.errors import OptionError, ShapeError
-from p2t_torch.pixels import as_intensities, centred_gram, check_pixels, pixel_gram
+from p2t_torch.pixels import as_intensities, centred_gram, check_pixels, code_column_sums, pixel_gram
 
 
 def test_uint8_codes_read_as_the_renderers_floats():
@@ -70,3 +70,11 @@ def test_the_centred_gram_of_codes_is_exact_to_one_rounding(samples, pixels):
     # in floating point the shared digits cancel: the same matrix, 5e-11 off at 5,000 frames and 3e-7 at 400,000
     floating = centred_gram(intensities.mT @ intensities, intensities.sum(0), samples, exact=False)
     torch.testing.assert_close(floating, expected, rtol=1e-6, atol=0)
+
+
+def test_code_column_sums_are_exact_over_many_blocks():
+    codes = torch.full((1_000, 3), 255, dtype=torch.uint8)
+    codes[::3, 1] = 0
+    sums = code_column_sums(codes, rows_per_block=7)
+    assert sums.dtype == torch.int64
+    assert sums.tolist() == [255_000, 255 * (1_000 - 334), 255_000]
